@@ -1,0 +1,35 @@
+# dynocc: `make demo` runs the pipeline on the embedded simulated world; `make test` the tests.
+# Both create .venv if it is missing and install the pinned dependencies into it.
+PYTHON ?= python3
+VENV ?= .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed-stamp
+export PATH := $(abspath $(VENV))/bin:$(PATH)
+
+.PHONY: install demo test params figure bench lint clean-demo
+
+$(STAMP): pyproject.toml constraints.txt
+	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --disable-pip-version-check -c constraints.txt -e ".[dev]"
+	@touch $@
+
+install: $(STAMP)
+
+demo: $(STAMP)
+	dvc repro
+	dvc metrics show
+
+test: $(STAMP)
+	$(PY) -m pytest -q
+
+params: $(STAMP)
+	$(PY) -m dynocc.config.compose --write
+
+figure: $(STAMP)
+	$(PY) -m dynocc.viz.sweep --out docs/images/sim_sweep.png
+
+bench: $(STAMP)
+	$(PY) benchmarks/lidar.py
+
+lint: $(STAMP)
+	$(PY) -m ruff check src pipelines tests benchmarks

@@ -1,0 +1,28 @@
+# The dynocc pipeline. Every stage runs its Hydra app on the composed params.yaml (so DVC
+# tracks exactly the parameters that ran); `dvc exp run -S key=value` recomposes conf/ first.
+vars:
+  - hydra_args: --config-dir . --config-name params hydra.run.dir=. hydra.output_subdir=null hydra/job_logging=stdout hydra/hydra_logging=none
+
+stages:
+  simulate:
+    cmd: python pipelines/simulate.py ${hydra_args}
+    deps:
+      - pipelines/simulate.py
+      - src/dynocc/data/sim
+      - src/dynocc/data/archive.py
+      - src/dynocc/data/frame.py
+      - src/dynocc/stages/simulate.py
+    params:
+      - seed
+      - data.sim
+      - data.root
+      - simulate
+    outs:
+      - data/sim:
+          persist: true
+    metrics:
+      - metrics/simulate.json:
+          cache: false
+    plots:
+      - plots/simulate/sweep.png:
+          cache: false

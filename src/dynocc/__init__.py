@@ -1,0 +1,3 @@
+"""dynocc: dynamics-aware occupancy prediction around an autonomous vehicle."""
+
+__version__ = "0.1.0"

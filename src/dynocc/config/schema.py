@@ -1,0 +1,141 @@
+"""Typed schemas for every section of ``conf/`` and one validation entry point.
+
+DVC composes ``conf/`` into ``params.yaml`` outside this code, so Hydra cannot enforce the
+schema at composition time; every stage therefore calls :func:`validate_config` first. It
+rejects unknown keys and wrongly typed values (OmegaConf structured merge) and out-of-range
+values (each dataclass's ``validate``), always naming the offending key and value.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, fields, is_dataclass
+from typing import Any
+
+from omegaconf import DictConfig, OmegaConf
+from omegaconf.errors import OmegaConfBaseException
+
+from dynocc.data.sim.lidar import LidarConfig
+from dynocc.data.sim.world import WorldConfig
+
+
+class ConfigError(ValueError):
+    """The configuration has an unknown key or a bad value; the message names it."""
+
+
+def _require(condition: bool, key: str, value: Any, expectation: str) -> None:
+    if not condition:
+        raise ConfigError(f"{key} must be {expectation}, got {value!r}")
+
+
+@dataclass
+class GridConfig:
+    """The bird's-eye grid around the ego vehicle (vehicle frame, metres)."""
+
+    size_cells: int = 128
+    resolution_m: float = 1.0 / 3.0
+    max_point_height_m: float = 3.0
+    ego_footprint_x_m: list[float] = field(default_factory=lambda: [-0.8, 4.371])
+    ego_footprint_y_m: list[float] = field(default_factory=lambda: [-1.0, 1.0])
+
+    def validate(self) -> None:
+        _require(self.size_cells > 0, "grid.size_cells", self.size_cells, "> 0")
+        _require(self.resolution_m > 0, "grid.resolution_m", self.resolution_m, "> 0")
+        for name in ("ego_footprint_x_m", "ego_footprint_y_m"):
+            value = list(getattr(self, name))
+            _require(len(value) == 2 and value[0] < value[1], f"grid.{name}", value, "[min, max] with min < max")
+
+
+@dataclass
+class SimConfig:
+    """The simulated urban LiDAR world: how many segments, how long, world and sensor."""
+
+    num_segments: int = 10
+    frames_per_segment: int = 60
+    warmup_s: float = 8.0
+    # The paper's dynamic thresholds (5 km/h vehicles, 3 km/h others) define the per-point
+    # moving flag, so simulated labels mean what box-derived labels mean on real data.
+    moving_speed_vehicle_mps: float = 5.0 / 3.6
+    moving_speed_other_mps: float = 3.0 / 3.6
+    world: WorldConfig = field(default_factory=WorldConfig)
+    lidar: LidarConfig = field(default_factory=LidarConfig)
+
+    def validate(self) -> None:
+        _require(self.num_segments > 0, "data.sim.num_segments", self.num_segments, "> 0")
+        _require(self.frames_per_segment > 0, "data.sim.frames_per_segment", self.frames_per_segment, "> 0")
+        _require(self.warmup_s >= 0, "data.sim.warmup_s", self.warmup_s, ">= 0")
+        for name in ("moving_speed_vehicle_mps", "moving_speed_other_mps"):
+            _require(getattr(self, name) > 0, f"data.sim.{name}", getattr(self, name), "> 0")
+        for prefix, sub in (("data.sim.world", self.world), ("data.sim.lidar", self.lidar)):
+            try:
+                sub.validate()
+            except ValueError as error:
+                raise ConfigError(f"{prefix}: {error}") from error
+
+
+SOURCES = ("sim",)
+
+
+@dataclass
+class DataConfig:
+    """Where frames come from: ``source`` picks the reader, ``root`` its folder."""
+
+    source: str = "sim"
+    root: str = "data/sim"
+    sim: SimConfig = field(default_factory=SimConfig)
+
+    def validate(self) -> None:
+        _require(self.source in SOURCES, "data.source", self.source, f"one of {list(SOURCES)}")
+        _require(bool(self.root), "data.root", self.root, "a non-empty path")
+
+
+@dataclass
+class SimulateStageConfig:
+    num_workers: int = 2
+    figure_segment: int = 0
+    figure_frame: int = 10
+
+    def validate(self) -> None:
+        _require(self.num_workers >= 1, "simulate.num_workers", self.num_workers, ">= 1")
+
+
+@dataclass
+class TrackingConfig:
+    """MLflow: ``uri`` null means the checkout's ``sqlite:///<root>/mlflow.db``."""
+
+    enabled: bool = True
+    experiment: str = "dynocc"
+    uri: str | None = None
+
+
+@dataclass
+class RootConfig:
+    seed: int = 0
+    data: DataConfig = field(default_factory=DataConfig)
+    grid: GridConfig = field(default_factory=GridConfig)
+    simulate: SimulateStageConfig = field(default_factory=SimulateStageConfig)
+    tracking: TrackingConfig = field(default_factory=TrackingConfig)
+
+
+def _validate_tree(node: Any) -> None:
+    if not is_dataclass(node):
+        return
+    if hasattr(node, "validate"):
+        node.validate()
+    for f in fields(node):
+        _validate_tree(getattr(node, f.name))
+
+
+def validate_config(cfg: DictConfig | dict) -> DictConfig:
+    """Merge ``cfg`` onto the schema; return a typed, read-only config or raise ConfigError."""
+    if isinstance(cfg, DictConfig) and "hydra" in cfg:
+        cfg = OmegaConf.masked_copy(cfg, [k for k in cfg if k != "hydra"])
+    try:
+        typed = OmegaConf.merge(OmegaConf.structured(RootConfig), cfg)
+        _validate_tree(OmegaConf.to_object(typed))
+    except OmegaConfBaseException as error:
+        key = getattr(error, "full_key", None) or "?"
+        message = getattr(error, "msg", None) or str(error)
+        message = message.split("\n")[0]
+        raise ConfigError(f"invalid config key '{key}': {message}") from None
+    OmegaConf.set_readonly(typed, True)
+    return typed

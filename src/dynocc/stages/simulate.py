@@ -1,0 +1,156 @@
+"""The ``simulate`` stage: the embedded default dataset, written as frame archives.
+
+Outputs (under ``data.root``, default ``data/sim``):
+    segments/<name>.npz     one frame archive per segment (see ``dynocc.data.archive``)
+    manifest.json           the segments, their frame and point counts
+and ``metrics/simulate.json`` plus ``plots/simulate/sweep.png`` (also MLflow artifacts).
+
+Resumable: a segment whose archive already exists and reads back is not simulated again;
+archives are renamed into place only when complete, so an interrupted run leaves none
+half-written.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from omegaconf import DictConfig, OmegaConf
+from tqdm.auto import tqdm
+
+from dynocc import io
+from dynocc.config import validate_config
+from dynocc.data import archive
+from dynocc.data.sim.source import object_is_moving, segment_name, simulate_segment
+from dynocc.tracking import SweepContext, stage_run
+
+log = logging.getLogger(__name__)
+
+METRICS_PATH = Path("metrics/simulate.json")
+FIGURE_PATH = Path("plots/simulate/sweep.png")
+
+
+def fingerprint(sim_cfg: Any, seed: int) -> str:
+    """Identity of the producer of a segment: configuration, seed and package version."""
+    from dataclasses import asdict
+
+    from dynocc import __version__
+
+    text = json.dumps({"sim": asdict(sim_cfg), "seed": seed, "version": __version__}, sort_keys=True)
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def _simulate_one(sim_cfg: Any, seed: int, index: int, path: str) -> dict[str, float]:
+    """Worker: simulate segment ``index``, archive it with its label statistics."""
+    import numba
+
+    numba.set_num_threads(1)
+    started = time.perf_counter()
+    segment = simulate_segment(sim_cfg, seed, index)
+    stats = {"frames": 0, "points": 0, "ground_points": 0, "moving_points": 0, "boxes": 0, "moving_boxes": 0}
+    frames = []
+    for frame in segment:
+        frames.append(frame)
+        stats["frames"] += 1
+        stats["points"] += frame.num_points
+        stats["ground_points"] += int(frame.ground.sum())
+        stats["moving_points"] += int(frame.moving.sum())
+        stats["boxes"] += len(frame.boxes)
+        speed = np.linalg.norm(frame.boxes.velocity[:, :2], axis=1)
+        stats["moving_boxes"] += int(object_is_moving(frame.boxes.class_id, speed, sim_cfg).sum())
+    cached = type(segment)(segment.name, segment.source, len(frames), lambda: iter(frames))
+    stats["seconds"] = time.perf_counter() - started
+    archive.write_segment(cached, path, attrs={"fingerprint": fingerprint(sim_cfg, seed), "stats": stats})
+    return stats
+
+
+def run(cfg: DictConfig | dict, sweep: SweepContext | None = None) -> dict[str, float]:
+    """Simulate every configured segment that is not archived yet; return the metrics."""
+    cfg = validate_config(cfg)
+    sim_cfg = OmegaConf.to_object(cfg.data.sim)
+    root = Path(cfg.data.root)
+    paths = [root / "segments" / f"{segment_name(cfg.seed, i)}.npz" for i in range(sim_cfg.num_segments)]
+    expected = fingerprint(sim_cfg, cfg.seed)
+    todo = [i for i, path in enumerate(paths) if not archive.is_complete(path, expected)]
+    log.info("simulate: %d segments configured, %d to simulate", len(paths), len(todo))
+
+    with stage_run(
+        "simulate",
+        OmegaConf.to_container(cfg, resolve=True),
+        experiment=cfg.tracking.experiment,
+        uri=cfg.tracking.uri,
+        sweep=sweep,
+        enabled=cfg.tracking.enabled,
+    ) as tracker:
+        started = time.perf_counter()
+        _run_pool(sim_cfg, cfg.seed, todo, paths, cfg.simulate.num_workers)
+        wall_s = time.perf_counter() - started
+        per_segment = [archive.read_attrs(path)["stats"] for path in paths]
+
+        manifest = {"source": "sim", "seed": cfg.seed, "segments": []}
+        for path in paths:
+            segment = archive.read_segment(path)
+            manifest["segments"].append({"name": segment.name, "file": str(path.relative_to(root)), "frames": segment.num_frames})
+        io.write_json(root / "manifest.json", manifest)
+
+        metrics = _summarise(per_segment, wall_s, len(todo))
+        io.write_json(METRICS_PATH, metrics)
+        tracker.log_metrics(metrics)
+        tracker.log_artifact(METRICS_PATH)
+
+        from dynocc.viz.sweep import render_sweep_figure
+
+        figure_index = min(cfg.simulate.figure_segment, len(paths) - 1)
+        frame = _nth_frame(archive.read_segment(paths[figure_index]), cfg.simulate.figure_frame)
+        figure = render_sweep_figure(frame, title=f"{segment_name(cfg.seed, figure_index)}, frame {cfg.simulate.figure_frame}")
+        io.save_figure(FIGURE_PATH, figure)
+        tracker.log_artifact(FIGURE_PATH, "figures")
+    return metrics
+
+
+def _nth_frame(segment, index: int):
+    for k, frame in enumerate(segment):
+        if k == min(index, segment.num_frames - 1):
+            return frame
+    raise IndexError(index)
+
+
+def _run_pool(sim_cfg, seed: int, todo: list[int], paths: list[Path], num_workers: int) -> list[dict]:
+    results: list[dict] = []
+    total_frames = len(todo) * sim_cfg.frames_per_segment
+    with tqdm(total=total_frames, desc="simulate", unit="frame", dynamic_ncols=True) as bar:
+        if num_workers == 1 or len(todo) <= 1:
+            for i in todo:
+                results.append(_simulate_one(sim_cfg, seed, i, str(paths[i])))
+                bar.update(results[-1]["frames"])
+            return results
+        with ProcessPoolExecutor(max_workers=num_workers) as pool:
+            futures = [pool.submit(_simulate_one, sim_cfg, seed, i, str(paths[i])) for i in todo]
+            for future in as_completed(futures):
+                results.append(future.result())
+                bar.update(results[-1]["frames"])
+    return results
+
+
+def _summarise(per_segment: list[dict], wall_s: float, segments_simulated: int) -> dict[str, float]:
+    """Dataset statistics over every archived segment (simulated now or resumed)."""
+    frames = sum(s["frames"] for s in per_segment)
+    points = sum(s["points"] for s in per_segment)
+    return {
+        "segments": len(per_segment),
+        "frames": frames,
+        "segments_simulated_now": segments_simulated,
+        "wall_seconds": round(wall_s, 3),
+        "seconds_per_frame_per_worker": round(sum(s["seconds"] for s in per_segment) / frames, 4),
+        "points_per_sweep": round(points / frames, 1),
+        "ground_point_fraction": round(sum(s["ground_points"] for s in per_segment) / max(points, 1), 4),
+        "moving_point_fraction": round(sum(s["moving_points"] for s in per_segment) / max(points, 1), 5),
+        "boxes_per_frame": round(sum(s["boxes"] for s in per_segment) / frames, 2),
+        "moving_boxes_per_frame": round(sum(s["moving_boxes"] for s in per_segment) / frames, 2),
+    }

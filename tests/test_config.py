@@ -1,0 +1,60 @@
+"""The configuration: params.yaml in step with conf/, schema errors name the bad key."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import yaml
+
+from dynocc.config import ConfigError, validate_config
+from dynocc.config.compose import compose_conf, composed_params
+REPO_ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_params_yaml_is_the_composition_of_conf():
+    committed = yaml.safe_load((REPO_ROOT / "params.yaml").read_text())
+    assert committed == composed_params(), "params.yaml is stale: run `make params`"
+
+
+def test_default_config_validates():
+    cfg = validate_config(compose_conf())
+    assert cfg.grid.size_cells == 128
+    assert cfg.grid.resolution_m == pytest.approx(1 / 3)
+    assert cfg.data.source == "sim"
+
+
+@pytest.mark.parametrize(
+    ("override", "named"),
+    [
+        ("grid.resolution_m=-0.5", "grid.resolution_m"),
+        ("grid.size_cells=0", "grid.size_cells"),
+        ("data.sim.lidar.num_beams=-3", "num_beams"),
+        ("data.sim.frames_per_segment=0", "data.sim.frames_per_segment"),
+        ("data.source=nuscenes", "data.source"),
+        ("grid.resolution_m=abc", "grid.resolution_m"),
+    ],
+)
+def test_bad_value_is_named(override, named):
+    with pytest.raises(ConfigError, match=named.replace(".", r"\.")):
+        validate_config(compose_conf([override]))
+
+
+def test_unknown_key_is_named():
+    with pytest.raises(ConfigError, match=r"grid\.resolution_mm"):
+        validate_config(compose_conf(["+grid.resolution_mm=0.3"]))
+
+
+def test_dvc_stage_params_exist_in_params_yaml():
+    """`dvc exp run -S` never edits dvc.yaml: every stage's params must name real keys."""
+    params = yaml.safe_load((REPO_ROOT / "params.yaml").read_text())
+    stages = yaml.safe_load((REPO_ROOT / "dvc.yaml").read_text())["stages"]
+    for name, stage in stages.items():
+        body = stage.get("do", stage)
+        for key in body.get("params", []):
+            if isinstance(key, dict):
+                continue
+            node = params
+            for part in key.split("."):
+                assert isinstance(node, dict) and part in node, f"stage {name}: param {key} not in params.yaml"
+                node = node[part]
