@@ -50,3 +50,13 @@ def save_figure(path: Path | str, figure: Any, dpi: int = 110) -> None:
     """Save a matplotlib figure as PNG atomically."""
     with atomic_path(path, suffix=".png") as tmp:
         figure.savefig(tmp, dpi=dpi, bbox_inches="tight")
+
+
+def fingerprint(payload: Any) -> str:
+    """Short stable hash of a JSON-able payload (a producer's configuration and version)."""
+    import hashlib
+
+    from dynocc import __version__
+
+    text = json.dumps({"payload": payload, "version": __version__}, sort_keys=True, default=str)
+    return hashlib.sha256(text.encode()).hexdigest()[:16]

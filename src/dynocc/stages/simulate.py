@@ -12,10 +12,9 @@ half-written.
 
 from __future__ import annotations
 
-import hashlib
-import json
 import logging
 import time
+from dataclasses import asdict
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 from typing import Any
@@ -38,12 +37,7 @@ FIGURE_PATH = Path("plots/simulate/sweep.png")
 
 def fingerprint(sim_cfg: Any, seed: int) -> str:
     """Identity of the producer of a segment: configuration, seed and package version."""
-    from dataclasses import asdict
-
-    from dynocc import __version__
-
-    text = json.dumps({"sim": asdict(sim_cfg), "seed": seed, "version": __version__}, sort_keys=True)
-    return hashlib.sha256(text.encode()).hexdigest()[:16]
+    return io.fingerprint({"sim": asdict(sim_cfg), "seed": seed})
 
 
 def _simulate_one(sim_cfg: Any, seed: int, index: int, path: str) -> dict[str, float]:

@@ -1,0 +1,149 @@
+"""Preprocessed segments: one compressed ``.npz`` of grids per segment, plus a manifest.
+
+Per segment (T frames, H x W grid, K residual offsets), see :class:`SegmentGrids`.
+The manifest (``manifest.json``) lists every segment with its file, frame count and split.
+Writes are atomic (temp file, then rename): a segment file that exists is complete.
+"""
+
+from __future__ import annotations
+
+import json
+import zipfile
+from dataclasses import dataclass, fields
+from pathlib import Path
+
+import numpy as np
+
+from dynocc import io
+
+SPLITS = ("train", "val", "test")
+
+
+class StoreError(ValueError):
+    """A store file is missing, corrupt or inconsistent."""
+
+
+@dataclass
+class SegmentGrids:
+    """All grids of one segment, in each frame's vehicle frame (see ``dynocc.grids``).
+
+    Attributes:
+        name: segment name.
+        timestamps_us: ``(T,)`` int64.
+        poses: ``(T, 4, 4)`` float64 world-from-vehicle.
+        sgm: ``(T, H, W)`` uint8 sensor grid maps (``dynocc.grids.Cell``).
+        eogm: ``(T, 2, H, W)`` float16 evidential masses (m(O), m(F)).
+        dynamic_mask: ``(T, H, W)`` bool ground-truth dynamic cells.
+        rgm: ``(T, K, H, W)`` uint8 residual grid maps for ``rgm_offsets``.
+        rgm_offsets: ``(K,)`` int64 offsets in frames.
+        rgm_valid: ``(T, K)`` bool, False where frame t has fewer than k predecessors.
+        resolution_m: grid resolution, metres.
+    """
+
+    name: str
+    timestamps_us: np.ndarray
+    poses: np.ndarray
+    sgm: np.ndarray
+    eogm: np.ndarray
+    dynamic_mask: np.ndarray
+    rgm: np.ndarray
+    rgm_offsets: np.ndarray
+    rgm_valid: np.ndarray
+    resolution_m: float
+
+    @property
+    def num_frames(self) -> int:
+        return int(self.sgm.shape[0])
+
+
+def write_segment_grids(path: Path | str, grids: SegmentGrids, attrs: dict | None = None) -> None:
+    arrays = {f.name: np.asarray(getattr(grids, f.name)) for f in fields(SegmentGrids)}
+    arrays["dynamic_mask"] = np.packbits(grids.dynamic_mask, axis=-1)
+    arrays["attrs_json"] = np.array(json.dumps(attrs or {}))
+    io.save_npz(path, **arrays)
+
+
+def _load(path: Path):
+    if not path.exists():
+        raise StoreError(f"store file {path} does not exist")
+    try:
+        return np.load(path, allow_pickle=False)
+    except (OSError, ValueError, zipfile.BadZipFile) as error:
+        raise StoreError(f"store file {path} is corrupt: {error}") from error
+
+
+def read_segment_grids(path: Path | str) -> SegmentGrids:
+    path = Path(path)
+    with _load(path) as data:
+        try:
+            values = {f.name: data[f.name] for f in fields(SegmentGrids)}
+        except (KeyError, OSError, ValueError, zipfile.BadZipFile, EOFError) as error:
+            raise StoreError(f"store file {path} is incomplete or corrupt: {error}") from error
+    width = values["sgm"].shape[-1]
+    values["dynamic_mask"] = np.unpackbits(values["dynamic_mask"], axis=-1, count=width).astype(bool)
+    values["name"] = str(values["name"])
+    values["resolution_m"] = float(values["resolution_m"])
+    return SegmentGrids(**values)
+
+
+def read_attrs(path: Path | str) -> dict:
+    with _load(Path(path)) as data:
+        return json.loads(str(data["attrs_json"])) if "attrs_json" in data.files else {}
+
+
+def is_complete(path: Path | str, fingerprint: str | None = None) -> bool:
+    """True when ``path`` holds a whole segment written by a producer with ``fingerprint``."""
+    if not Path(path).exists():
+        return False
+    try:
+        attrs = read_attrs(path)
+    except (StoreError, ValueError, KeyError):
+        return False
+    return fingerprint is None or attrs.get("fingerprint") == fingerprint
+
+
+def assign_splits(names: list[str], ratios: dict[str, float], seed: int) -> dict[str, str]:
+    """Assign whole segments to splits with the given ratios, shuffled by ``seed``.
+
+    Counts are rounded so they add up to ``len(names)``; with three or more segments every
+    split with a positive ratio gets at least one.
+    """
+    order = sorted(names)
+    rng = np.random.default_rng(seed)
+    rng.shuffle(order)
+    n = len(order)
+    total = sum(ratios[s] for s in SPLITS)
+    counts = {s: int(np.floor(ratios[s] / total * n)) for s in SPLITS}
+    if n >= len(SPLITS):
+        for s in SPLITS:
+            if ratios[s] > 0 and counts[s] == 0:
+                counts[s] = 1
+    while sum(counts.values()) > n:
+        largest = max(SPLITS, key=lambda s: counts[s])
+        counts[largest] -= 1
+    remainders = sorted(SPLITS, key=lambda s: ratios[s] / total * n - counts[s], reverse=True)
+    for s in remainders[: n - sum(counts.values())]:
+        counts[s] += 1
+    assignment, start = {}, 0
+    for s in SPLITS:
+        for name in order[start : start + counts[s]]:
+            assignment[name] = s
+        start += counts[s]
+    return assignment
+
+
+def write_manifest(path: Path | str, entries: list[dict], extra: dict | None = None) -> None:
+    """``entries``: one dict per segment with at least ``name``, ``file``, ``frames``, ``split``."""
+    manifest = {**(extra or {}), "segments": entries}
+    manifest["splits"] = {s: [e["name"] for e in entries if e["split"] == s] for s in SPLITS}
+    io.write_json(path, manifest)
+
+
+def read_manifest(path: Path | str) -> dict:
+    path = Path(path)
+    if not path.exists():
+        raise StoreError(f"manifest {path} does not exist: run the preprocess stage first")
+    try:
+        return json.loads(path.read_text())
+    except json.JSONDecodeError as error:
+        raise StoreError(f"manifest {path} is not valid JSON: {error}") from error

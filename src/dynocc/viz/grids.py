@@ -1,0 +1,68 @@
+"""Grids in the paper's colours. Arrays follow ``dynocc.grids`` (row 0 ahead, column 0 left),
+so ``imshow`` with its default origin shows what is ahead at the top."""
+
+from __future__ import annotations
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from dynocc.grids import Cell  # noqa: E402
+
+SGM_COLOURS = {
+    Cell.OCCLUDED: (0.0, 0.0, 1.0),  # blue
+    Cell.FREE: (1.0, 1.0, 0.0),  # yellow
+    Cell.OCCUPIED: (0.0, 1.0, 1.0),  # cyan
+    Cell.EGO: (0.55, 0.0, 0.0),  # dark red
+}
+RGM_CHANGE = (0.0, 0.8, 0.0)  # green
+RGM_NONE = (0.45, 0.0, 0.55)  # purple
+MASK_DYNAMIC = (1.0, 1.0, 1.0)
+MASK_STATIC = (0.0, 0.0, 0.0)
+
+
+def sgm_rgb(sgm: np.ndarray) -> np.ndarray:
+    """``(H, W)`` uint8 classes -> ``(H, W, 3)`` float RGB."""
+    palette = np.zeros((256, 3))
+    for cell, colour in SGM_COLOURS.items():
+        palette[int(cell)] = colour
+    return palette[sgm]
+
+
+def rgm_rgb(rgm: np.ndarray) -> np.ndarray:
+    """``(H, W)`` {0, 1} -> RGB: green where the class changed, purple elsewhere."""
+    return np.where(rgm[..., None] > 0, np.array(RGM_CHANGE), np.array(RGM_NONE))
+
+
+def eogm_rgb(masses: np.ndarray) -> np.ndarray:
+    """``(2, H, W)`` masses (m(O), m(F)) -> RGB: red occupied, blue free, green unknown."""
+    occupied = np.clip(masses[0].astype(np.float32), 0, 1)
+    free = np.clip(masses[1].astype(np.float32), 0, 1)
+    unknown = np.clip(1.0 - occupied - free, 0, 1)
+    return np.stack([occupied, unknown, free], axis=-1)
+
+
+def mask_rgb(mask: np.ndarray) -> np.ndarray:
+    return np.where(mask[..., None], np.array(MASK_DYNAMIC), np.array(MASK_STATIC))
+
+
+def grid_panels(panels: list[tuple[str, np.ndarray]], title: str = "", extent_m: float | None = None):
+    """One row of RGB grid images with titles; axes in metres when ``extent_m`` is given."""
+    figure, axes = plt.subplots(1, len(panels), figsize=(3.2 * len(panels), 3.6), squeeze=False)
+    for axis, (name, image) in zip(axes[0], panels):
+        kwargs = {}
+        if extent_m is not None:
+            kwargs["extent"] = (-extent_m, extent_m, -extent_m, extent_m)
+        axis.imshow(image, interpolation="nearest", **kwargs)
+        axis.set_title(name, fontsize=10)
+        if extent_m is None:
+            axis.set_axis_off()
+        else:
+            axis.set_xlabel("-y (m)")
+            axis.set_ylabel("x (m, ahead is up)")
+    if title:
+        figure.suptitle(title)
+    figure.tight_layout()
+    return figure
