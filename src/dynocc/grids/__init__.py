@@ -6,8 +6,8 @@ A grid is an ``(H, W)`` array around the ego vehicle in its vehicle frame (x for
 y left, metres), centred on the vehicle-frame origin (ground below the mid rear axle).
 With ``H = W = size`` cells of ``res`` metres and ``half = size * res / 2``:
 
-* row ``i`` covers ``x`` in ``[half - (i + 1) * res, half - i * res)``: row 0 is the front;
-* column ``j`` covers ``y`` in ``[half - (j + 1) * res, half - j * res)``: column 0 is the left.
+* row ``i`` covers ``x`` in ``(half - (i + 1) * res, half - i * res]``: row 0 is the front;
+* column ``j`` covers ``y`` in ``(half - (j + 1) * res, half - j * res]``: column 0 is the left.
 
 So ``i = floor((half - x) / res)``, ``j = floor((half - y) / res)``, and ``imshow(grid)`` with
 its default upper origin shows what is ahead at the top and what is left on the left.
