@@ -20,6 +20,22 @@ simulate:
   figure_segment: 0
   figure_frame: 10
 
+# Occupancy representations (SGM, RGM, eOGM, dynamic masks) and the splits.
+preprocess:
+  out_dir: data/grids
+  num_workers: 2
+  ground_method: mrf          # mrf | rings (the predecessors' rule, for comparison)
+  rgm_offsets: [1, 2, 5]      # residual offsets stored, in frames
+  alpha: 0.9                  # information aging of the evidential filter
+  occupied_mass: 0.95
+  free_mass: 0.95
+  dynamic_source: auto        # auto: per-point moving labels where a source has them, else boxes
+  dynamic_vehicle_mps: 1.3888888888888888   # 5 km/h
+  dynamic_other_mps: 0.8333333333333334     # 3 km/h
+  box_enlarge_m: 0.4
+  split_ratios: {train: 0.6, val: 0.1, test: 0.3}
+  figure_frame: 30
+
 tracking:
   enabled: true
   experiment: dynocc

@@ -25,7 +25,7 @@ def tiny_sim_overrides() -> list[str]:
     return [
         "data.sim.num_segments=2",
         "data.sim.frames_per_segment=3",
-        "data.sim.warmup_s=1.0",
+        "data.sim.world.warmup_s=2.0",
         "data.sim.lidar.num_beams=16",
         "data.sim.lidar.azimuth_steps=256",
         "data.sim.world.blocks_x=2",

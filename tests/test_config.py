@@ -9,6 +9,7 @@ import yaml
 
 from dynocc.config import ConfigError, validate_config
 from dynocc.config.compose import compose_conf, composed_params
+
 REPO_ROOT = Path(__file__).resolve().parents[1]
 
 

@@ -95,22 +95,45 @@ def dvc_sweep_context(root: Path) -> SweepContext | None:
 
 
 def _resolve_parent(client: Any, experiment_id: str, sweep: SweepContext, timeout_s: float = 60.0) -> str:
-    """Return the sweep's parent run id, creating the parent if this job is the first."""
+    """Return the sweep's parent run id, creating the parent if this job is the first.
+
+    A marker left by an earlier store (``mlflow.db`` deleted since) is replaced.
+    """
     sweep.marker.parent.mkdir(parents=True, exist_ok=True)
-    try:
-        fd = os.open(sweep.marker, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
-    except FileExistsError:
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            run_id = sweep.marker.read_text().strip()
-            if run_id:
+    for _ in range(3):
+        try:
+            fd = os.open(sweep.marker, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+        except FileExistsError:
+            run_id = _wait_for_marker(sweep.marker, timeout_s)
+            if _run_exists(client, run_id):
                 return run_id
-            time.sleep(0.2)
-        raise TimeoutError(f"sweep parent marker {sweep.marker} stayed empty for {timeout_s} s")
-    parent = client.create_run(experiment_id, run_name=sweep.name, tags=sweep.tags)
-    with os.fdopen(fd, "w") as marker:
-        marker.write(parent.info.run_id)
-    return parent.info.run_id
+            sweep.marker.unlink(missing_ok=True)
+            continue
+        parent = client.create_run(experiment_id, run_name=sweep.name, tags=sweep.tags)
+        with os.fdopen(fd, "w") as marker:
+            marker.write(parent.info.run_id)
+        return parent.info.run_id
+    raise RuntimeError(f"could not create or read the sweep parent marker {sweep.marker}")
+
+
+def _wait_for_marker(marker: Path, timeout_s: float) -> str:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        run_id = marker.read_text().strip() if marker.exists() else ""
+        if run_id:
+            return run_id
+        time.sleep(0.2)
+    return ""
+
+
+def _run_exists(client: Any, run_id: str) -> bool:
+    if not run_id:
+        return False
+    try:
+        client.get_run(run_id)
+    except Exception:
+        return False
+    return True
 
 
 def ensure_experiment(client: Any, name: str, root: Path) -> str:
@@ -134,7 +157,7 @@ def stage_run(
     uri: str | None = None,
     sweep: SweepContext | None = None,
     enabled: bool = True,
-) -> Iterator["StageRun"]:
+) -> Iterator[StageRun]:
     """Open an MLflow run for one stage execution; log params and standard tags.
 
     Args:

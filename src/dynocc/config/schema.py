@@ -51,7 +51,6 @@ class SimConfig:
 
     num_segments: int = 10
     frames_per_segment: int = 60
-    warmup_s: float = 8.0
     # The paper's dynamic thresholds (5 km/h vehicles, 3 km/h others) define the per-point
     # moving flag, so simulated labels mean what box-derived labels mean on real data.
     moving_speed_vehicle_mps: float = 5.0 / 3.6
@@ -62,7 +61,6 @@ class SimConfig:
     def validate(self) -> None:
         _require(self.num_segments > 0, "data.sim.num_segments", self.num_segments, "> 0")
         _require(self.frames_per_segment > 0, "data.sim.frames_per_segment", self.frames_per_segment, "> 0")
-        _require(self.warmup_s >= 0, "data.sim.warmup_s", self.warmup_s, ">= 0")
         for name in ("moving_speed_vehicle_mps", "moving_speed_other_mps"):
             _require(getattr(self, name) > 0, f"data.sim.{name}", getattr(self, name), "> 0")
         for prefix, sub in (("data.sim.world", self.world), ("data.sim.lidar", self.lidar)):
@@ -99,6 +97,41 @@ class SimulateStageConfig:
 
 
 @dataclass
+class PreprocessConfig:
+    """The ``preprocess`` stage: ground removal, grids, labels, splits."""
+
+    out_dir: str = "data/grids"
+    num_workers: int = 2
+    ground_method: str = "mrf"
+    rgm_offsets: list[int] = field(default_factory=lambda: [1, 2, 5])
+    alpha: float = 0.9
+    occupied_mass: float = 0.95
+    free_mass: float = 0.95
+    dynamic_source: str = "auto"
+    dynamic_vehicle_mps: float = 5.0 / 3.6
+    dynamic_other_mps: float = 3.0 / 3.6
+    box_enlarge_m: float = 0.4
+    split_ratios: dict[str, float] = field(default_factory=lambda: {"train": 0.6, "val": 0.1, "test": 0.3})
+    figure_frame: int = 30
+
+    def validate(self) -> None:
+        _require(self.num_workers >= 1, "preprocess.num_workers", self.num_workers, ">= 1")
+        _require(self.ground_method in ("mrf", "rings"), "preprocess.ground_method", self.ground_method, "'mrf' or 'rings'")
+        offsets = list(self.rgm_offsets)
+        _require(len(offsets) > 0 and all(k >= 1 for k in offsets), "preprocess.rgm_offsets", offsets, "a non-empty list of offsets >= 1")
+        _require(0 < self.alpha <= 1, "preprocess.alpha", self.alpha, "in (0, 1]")
+        for name in ("occupied_mass", "free_mass"):
+            _require(0 < getattr(self, name) <= 1, f"preprocess.{name}", getattr(self, name), "in (0, 1]")
+        _require(self.dynamic_source in ("auto", "moving", "boxes"), "preprocess.dynamic_source", self.dynamic_source, "'auto', 'moving' or 'boxes'")
+        for name in ("dynamic_vehicle_mps", "dynamic_other_mps"):
+            _require(getattr(self, name) > 0, f"preprocess.{name}", getattr(self, name), "> 0")
+        _require(self.box_enlarge_m >= 0, "preprocess.box_enlarge_m", self.box_enlarge_m, ">= 0")
+        ratios = dict(self.split_ratios)
+        _require(set(ratios) == {"train", "val", "test"}, "preprocess.split_ratios", ratios, "keys train, val, test")
+        _require(all(v >= 0 for v in ratios.values()) and sum(ratios.values()) > 0, "preprocess.split_ratios", ratios, "non-negative with a positive sum")
+
+
+@dataclass
 class TrackingConfig:
     """MLflow: ``uri`` null means the checkout's ``sqlite:///<root>/mlflow.db``."""
 
@@ -113,6 +146,7 @@ class RootConfig:
     data: DataConfig = field(default_factory=DataConfig)
     grid: GridConfig = field(default_factory=GridConfig)
     simulate: SimulateStageConfig = field(default_factory=SimulateStageConfig)
+    preprocess: PreprocessConfig = field(default_factory=PreprocessConfig)
     tracking: TrackingConfig = field(default_factory=TrackingConfig)
 
 

@@ -92,11 +92,18 @@ def read_segment(path: Path | str) -> Segment:
         source = str(archive["source"])
         num_frames = int(archive["timestamps_us"].shape[0])
 
-    def frames() -> Iterator[Frame]:
-        with _open(path) as archive:
-            yield from _decode_frames(archive, path)
+    return Segment(name=name, source=source, num_frames=num_frames, frames=_ArchiveFrames(path))
 
-    return Segment(name=name, source=source, num_frames=num_frames, frames=frames)
+
+class _ArchiveFrames:
+    """Picklable frame factory of an archived segment (segments travel to worker processes)."""
+
+    def __init__(self, path: Path):
+        self.path = path
+
+    def __call__(self) -> Iterator[Frame]:
+        with _open(self.path) as archive:
+            yield from _decode_frames(archive, self.path)
 
 
 def _open(path: Path):

@@ -12,9 +12,9 @@ Nothing downstream of ``dynocc.data`` knows which source a frame came from.
 
 from __future__ import annotations
 
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from enum import IntEnum
-from typing import Callable, Iterator
 
 import numpy as np
 
@@ -55,7 +55,7 @@ class Boxes:
     velocity: np.ndarray
 
     @staticmethod
-    def empty() -> "Boxes":
+    def empty() -> Boxes:
         return Boxes(
             center=np.zeros((0, 3)),
             size=np.zeros((0, 3)),
@@ -159,3 +159,11 @@ class Segment:
 
     def __iter__(self) -> Iterator[Frame]:
         return self.frames()
+
+    def frame(self, index: int) -> Frame:
+        """Frame ``index`` (clamped to the last frame), streaming up to it."""
+        index = max(0, min(index, self.num_frames - 1))
+        for k, frame in enumerate(self):
+            if k == index:
+                return frame
+        raise IndexError(f"segment {self.name} has no frame {index}")

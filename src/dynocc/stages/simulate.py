@@ -14,8 +14,8 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import asdict
 from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
@@ -101,18 +101,11 @@ def run(cfg: DictConfig | dict, sweep: SweepContext | None = None) -> dict[str, 
         from dynocc.viz.sweep import render_sweep_figure
 
         figure_index = min(cfg.simulate.figure_segment, len(paths) - 1)
-        frame = _nth_frame(archive.read_segment(paths[figure_index]), cfg.simulate.figure_frame)
+        frame = archive.read_segment(paths[figure_index]).frame(cfg.simulate.figure_frame)
         figure = render_sweep_figure(frame, title=f"{segment_name(cfg.seed, figure_index)}, frame {cfg.simulate.figure_frame}")
         io.save_figure(FIGURE_PATH, figure)
         tracker.log_artifact(FIGURE_PATH, "figures")
     return metrics
-
-
-def _nth_frame(segment, index: int):
-    for k, frame in enumerate(segment):
-        if k == min(index, segment.num_frames - 1):
-            return frame
-    raise IndexError(index)
 
 
 def _run_pool(sim_cfg, seed: int, todo: list[int], paths: list[Path], num_workers: int) -> list[dict]:

@@ -56,6 +56,23 @@ class SegmentGrids:
         return int(self.sgm.shape[0])
 
 
+def masses_to_float16(masses: np.ndarray, axis: int = -3) -> np.ndarray:
+    """Cast (m(O), m(F)) masses to float16 keeping every cell valid: m(O) + m(F) <= 1.
+
+    Rounding each channel to the nearest float16 can push the sum past 1 by one ulp; where
+    it does, m(F) is lowered to the largest float16 that keeps the sum at most 1.
+    """
+    occupied = np.take(masses, 0, axis=axis).astype(np.float16)
+    free = np.take(masses, 1, axis=axis).astype(np.float16)
+    over = occupied.astype(np.float64) + free.astype(np.float64) > 1.0
+    if over.any():
+        fixed = (1.0 - occupied[over].astype(np.float64)).astype(np.float16)
+        still_over = occupied[over].astype(np.float64) + fixed.astype(np.float64) > 1.0
+        fixed[still_over] = np.nextafter(fixed[still_over], np.float16(0))
+        free[over] = fixed
+    return np.stack([occupied, free], axis=axis)
+
+
 def write_segment_grids(path: Path | str, grids: SegmentGrids, attrs: dict | None = None) -> None:
     arrays = {f.name: np.asarray(getattr(grids, f.name)) for f in fields(SegmentGrids)}
     arrays["dynamic_mask"] = np.packbits(grids.dynamic_mask, axis=-1)

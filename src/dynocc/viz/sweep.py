@@ -62,19 +62,20 @@ def render_sweep_figure(frame: Frame, title: str = "", top_view_half_extent_m: f
     points = frame.points[keep]
     colours = point_colours(frame)[keep]
 
-    figure = plt.figure(figsize=(15, 7))
-    view = figure.add_subplot(1, 2, 1, projection="3d")
-    near = np.linalg.norm(points[:, :2], axis=1) < 35.0
-    view.scatter(-points[near, 1], points[near, 0], points[near, 2], c=colours[near], s=0.3, linewidths=0)
-    view.set_xlim(-35, 35)
-    view.set_ylim(-35, 35)
-    view.set_zlim(-3, 8)
-    view.set_box_aspect((1, 1, 0.16))
-    view.view_init(elev=28, azim=-115)
+    figure = plt.figure(figsize=(16, 7.5))
+    grid = figure.add_gridspec(1, 2, width_ratios=(1.25, 1.0))
+    view = figure.add_subplot(grid[0, 0], projection="3d")
+    near = np.linalg.norm(points[:, :2], axis=1) < 30.0
+    view.scatter(-points[near, 1], points[near, 0], points[near, 2], c=colours[near], s=0.5, linewidths=0)
+    view.set_xlim(-30, 30)
+    view.set_ylim(-30, 30)
+    view.set_zlim(-2, 6)
+    view.set_box_aspect((1, 1, 0.14), zoom=1.45)
+    view.view_init(elev=24, azim=-112)
     view.set_axis_off()
     view.set_title("sweep (perspective, vehicle frame)")
 
-    top = figure.add_subplot(1, 2, 2)
+    top = figure.add_subplot(grid[0, 1])
     top.scatter(-points[:, 1], points[:, 0], c=colours, s=0.4, linewidths=0)
     for center, size, heading, class_id, velocity in zip(
         frame.boxes.center, frame.boxes.size, frame.boxes.heading, frame.boxes.class_id, frame.boxes.velocity
@@ -131,10 +132,7 @@ def main(argv: list[str] | None = None) -> None:
         sim_cfg = OmegaConf.to_object(cfg.data.sim)
         sim_cfg.frames_per_segment = args.frame + 1
         segment = simulate_segment(sim_cfg, cfg.seed, args.segment)
-    frame = None
-    for index, frame in enumerate(segment):
-        if index == args.frame:
-            break
+    frame = segment.frame(args.frame)
     figure = render_sweep_figure(frame, title=f"{segment.name}, frame {min(args.frame, segment.num_frames - 1)}")
     io.save_figure(args.out, figure)
     print(f"wrote {args.out} ({frame.num_points} points, {len(frame.boxes)} boxes)")

@@ -40,8 +40,7 @@ def simulate_segment(sim_cfg, seed: int, index: int) -> Segment:
 
     def frames() -> Iterator[Frame]:
         world_seed, sensor_seed = segment_seeds(seed, index)
-        world = World(sim_cfg.world, seed=world_seed)
-        world.warmup(sim_cfg.warmup_s)
+        world = World(sim_cfg.world, seed=world_seed)  # warms up traffic on construction
         rng = np.random.default_rng(sensor_seed)
         for k in range(sim_cfg.frames_per_segment):
             if k:

@@ -1,0 +1,88 @@
+data:
+  source: sim
+  root: data/sim
+  sim:
+    num_segments: 10
+    frames_per_segment: 60
+    moving_speed_vehicle_mps: 1.3888888888888888
+    moving_speed_other_mps: 0.8333333333333334
+    world:
+      blocks_x: 3
+      blocks_y: 3
+      block_size_m: 75.0
+      lanes_per_direction: 1
+      lane_width_m: 3.5
+      parking_width_m: 2.3
+      sidewalk_width_m: 3.0
+      curb_height_m: 0.15
+      curve_radius_m: 25.0
+      num_dead_ends: 2
+      dead_end_length_m: 45.0
+      signal_probability: 0.65
+      speed_limit_mps: 13.9
+      heightfield_resolution_m: 0.15
+      terrain_slope: 0.02
+      terrain_bump_amplitude_m: 0.3
+      terrain_bump_wavelength_m: 45.0
+      num_moving_vehicles: 30
+      num_parked_vehicles: 40
+      num_pedestrians: 50
+      num_cyclists: 6
+      standing_pedestrian_fraction: 0.15
+      pull_out_rate_per_s: 0.05
+      ego_max_speed_mps: 12.0
+      warmup_s: 20.0
+    lidar:
+      num_beams: 64
+      inclination_min_deg: -17.6
+      inclination_max_deg: 2.4
+      beam_spacing: waymo
+      azimuth_steps: 1024
+      max_range_m: 75.0
+      min_range_m: 0.5
+      range_noise_std_m: 0.02
+      dropout_prob: 0.03
+      mount_xyz_m:
+      - 1.43
+      - 0.0
+      - 2.18
+      rate_hz: 10.0
+seed: 0
+grid:
+  size_cells: 128
+  resolution_m: 0.3333333333333333
+  max_point_height_m: 3.0
+  ego_footprint_x_m:
+  - -0.8
+  - 4.371
+  ego_footprint_y_m:
+  - -1.0
+  - 1.0
+simulate:
+  num_workers: 2
+  figure_segment: 0
+  figure_frame: 10
+preprocess:
+  out_dir: data/grids
+  num_workers: 2
+  ground_method: mrf
+  rgm_offsets:
+  - 1
+  - 2
+  - 5
+  alpha: 0.9
+  occupied_mass: 0.95
+  free_mass: 0.95
+  dynamic_source: auto
+  dynamic_vehicle_mps: 1.3888888888888888
+  dynamic_other_mps: 0.8333333333333334
+  box_enlarge_m: 0.4
+  split_ratios:
+    train: 0.6
+    val: 0.1
+    test: 0.3
+  figure_frame: 30
+tracking:
+  enabled: true
+  experiment: dynocc
+  uri: null

@@ -1,0 +1,192 @@
+"""Frames of one segment -> the occupancy representations every model consumes.
+
+Per frame: drop non-finite returns, remove the ground, drop returns above the height limit,
+ray-trace the sensor grid map (SGM), and mark the ground-truth dynamic cells. Per segment:
+residual grid maps (RGM) for every configured offset and the evidential OGMs (recursive
+Dempster-Shafer filter from the segment's first frame, with ego-motion compensation).
+All grids follow the convention of :mod:`dynocc.grids`.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from dynocc.data.frame import Frame, FrameError, Segment
+from dynocc.grids import Cell, GridSpec
+from dynocc.grids.evidential import evidential_ogms
+from dynocc.grids.ground import height_filter, remove_ground
+from dynocc.grids.labels import dynamic_cell_mask, frame_point_is_dynamic
+from dynocc.grids.raytrace import ego_footprint_mask, sensor_grid_map
+from dynocc.grids.rgm import residual_grid_maps
+from dynocc.store.grids import SegmentGrids, masses_to_float16
+
+log = logging.getLogger(__name__)
+
+STEPS = ("ground", "sgm", "dynamic", "rgm", "eogm")
+
+
+@dataclass
+class RepresentationParams:
+    """What the preprocessing needs to know (a plain mirror of the config sections)."""
+
+    spec: GridSpec
+    max_point_height_m: float
+    ego_x_m: tuple[float, float]
+    ego_y_m: tuple[float, float]
+    ground_method: str
+    rgm_offsets: list[int]
+    alpha: float
+    occupied_mass: float
+    free_mass: float
+    dynamic_source: str
+    dynamic_vehicle_mps: float
+    dynamic_other_mps: float
+    box_enlarge_m: float
+
+
+@dataclass
+class SegmentStats:
+    """Counts and timings of one processed segment (summed over frames)."""
+
+    frames: int = 0
+    points: int = 0
+    dropped_nonfinite: int = 0
+    ground_tp: int = 0
+    ground_fp: int = 0
+    ground_fn: int = 0
+    cells: dict = field(default_factory=lambda: {c.name.lower(): 0 for c in Cell})
+    dynamic_cells: int = 0
+    seconds: dict = field(default_factory=lambda: {s: 0.0 for s in STEPS})
+
+
+def _frames_with_neighbours(segment: Segment) -> Iterator[tuple[int, Frame | None, Frame, Frame | None]]:
+    """(index, previous, current, next) over a segment, streaming (three frames in memory)."""
+    iterator = iter(segment)
+    previous, current = None, next(iterator, None)
+    index = 0
+    while current is not None:
+        following = next(iterator, None)
+        yield index, previous, current, following
+        previous, current, index = current, following, index + 1
+
+
+def _check_frame(frame: Frame, segment_name: str, index: int, last_timestamp: int | None) -> None:
+    where = f"segment {segment_name}, frame {index}: "
+    if frame.pose is None:
+        raise FrameError(f"{where}pose is missing")
+    frame.validate(where=where)
+    if last_timestamp is not None and frame.timestamp_us <= last_timestamp:
+        raise FrameError(
+            f"{where}timestamp {frame.timestamp_us} us does not follow the previous frame's {last_timestamp} us"
+        )
+
+
+def _drop_nonfinite(frame: Frame) -> tuple[Frame, int]:
+    finite = np.isfinite(frame.points).all(axis=1)
+    dropped = int(frame.num_points - finite.sum())
+    if not dropped:
+        return frame, 0
+    per_point = {
+        name: getattr(frame, name)[finite]
+        for name in ("intensity", "ground", "track_id", "moving")
+        if getattr(frame, name) is not None
+    }
+    return (
+        Frame(frame.timestamp_us, frame.points[finite], frame.pose, frame.sensor_origin, frame.boxes, **per_point),
+        dropped,
+    )
+
+
+def segment_representations(segment: Segment, params: RepresentationParams) -> tuple[SegmentGrids, SegmentStats]:
+    """Every grid of ``segment`` (see :class:`SegmentGrids`) and its statistics.
+
+    Raises:
+        FrameError: a frame with the wrong point shape, a missing or non-rigid pose, or a
+            timestamp that does not increase; the message names segment and frame.
+    """
+    spec = params.spec
+    ego_mask = ego_footprint_mask(spec, tuple(params.ego_x_m), tuple(params.ego_y_m))
+    half = spec.half_extent_m
+    stats = SegmentStats()
+    sgms, masks, poses, timestamps = [], [], [], []
+    last_timestamp = None
+    for index, previous, frame, following in _frames_with_neighbours(segment):
+        _check_frame(frame, segment.name, index, last_timestamp)
+        last_timestamp = frame.timestamp_us
+        frame, dropped = _drop_nonfinite(frame)
+        stats.dropped_nonfinite += dropped
+        stats.frames += 1
+        stats.points += frame.num_points
+        points = frame.points
+
+        started = time.perf_counter()
+        is_ground = remove_ground(points, params.ground_method)
+        keep = ~is_ground & height_filter(points, params.max_point_height_m)
+        stats.seconds["ground"] += time.perf_counter() - started
+        if frame.ground is not None:
+            in_grid = (np.abs(points[:, 0]) < half) & (np.abs(points[:, 1]) < half)
+            truth, guess = frame.ground[in_grid], is_ground[in_grid]
+            stats.ground_tp += int((truth & guess).sum())
+            stats.ground_fp += int((~truth & guess).sum())
+            stats.ground_fn += int((truth & ~guess).sum())
+
+        started = time.perf_counter()
+        obstacles = points[keep]
+        sgm = sensor_grid_map(obstacles[:, :2], frame.sensor_origin[:2], spec, ego_mask)
+        stats.seconds["sgm"] += time.perf_counter() - started
+
+        started = time.perf_counter()
+        point_dynamic = frame_point_is_dynamic(
+            frame,
+            previous,
+            following,
+            source=params.dynamic_source,
+            vehicle_threshold_mps=params.dynamic_vehicle_mps,
+            other_threshold_mps=params.dynamic_other_mps,
+            enlarge_m=params.box_enlarge_m,
+        )
+        mask = dynamic_cell_mask(obstacles, point_dynamic[keep], sgm, spec)
+        stats.seconds["dynamic"] += time.perf_counter() - started
+
+        sgms.append(sgm)
+        masks.append(mask)
+        poses.append(frame.pose)
+        timestamps.append(frame.timestamp_us)
+    if not sgms:
+        raise FrameError(f"segment {segment.name}: no frames")
+    if stats.dropped_nonfinite:
+        log.warning("segment %s: dropped %d non-finite points", segment.name, stats.dropped_nonfinite)
+
+    sgm_stack = np.stack(sgms)
+    pose_stack = np.stack(poses).astype(np.float64)
+    started = time.perf_counter()
+    rgms, rgm_valid = residual_grid_maps(sgm_stack, pose_stack, list(params.rgm_offsets), spec)
+    stats.seconds["rgm"] += time.perf_counter() - started
+    started = time.perf_counter()
+    eogm = evidential_ogms(
+        sgm_stack, pose_stack, spec, alpha=params.alpha, occupied_mass=params.occupied_mass, free_mass=params.free_mass
+    )
+    stats.seconds["eogm"] += time.perf_counter() - started
+
+    counts = np.bincount(sgm_stack.ravel(), minlength=len(Cell))
+    stats.cells = {c.name.lower(): int(counts[c]) for c in Cell}
+    mask_stack = np.stack(masks)
+    stats.dynamic_cells = int(mask_stack.sum())
+    grids = SegmentGrids(
+        name=segment.name,
+        timestamps_us=np.asarray(timestamps, np.int64),
+        poses=pose_stack,
+        sgm=sgm_stack,
+        eogm=masses_to_float16(eogm, axis=1),
+        dynamic_mask=mask_stack,
+        rgm=rgms,
+        rgm_offsets=np.asarray(params.rgm_offsets, np.int64),
+        rgm_valid=rgm_valid,
+        resolution_m=float(spec.resolution_m),
+    )
+    return grids, stats

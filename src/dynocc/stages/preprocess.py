@@ -1,0 +1,218 @@
+"""The ``preprocess`` stage: frames of the configured source -> grid store + splits.
+
+Outputs (under ``preprocess.out_dir``, default ``data/grids``):
+    segments/<name>.npz   every grid of one segment (``dynocc.store.grids.SegmentGrids``)
+    manifest.json         segments, frame counts, train / val / test assignment
+and ``metrics/preprocess.json`` and one figure per split, ``plots/preprocess/<split>.png``
+(SGM, RGM, eOGM and dynamic mask in the paper's colours), also logged to MLflow.
+
+Parallel over segments (``preprocess.num_workers`` processes) and resumable: a segment
+file is written atomically, carries the fingerprint of the configuration that made it,
+and is skipped when it is already there. A segment whose frames break the record contract
+(wrong point shape, missing or non-rigid pose, timestamps going backwards) is reported by
+name and frame in the metrics and skipped; the others continue.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+from omegaconf import DictConfig, OmegaConf
+from tqdm.auto import tqdm
+
+from dynocc import io
+from dynocc.config import validate_config
+from dynocc.data.frame import FrameError, Segment
+from dynocc.data.sources import open_segments
+from dynocc.grids import GridSpec
+from dynocc.representations import (
+    STEPS,
+    RepresentationParams,
+    segment_representations,
+)
+from dynocc.store import grids as store
+from dynocc.tracking import SweepContext, stage_run
+
+log = logging.getLogger(__name__)
+
+METRICS_PATH = Path("metrics/preprocess.json")
+FIGURE_DIR = Path("plots/preprocess")
+
+
+def representation_params(cfg: DictConfig) -> RepresentationParams:
+    pre = cfg.preprocess
+    return RepresentationParams(
+        spec=GridSpec(size=cfg.grid.size_cells, resolution_m=cfg.grid.resolution_m),
+        max_point_height_m=cfg.grid.max_point_height_m,
+        ego_x_m=tuple(cfg.grid.ego_footprint_x_m),
+        ego_y_m=tuple(cfg.grid.ego_footprint_y_m),
+        ground_method=pre.ground_method,
+        rgm_offsets=list(pre.rgm_offsets),
+        alpha=pre.alpha,
+        occupied_mass=pre.occupied_mass,
+        free_mass=pre.free_mass,
+        dynamic_source=pre.dynamic_source,
+        dynamic_vehicle_mps=pre.dynamic_vehicle_mps,
+        dynamic_other_mps=pre.dynamic_other_mps,
+        box_enlarge_m=pre.box_enlarge_m,
+    )
+
+
+def _process_one(segment: Segment, params: RepresentationParams, path: str, fingerprint: str) -> dict:
+    """Worker: grids of one segment, written atomically; returns stats or the error."""
+    import numba
+
+    numba.set_num_threads(1)
+    started = time.perf_counter()
+    try:
+        grids, stats = segment_representations(segment, params)
+    except FrameError as error:
+        return {"name": segment.name, "error": str(error)}
+    stats_dict = asdict(stats)
+    stats_dict["wall_seconds"] = time.perf_counter() - started
+    store.write_segment_grids(path, grids, attrs={"fingerprint": fingerprint, "stats": stats_dict})
+    return {"name": segment.name, "stats": stats_dict}
+
+
+def run(cfg: DictConfig | dict, sweep: SweepContext | None = None) -> dict:
+    """Preprocess every segment of ``cfg.data`` not yet in the store; return the metrics."""
+    cfg = validate_config(cfg)
+    params = representation_params(cfg)
+    out_dir = Path(cfg.preprocess.out_dir)
+    segments = open_segments(cfg.data)
+    if not segments:
+        raise FrameError(f"data source {cfg.data.source} at {cfg.data.root} has no segments")
+    fingerprint = io.fingerprint({"params": asdict(params), "source": cfg.data.source})
+    paths = {s.name: out_dir / "segments" / f"{s.name}.npz" for s in segments}
+    todo = [s for s in segments if not store.is_complete(paths[s.name], fingerprint)]
+    log.info("preprocess: %d segments, %d to process", len(segments), len(todo))
+
+    with stage_run(
+        "preprocess",
+        OmegaConf.to_container(cfg, resolve=True),
+        experiment=cfg.tracking.experiment,
+        uri=cfg.tracking.uri,
+        sweep=sweep,
+        enabled=cfg.tracking.enabled,
+    ) as tracker:
+        started = time.perf_counter()
+        results = _run_pool(todo, params, paths, fingerprint, cfg.preprocess.num_workers)
+        wall_s = time.perf_counter() - started
+        failed = {r["name"]: r["error"] for r in results if "error" in r}
+        for name, error in failed.items():
+            log.error("preprocess: skipped segment %s: %s", name, error)
+        good = [s for s in segments if s.name not in failed and paths[s.name].exists()]
+        if not good:
+            raise FrameError(f"preprocess: every segment failed, first: {next(iter(failed.values()))}")
+
+        splits = store.assign_splits([s.name for s in good], dict(cfg.preprocess.split_ratios), cfg.seed)
+        entries = [
+            {
+                "name": s.name,
+                "file": str(paths[s.name].relative_to(out_dir)),
+                "frames": s.num_frames,
+                "split": splits[s.name],
+            }
+            for s in good
+        ]
+        store.write_manifest(
+            out_dir / "manifest.json",
+            entries,
+            extra={
+                "source": cfg.data.source,
+                "grid": {"size_cells": params.spec.size, "resolution_m": params.spec.resolution_m},
+                "rgm_offsets": list(params.rgm_offsets),
+            },
+        )
+        all_stats = [store.read_attrs(paths[s.name])["stats"] for s in good]
+        metrics = summarise(all_stats, wall_s, len(todo) - len(failed), failed)
+        io.write_json(METRICS_PATH, metrics)
+        tracker.log_metrics({k: v for k, v in _flat_numbers(metrics).items()})
+        tracker.log_artifact(METRICS_PATH)
+        for split in store.SPLITS:
+            names = [e["name"] for e in entries if e["split"] == split]
+            if not names:
+                continue
+            figure_path = FIGURE_DIR / f"{split}.png"
+            _write_split_figure(paths[names[0]], split, cfg.preprocess.figure_frame, figure_path, params)
+            tracker.log_artifact(figure_path, "figures")
+    return metrics
+
+
+def _run_pool(todo, params, paths, fingerprint, num_workers) -> list[dict]:
+    results: list[dict] = []
+    with tqdm(total=sum(s.num_frames for s in todo), desc="preprocess", unit="frame", dynamic_ncols=True) as bar:
+        if num_workers == 1 or len(todo) <= 1:
+            for segment in todo:
+                results.append(_process_one(segment, params, str(paths[segment.name]), fingerprint))
+                bar.update(segment.num_frames)
+            return results
+        with ProcessPoolExecutor(max_workers=num_workers) as pool:
+            futures = {
+                pool.submit(_process_one, s, params, str(paths[s.name]), fingerprint): s for s in todo
+            }
+            for future in as_completed(futures):
+                results.append(future.result())
+                bar.update(futures[future].num_frames)
+    return results
+
+
+def summarise(all_stats: list[dict], wall_s: float, processed_now: int, failed: dict[str, str]) -> dict:
+    """``metrics/preprocess.json``: counts, per-step timings, ground quality, cell fractions."""
+    frames = sum(s["frames"] for s in all_stats)
+    tp = sum(s["ground_tp"] for s in all_stats)
+    fp = sum(s["ground_fp"] for s in all_stats)
+    fn = sum(s["ground_fn"] for s in all_stats)
+    cells = {name: sum(s["cells"][name] for s in all_stats) for name in all_stats[0]["cells"]}
+    total_cells = max(sum(cells.values()), 1)
+    step_ms = {step: 1000 * sum(s["seconds"][step] for s in all_stats) / max(frames, 1) for step in STEPS}
+    metrics = {
+        "segments": len(all_stats),
+        "segments_processed_now": processed_now,
+        "frames": frames,
+        "points_per_frame": round(sum(s["points"] for s in all_stats) / max(frames, 1), 1),
+        "dropped_nonfinite_points": sum(s["dropped_nonfinite"] for s in all_stats),
+        "seconds_per_frame": round(sum(step_ms.values()) / 1000, 5),
+        "ms_per_frame": {step: round(ms, 3) for step, ms in step_ms.items()},
+        "wall_seconds": round(wall_s, 2),
+        "ground_precision": round(tp / (tp + fp), 5) if tp + fp else None,
+        "ground_recall": round(tp / (tp + fn), 5) if tp + fn else None,
+        "cell_fraction": {name: round(count / total_cells, 5) for name, count in cells.items()},
+        "dynamic_cell_fraction": round(sum(s["dynamic_cells"] for s in all_stats) / total_cells, 6),
+        "failed_segments": failed,
+    }
+    return metrics
+
+
+def _flat_numbers(metrics: dict, prefix: str = "") -> dict[str, float]:
+    flat = {}
+    for key, value in metrics.items():
+        if isinstance(value, dict):
+            flat.update(_flat_numbers(value, f"{prefix}{key}."))
+        elif isinstance(value, int | float) and not isinstance(value, bool):
+            flat[f"{prefix}{key}"] = float(value)
+    return flat
+
+
+def _write_split_figure(path: Path, split: str, frame: int, out: Path, params: RepresentationParams) -> None:
+    from dynocc.viz.grids import eogm_rgb, grid_panels, mask_rgb, rgm_rgb, sgm_rgb
+
+    grids = store.read_segment_grids(path)
+    t = int(np.clip(frame, 0, grids.num_frames - 1))
+    k = int(np.argmax(grids.rgm_offsets)) if 5 not in grids.rgm_offsets else list(grids.rgm_offsets).index(5)
+    panels = [
+        ("SGM", sgm_rgb(grids.sgm[t])),
+        (f"RGM (t-{int(grids.rgm_offsets[k])})", rgm_rgb(grids.rgm[t, k])),
+        ("eOGM", eogm_rgb(grids.eogm[t])),
+        ("dynamic mask (ground truth)", mask_rgb(grids.dynamic_mask[t])),
+    ]
+    figure = grid_panels(panels, title=f"{split}: {grids.name}, frame {t}", extent_m=params.spec.half_extent_m)
+    io.save_figure(out, figure)
+    import matplotlib.pyplot as plt
+
+    plt.close(figure)

@@ -1,0 +1,70 @@
+"""The stage functions end to end on a tiny configuration, through Hydra's compose API."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from mlflow.tracking import MlflowClient
+
+from dynocc.config.compose import compose_conf
+from dynocc.data import archive
+from dynocc.grids import Cell
+from dynocc.stages import preprocess, simulate
+from dynocc.store import grids as store
+from dynocc.tracking import tracking_uri
+
+
+@pytest.fixture
+def simulated(workdir, tiny_sim_overrides):
+    cfg = compose_conf(tiny_sim_overrides)
+    metrics = simulate.run(cfg)
+    return cfg, metrics
+
+
+def test_simulate_writes_archives_metrics_figure_and_mlflow_run(simulated, workdir):
+    cfg, metrics = simulated
+    manifest = json.loads((workdir / "data/sim/manifest.json").read_text())
+    assert [s["frames"] for s in manifest["segments"]] == [3, 3]
+    assert metrics["frames"] == 6 and metrics["points_per_sweep"] > 100
+    assert 0.05 < metrics["ground_point_fraction"] < 0.95
+    assert json.loads((workdir / "metrics/simulate.json").read_text()) == metrics
+    assert (workdir / "plots/simulate/sweep.png").stat().st_size > 10_000
+    client = MlflowClient(tracking_uri(workdir))
+    runs = client.search_runs([client.get_experiment_by_name("dynocc").experiment_id])
+    assert [r.info.run_name for r in runs] == ["simulate"]
+    assert runs[0].data.params["data.sim.lidar.num_beams"] == "16"
+    assert runs[0].data.metrics["frames"] == 6
+
+
+def test_simulate_is_resumable_and_deterministic(simulated, workdir):
+    cfg, _ = simulated
+    path = workdir / "data/sim/segments/sim_s0_000.npz"
+    first = [f.points.copy() for f in archive.read_segment(path)]
+    mtime = path.stat().st_mtime_ns
+    again = simulate.run(cfg)
+    assert path.stat().st_mtime_ns == mtime, "a complete segment must not be simulated again"
+    assert again["segments_simulated_now"] == 0
+    path.unlink()
+    simulate.run(cfg)
+    for a, b in zip(first, archive.read_segment(path)):
+        np.testing.assert_array_equal(a, b.points)
+
+
+def test_preprocess_writes_store_manifest_metrics_and_figures(simulated, workdir):
+    cfg, _ = simulated
+    metrics = preprocess.run(cfg)
+    manifest = store.read_manifest(workdir / "data/grids/manifest.json")
+    assert sorted(manifest["splits"]) == ["test", "train", "val"]
+    assert sum(len(v) for v in manifest["splits"].values()) == 2
+    grids = store.read_segment_grids(workdir / "data/grids" / manifest["segments"][0]["file"])
+    assert grids.sgm.shape == (3, 128, 128) and grids.eogm.shape == (3, 2, 128, 128)
+    assert grids.rgm.shape == (3, 3, 128, 128)
+    assert not grids.rgm_valid[:, 2].any(), "offset 5 has no predecessor in a 3-frame segment"
+    masses = grids.eogm.astype(np.float64)
+    assert masses.min() >= 0 and (masses.sum(axis=1) <= 1).all()
+    assert (grids.sgm == Cell.OCCUPIED).any() and (grids.sgm == Cell.FREE).any()
+    assert metrics["frames"] == 6 and metrics["ground_precision"] > 0.9 and metrics["ground_recall"] > 0.9
+    assert set(metrics["ms_per_frame"]) == {"ground", "sgm", "dynamic", "rgm", "eogm"}
+    assert any((workdir / "plots/preprocess").glob("*.png"))
