@@ -26,3 +26,28 @@ stages:
     plots:
       - plots/simulate/sweep.png:
           cache: false
+
+  preprocess:
+    cmd: python pipelines/preprocess.py ${hydra_args}
+    deps:
+      - pipelines/preprocess.py
+      - src/dynocc/grids
+      - src/dynocc/representations.py
+      - src/dynocc/stages/preprocess.py
+      - src/dynocc/store
+      - data/sim
+    params:
+      - seed
+      - grid
+      - preprocess
+      - data.source
+      - data.root
+    outs:
+      - data/grids:
+          persist: true
+    metrics:
+      - metrics/preprocess.json:
+          cache: false
+    plots:
+      - plots/preprocess:
+          cache: false
