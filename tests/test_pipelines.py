@@ -1,0 +1,62 @@
+"""The thin Hydra apps in pipelines/: run by hand, as a multirun sweep, and as DVC runs them."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import yaml
+from mlflow.tracking import MlflowClient
+
+from dynocc.config.compose import composed_params
+from dynocc.tracking import PARENT_TAG, tracking_uri
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+
+
+def _run(args: list[str], cwd: Path) -> subprocess.CompletedProcess:
+    env = {k: v for k, v in os.environ.items() if not k.startswith("DVC_")}
+    return subprocess.run(
+        [sys.executable, str(REPO_ROOT / "pipelines" / "simulate.py"), *args],
+        cwd=cwd, env=env, capture_output=True, text=True, timeout=600,
+    )
+
+
+def test_multirun_sweep_is_one_parent_with_a_child_per_job(workdir, tiny_sim_overrides):
+    overrides = [o for o in tiny_sim_overrides if not o.startswith("data.sim.num_segments")]
+    result = _run(["-m", "seed=0,1", "data.sim.num_segments=1", *overrides], workdir)
+    assert result.returncode == 0, result.stderr[-3000:]
+    assert (workdir / "outputs" / "multirun").is_dir(), "Hydra's own output goes to outputs/"
+    client = MlflowClient(tracking_uri(workdir))
+    runs = client.search_runs([client.get_experiment_by_name("dynocc").experiment_id])
+    children = [r for r in runs if r.info.run_name == "simulate"]
+    parents = [r for r in runs if r.info.run_name.startswith("sweep:")]
+    assert len(children) == 2 and len(parents) == 1
+    assert {c.data.tags[PARENT_TAG] for c in children} == {parents[0].info.run_id}
+    assert sorted(c.data.params["seed"] for c in children) == ["0", "1"]
+
+
+def test_dvc_style_invocation_runs_exactly_params_yaml(workdir, tiny_sim_overrides):
+    params = composed_params(tiny_sim_overrides)
+    (workdir / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
+    hydra_args = [
+        "--config-dir", ".", "--config-name", "params",
+        "hydra.run.dir=.", "hydra.output_subdir=null", "hydra/job_logging=stdout", "hydra/hydra_logging=none",
+    ]
+    result = _run(hydra_args, workdir)
+    assert result.returncode == 0, result.stderr[-3000:]
+    assert not (workdir / "outputs").exists() and not (workdir / ".hydra").exists()
+    client = MlflowClient(tracking_uri(workdir))
+    (run,) = client.search_runs([client.get_experiment_by_name("dynocc").experiment_id])
+    assert run.data.params["data.sim.lidar.azimuth_steps"] == "256"
+
+
+def test_bad_override_exits_with_a_message_naming_the_key(workdir):
+    result = _run(["grid.resolution_m=-1"], workdir)
+    assert result.returncode == 2
+    assert "grid.resolution_m must be > 0, got -1" in result.stderr
+    result = _run(["+data.sim.lidar.num_lasers=3"], workdir)
+    assert result.returncode == 2
+    assert "data.sim.lidar.num_lasers" in result.stderr
