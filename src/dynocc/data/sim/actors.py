@@ -19,7 +19,8 @@ Lane agents (moving vehicles, cyclists and the ego) share one traffic model:
   crosswalks it drives over.
 
 Parked vehicles stand in the parking strips (labelled, speed 0) and pull out into traffic
-at random times when there is a gap. Pedestrians walk the sidewalk network on the right
+at random times when there is a gap; for every pull-out some moving car later slows down
+and parks in a free spot ahead, so the mix stays balanced over long runs. Pedestrians walk the sidewalk network on the right
 half of the walkway, cross at crosswalks when signals and vehicles allow, pause now and
 then, and a share of them stand still in driveways. A pedestrian never steps into another
 pedestrian's or a vehicle's box.
@@ -144,8 +145,14 @@ class LaneAgent:
     """A vehicle, cyclist or the ego driving along the lane graph.
 
     State: rear-axle position ``x, y`` (m), ``yaw`` (rad), speed ``v`` (m/s, >= 0), front
-    wheel angle ``steer``; ``route`` (lane segment indices, ``route[0]`` the current one)
-    and ``s``, the rear axle's arc length along ``route[0]``.
+    wheel angle ``steer`` (rad), ``yaw_rate`` (rad/s); ``route`` (lane segment indices,
+    ``route[0]`` the current one, planned ``ROUTE_HORIZON_M`` ahead) and ``s``, the rear
+    axle's arc length along ``route[0]``; ``lateral`` (m, right of the centreline; cyclists).
+    Per step: ``ns_junction / ns_connector / ns_dist`` (next stop line: junction, the
+    movement through it, front-to-line distance in m), ``control_ok`` (signal or sign lets
+    it go), ``queue_head`` (first in its queue), ``leader*`` (nearest agent ahead).
+    ``holds``: junction reservations ``[junction, connector, entered]``; ``merge_*``: the
+    pull-out from a parking spot; ``park_lane / park_s``: a parking manoeuvre in progress.
     """
 
     __slots__ = (
@@ -154,7 +161,7 @@ class LaneAgent:
         "x", "y", "yaw", "v", "steer", "yaw_rate", "accel", "route", "s", "prev_seg", "lateral",
         "merge_offset", "merge_u", "holds", "stop_since", "stop_junction", "rng",
         "ns_junction", "ns_connector", "ns_dist", "control_ok", "front_ext", "route_ahead",
-        "stopped_time", "was_stopped", "leader", "leader_gap", "leader_v", "queue_head",
+        "stopped_time", "leader", "leader_gap", "leader_v", "queue_head",
         "park_lane", "park_s",
     )
 
@@ -179,7 +186,6 @@ class LaneAgent:
         self.control_ok = False
         self.route_ahead = 0.0
         self.stopped_time = 0.0
-        self.was_stopped = False
         self.leader = None
         self.leader_gap = math.inf
         self.leader_v = 0.0
@@ -228,7 +234,13 @@ def _sample_vehicle_dims(rng: np.random.Generator, kind: str):
 
 
 class Traffic:
-    """All lane agents (including the ego, ``agents[0]``) and the parked vehicles."""
+    """All lane agents (the ego is ``agents[0]``, track id 0) and the parked vehicles.
+
+    ``commits[j]`` maps the track id of every agent allowed into junction ``j`` to
+    ``(agent, connector)`` until its rear has left the junction. Each pull-out schedules a
+    parking manoeuvre of some moving car so the numbers of parked and moving vehicles stay
+    balanced over long runs.
+    """
 
     def __init__(self, town: Town, config, rng: np.random.Generator, ego_rng: np.random.Generator,
                  next_track_id: int = 1):
@@ -502,7 +514,7 @@ class Traffic:
                 free -= other.length + 2.5
         return free
 
-    def _may_enter(self, agent: LaneAgent, leader: LaneAgent | None, ped_crossing: set[int]) -> bool:
+    def _may_enter(self, agent: LaneAgent, ped_crossing: set[int]) -> bool:
         """Whether ``agent`` may pass its next stop line now (see the module docstring)."""
         if not agent.control_ok:
             return False
@@ -523,8 +535,19 @@ class Traffic:
         for other, oconn in self.commits[j].values():
             if other is agent:
                 continue
-            table = junction.big_conflicts if big or other.length > 7.0 else junction.conflicts
-            if table[m, self.segments[oconn].movement]:
+            om = self.segments[oconn].movement
+            wide = big or other.length > 7.0
+            if not (junction.big_conflicts if wide else junction.conflicts)[m, om]:
+                continue
+            # Committed vehicles block until their rear has passed the conflict zone.
+            clear_s = (junction.big_conflict_clear_s if wide else junction.conflict_clear_s)[om, m]
+            if other.route[0] == oconn:
+                rear = other.s - other.rear_overhang
+            elif any(h[0] == j and h[2] for h in other.holds):
+                rear = self.segments[oconn].length + other.s - other.rear_overhang
+            else:
+                rear = -math.inf
+            if rear < clear_s + 0.5:
                 return False
         for other in self._approaching[j]:
             # Only the first vehicle of each queue can take the right of way.
@@ -603,13 +626,13 @@ class Traffic:
 
         for a in agents:
             v0, a_zone = self._speed_constraints(a)
-            gap, v_lead, leader = a.leader_gap, a.leader_v, a.leader
+            gap, v_lead = a.leader_gap, a.leader_v
             acc = a.a_max * (1.0 - (a.v / v0) ** 4)
             if gap < LEADER_HORIZON_M:
                 acc = min(acc, self._idm(a, v0, gap, v_lead))
             acc = min(acc, a_zone)
             if a.ns_junction >= 0:
-                allowed = self._may_enter(a, leader, ped_crossing)
+                allowed = self._may_enter(a, ped_crossing)
                 commit_distance = a.v * a.v / (2.0 * a.b_comf) + 0.5 * a.v + 1.5
                 if allowed and a.ns_dist <= commit_distance:
                     self.commits[a.ns_junction][a.track_id] = (a, a.ns_connector)

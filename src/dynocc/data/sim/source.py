@@ -16,7 +16,9 @@ import numpy as np
 from dynocc.data.frame import Boxes, Frame, ObjectClass, Segment
 from dynocc.data.sim.lidar import LidarConfig, cast_sweep
 from dynocc.data.sim.scene import TERRAIN_HIT, Scene
-from dynocc.data.sim.world import World
+from dynocc.data.sim.world import EGO_FOOTPRINT_X_M, EGO_FOOTPRINT_Y_M, World
+
+EGO_HEIGHT_M = 2.0
 
 
 def segment_name(seed: int, index: int) -> str:
@@ -72,9 +74,12 @@ def sweep_frame(world: World, lidar: LidarConfig, rng: np.random.Generator, time
     object_index = sweep.object_index
 
     # Real datasets drop returns on the ego vehicle; the simulator must never produce them.
-    ego_x = (-0.8, 4.371)
     inside_ego = (
-        (points[:, 0] > ego_x[0]) & (points[:, 0] < ego_x[1]) & (np.abs(points[:, 1]) < 1.0) & (points[:, 2] < 2.0)
+        (points[:, 0] > EGO_FOOTPRINT_X_M[0])
+        & (points[:, 0] < EGO_FOOTPRINT_X_M[1])
+        & (points[:, 1] > EGO_FOOTPRINT_Y_M[0])
+        & (points[:, 1] < EGO_FOOTPRINT_Y_M[1])
+        & (points[:, 2] < EGO_HEIGHT_M)
     )
     points = points[~inside_ego]
     object_index = object_index[~inside_ego]

@@ -46,6 +46,7 @@ CONTROL_ALL_STOP = "all_stop"
 CONTROL_PRIORITY = "priority"
 
 CURVE_WIDENING_M = 0.6
+CONFLICT_M = 3.2  # movements whose centrelines come closer than this conflict
 BIG_VEHICLE_CONFLICT_M = 4.5
 
 SIGNAL_GREEN = 0
@@ -252,10 +253,10 @@ class Polyline:
         i = np.clip(np.searchsorted(self.s, s, side="right") - 1, 0, self._n - 1)
         return self.directions[i]
 
-    def reversed(self) -> "Polyline":
+    def reversed(self) -> Polyline:
         return Polyline(self.points[::-1])
 
-    def offset(self, lateral_m) -> "Polyline":
+    def offset(self, lateral_m) -> Polyline:
         """Parallel curve, ``lateral_m`` to the left (negative: right), mitred at vertices.
 
         ``lateral_m`` is a scalar or a ``(K,)`` array with one offset per vertex.
@@ -272,7 +273,7 @@ class Polyline:
             vertex_normals[1:-1] = bisector * miter[:, None]
         return Polyline(self.points + lateral_m * vertex_normals)
 
-    def trimmed(self, s_start: float, s_end: float) -> "Polyline":
+    def trimmed(self, s_start: float, s_end: float) -> Polyline:
         """The piece between arc lengths ``s_start < s_end``."""
         inner = (self.s > s_start) & (self.s < s_end)
         pts = np.concatenate(
@@ -427,7 +428,8 @@ class Junction:
     ``conflicts[a, b]``: movements ``a`` and ``b`` (indices into ``movements``, which hold
     connector segment indices) cross or merge and must not be in the junction together;
     ``big_conflicts`` is the wider version for when either vehicle is long (its body
-    sweeps beyond its lane in a turn).
+    sweeps beyond its lane in a turn). ``conflict_clear_s[a, b]``: arc length along movement
+    ``a`` past which a vehicle's rear no longer conflicts with ``b`` (same for ``big_``).
     """
 
     index: int
@@ -437,6 +439,8 @@ class Junction:
     movements: list[int] = field(default_factory=list)
     conflicts: np.ndarray = field(default_factory=lambda: np.zeros((0, 0), bool))
     big_conflicts: np.ndarray = field(default_factory=lambda: np.zeros((0, 0), bool))
+    conflict_clear_s: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    big_conflict_clear_s: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
     green_s: tuple[float, float] = (15.0, 15.0)
     yellow_s: float = 3.0
     all_red_s: float = 2.0
@@ -544,9 +548,10 @@ class TerrainShape:
         ay = ys[:, None] * ky
         left = np.concatenate([self.amplitudes * np.cos(ax), -self.amplitudes * np.sin(ax)], axis=1)
         right = np.concatenate([np.cos(ay), np.sin(ay)], axis=1).T
-        h = left @ right
-        h += (self.gradient[0] * xs)[:, None] + (self.gradient[1] * ys)[None, :] + self.z_offset
-        return h.astype(np.float32)
+        h = left.astype(np.float32) @ right.astype(np.float32)  # float32 keeps memory low
+        h += (self.gradient[0] * xs + self.z_offset).astype(np.float32)[:, None]
+        h += (self.gradient[1] * ys).astype(np.float32)[None, :]
+        return h
 
 
 @dataclass
@@ -598,7 +603,7 @@ class Town:
 # --------------------------------------------------------------------------------------
 
 
-@lru_cache(maxsize=4)
+@lru_cache(maxsize=2)
 def build_town(params: TownParams, seed: int) -> Town:
     """Build (or fetch from a small cache) the town for ``params`` and ``seed``.
 
@@ -945,17 +950,26 @@ class _TownBuilder:
         samples = [self.segments[s].centreline.resampled(0.5) for s in junction.movements]
         conflicts = np.zeros((m, m), dtype=bool)
         big_conflicts = np.zeros((m, m), dtype=bool)
+        clear = np.zeros((m, m))
+        big_clear = np.zeros((m, m))
         for a in range(m):
-            for b in range(a + 1, m):
+            for b in range(m):
                 sa = self.segments[junction.movements[a]]
                 sb = self.segments[junction.movements[b]]
-                if sa.entry_lane == sb.entry_lane:
+                if a == b or sa.entry_lane == sb.entry_lane:
                     continue
-                dist = np.min(np.linalg.norm(samples[a][:, None, :] - samples[b][None, :, :], axis=-1))
-                conflicts[a, b] = conflicts[b, a] = dist < 3.2
-                big_conflicts[a, b] = big_conflicts[b, a] = dist < BIG_VEHICLE_CONFLICT_M
+                dist = np.min(np.linalg.norm(samples[a][:, None, :] - samples[b][None, :, :], axis=-1), axis=1)
+                s_a = np.linspace(0.0, sa.length, len(samples[a]))
+                conflicts[a, b] = np.any(dist < CONFLICT_M)
+                big_conflicts[a, b] = np.any(dist < BIG_VEHICLE_CONFLICT_M)
+                if conflicts[a, b]:
+                    clear[a, b] = s_a[dist < CONFLICT_M].max()
+                if big_conflicts[a, b]:
+                    big_clear[a, b] = s_a[dist < BIG_VEHICLE_CONFLICT_M].max()
         junction.conflicts = conflicts
         junction.big_conflicts = big_conflicts
+        junction.conflict_clear_s = clear
+        junction.big_conflict_clear_s = big_clear
 
     @staticmethod
     def _connector_line(lane_in: Polyline, lane_out: Polyline) -> Polyline:
@@ -1143,7 +1157,7 @@ class _TownBuilder:
         shape = TerrainShape(gradient, wave_vectors, phases, amplitudes, 0.0)
         shape.z_offset = -float(shape.height(centre[0], centre[1]))
         heights = shape.grid(xs, ys)
-        heights += np.where(road_dist > hw, np.float32(p.curb_height_m), np.float32(0.0))
+        heights[road_dist > hw] += np.float32(p.curb_height_m)  # sidewalks and lots are raised
         self.heightfield = Heightfield(np.array([xmin, ymin]), res, heights)
         self.terrain_shape = shape
         self.bounds = (float(xmin), float(ymin), float(xs[-1]), float(ys[-1]))
