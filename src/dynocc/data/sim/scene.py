@@ -81,7 +81,7 @@ class Primitives:
     sph_object: np.ndarray
 
     @staticmethod
-    def empty() -> "Primitives":
+    def empty() -> Primitives:
         return Primitives(
             box_center=np.zeros((0, 3)),
             box_size=np.zeros((0, 3)),
@@ -97,7 +97,7 @@ class Primitives:
         )
 
     @staticmethod
-    def concatenate(parts: list["Primitives"]) -> "Primitives":
+    def concatenate(parts: list[Primitives]) -> Primitives:
         if not parts:
             return Primitives.empty()
         return Primitives(
