@@ -26,7 +26,7 @@ params: $(STAMP)
 	$(PY) -m dynocc.config.compose --write
 
 figure: $(STAMP)
-	$(PY) -m dynocc.viz.sweep --out docs/images/sim_sweep.png
+	$(PY) -m dynocc.viz.sweep --segment 6 --frame 55 --out docs/images/sim_sweep.png data.sim.lidar.azimuth_steps=2650
 
 bench: $(STAMP)
 	$(PY) benchmarks/lidar.py
