@@ -36,6 +36,11 @@ def test_multirun_sweep_is_one_parent_with_a_child_per_job(workdir, tiny_sim_ove
     assert len(children) == 2 and len(parents) == 1
     assert {c.data.tags[PARENT_TAG] for c in children} == {parents[0].info.run_id}
     assert sorted(c.data.params["seed"] for c in children) == ["0", "1"]
+    jobs = sorted((workdir / "outputs" / "multirun").glob("*/*/[01]"))
+    assert [sorted(p.name for p in (job / "data/sim/segments").iterdir()) for job in jobs] == [
+        ["sim_s0_000.npz"], ["sim_s1_000.npz"]
+    ], "each job writes its outputs in its own folder"
+    assert not (workdir / "data").exists()
 
 
 def test_dvc_style_invocation_runs_exactly_params_yaml(workdir, tiny_sim_overrides):

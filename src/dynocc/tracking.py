@@ -177,8 +177,11 @@ def stage_run(
 
     root = repo_root()
     uri = uri or tracking_uri(root)
-    client = MlflowClient(tracking_uri=uri)
-    experiment_id = ensure_experiment(client, experiment, root)
+    with _store_lock(uri):
+        # The first client to touch a new SQLite store creates its tables; parallel sweep
+        # jobs doing so at once collide, so the first contact is serialised.
+        client = MlflowClient(tracking_uri=uri)
+        experiment_id = ensure_experiment(client, experiment, root)
     sweep = sweep or dvc_sweep_context(root)
     tags = {"dynocc.stage": stage}
     if commit := git_commit(root):
@@ -199,6 +202,24 @@ def stage_run(
     finally:
         client.set_terminated(run_id, status=status)
         mlflow.set_tracking_uri(uri)
+
+
+@contextlib.contextmanager
+def _store_lock(uri: str) -> Iterator[None]:
+    """Exclusive lock beside a ``sqlite:///`` store (no-op for other stores)."""
+    if not uri.startswith("sqlite:///"):
+        yield
+        return
+    import fcntl
+
+    lock_path = Path(uri.removeprefix("sqlite:///") + ".lock")
+    lock_path.parent.mkdir(parents=True, exist_ok=True)
+    with open(lock_path, "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
 
 
 class StageRun:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import sys
+from pathlib import Path
 from collections.abc import Callable
 from typing import Any
 
@@ -12,11 +13,23 @@ from dynocc.config import ConfigError
 
 
 def hydra_entry(run: Callable[..., Any], cfg: DictConfig) -> Any:
-    """Run a stage from a Hydra app: bad config exits with status 2 and a one-line message."""
+    """Run a stage from a Hydra app: bad config exits with status 2 and a one-line message.
+
+    In a multirun every job writes its outputs (data, models, metrics, plots) under its own
+    Hydra job folder (``outputs/multirun/<date>/<time>/<job>/``), so the jobs of a sweep
+    never overwrite each other or the pipeline's DVC outputs; inputs are still read from
+    the working directory (the checkout).
+    """
     from dynocc.tracking import hydra_sweep_context
 
+    sweep = hydra_sweep_context()
+    output_dir = Path(".")
+    if sweep is not None:
+        from hydra.core.hydra_config import HydraConfig
+
+        output_dir = Path(HydraConfig.get().runtime.output_dir)
     try:
-        return run(cfg, sweep=hydra_sweep_context())
+        return run(cfg, sweep=sweep, output_dir=output_dir)
     except ConfigError as error:
         print(f"dynocc: configuration error: {error}", file=sys.stderr)
         sys.exit(2)

@@ -79,11 +79,16 @@ def _process_one(segment: Segment, params: RepresentationParams, path: str, fing
     return {"name": segment.name, "stats": stats_dict}
 
 
-def run(cfg: DictConfig | dict, sweep: SweepContext | None = None) -> dict:
-    """Preprocess every segment of ``cfg.data`` not yet in the store; return the metrics."""
+def run(cfg: DictConfig | dict, sweep: SweepContext | None = None, output_dir: Path = Path(".")) -> dict:
+    """Preprocess every segment of ``cfg.data`` not yet in the store; return the metrics.
+
+    Reads ``cfg.data`` relative to the working directory; writes under ``output_dir`` (the
+    checkout, or a multirun job's folder).
+    """
     cfg = validate_config(cfg)
     params = representation_params(cfg)
-    out_dir = Path(cfg.preprocess.out_dir)
+    out_dir = output_dir / cfg.preprocess.out_dir
+    metrics_path, figure_dir = output_dir / METRICS_PATH, output_dir / FIGURE_DIR
     segments = open_segments(cfg.data)
     if not segments:
         raise FrameError(f"data source {cfg.data.source} at {cfg.data.root} has no segments")
@@ -131,14 +136,14 @@ def run(cfg: DictConfig | dict, sweep: SweepContext | None = None) -> dict:
         )
         all_stats = [store.read_attrs(paths[s.name])["stats"] for s in good]
         metrics = summarise(all_stats, wall_s, len(todo) - len(failed), failed)
-        io.write_json(METRICS_PATH, metrics)
-        tracker.log_metrics({k: v for k, v in _flat_numbers(metrics).items()})
-        tracker.log_artifact(METRICS_PATH)
+        io.write_json(metrics_path, metrics)
+        tracker.log_metrics(_flat_numbers(metrics))
+        tracker.log_artifact(metrics_path)
         for split in store.SPLITS:
             names = [e["name"] for e in entries if e["split"] == split]
             if not names:
                 continue
-            figure_path = FIGURE_DIR / f"{split}.png"
+            figure_path = figure_dir / f"{split}.png"
             _write_split_figure(paths[names[0]], split, cfg.preprocess.figure_frame, figure_path, params)
             tracker.log_artifact(figure_path, "figures")
     return metrics

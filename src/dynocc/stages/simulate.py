@@ -64,11 +64,15 @@ def _simulate_one(sim_cfg: Any, seed: int, index: int, path: str) -> dict[str, f
     return stats
 
 
-def run(cfg: DictConfig | dict, sweep: SweepContext | None = None) -> dict[str, float]:
-    """Simulate every configured segment that is not archived yet; return the metrics."""
+def run(cfg: DictConfig | dict, sweep: SweepContext | None = None, output_dir: Path = Path(".")) -> dict[str, float]:
+    """Simulate every configured segment that is not archived yet; return the metrics.
+
+    Outputs go under ``output_dir`` (the checkout, or a multirun job's folder).
+    """
     cfg = validate_config(cfg)
     sim_cfg = OmegaConf.to_object(cfg.data.sim)
-    root = Path(cfg.data.root)
+    root = output_dir / cfg.data.root
+    metrics_path, figure_path = output_dir / METRICS_PATH, output_dir / FIGURE_PATH
     paths = [root / "segments" / f"{segment_name(cfg.seed, i)}.npz" for i in range(sim_cfg.num_segments)]
     expected = fingerprint(sim_cfg, cfg.seed)
     todo = [i for i, path in enumerate(paths) if not archive.is_complete(path, expected)]
@@ -94,17 +98,17 @@ def run(cfg: DictConfig | dict, sweep: SweepContext | None = None) -> dict[str, 
         io.write_json(root / "manifest.json", manifest)
 
         metrics = _summarise(per_segment, wall_s, len(todo))
-        io.write_json(METRICS_PATH, metrics)
+        io.write_json(metrics_path, metrics)
         tracker.log_metrics(metrics)
-        tracker.log_artifact(METRICS_PATH)
+        tracker.log_artifact(metrics_path)
 
         from dynocc.viz.sweep import render_sweep_figure
 
         figure_index = min(cfg.simulate.figure_segment, len(paths) - 1)
         frame = archive.read_segment(paths[figure_index]).frame(cfg.simulate.figure_frame)
         figure = render_sweep_figure(frame, title=f"{segment_name(cfg.seed, figure_index)}, frame {cfg.simulate.figure_frame}")
-        io.save_figure(FIGURE_PATH, figure)
-        tracker.log_artifact(FIGURE_PATH, "figures")
+        io.save_figure(figure_path, figure)
+        tracker.log_artifact(figure_path, "figures")
     return metrics
 
 
