@@ -51,3 +51,93 @@ stages:
     plots:
       - plots/preprocess:
           cache: false
+
+  train_segmenter:
+    cmd: python pipelines/train_segmenter.py ${hydra_args}
+    deps:
+      - pipelines/train_segmenter.py
+      - src/dynocc/models
+      - src/dynocc/lit
+      - src/dynocc/stages/train_segmenter.py
+      - data/grids
+    params:
+      - seed
+      - segmenter
+      - trainer
+    outs:
+      - models/segmenter
+    metrics:
+      - metrics/segmenter.json:
+          cache: false
+
+  generate_masks:
+    cmd: python pipelines/generate_masks.py ${hydra_args}
+    deps:
+      - pipelines/generate_masks.py
+      - src/dynocc/stages/generate_masks.py
+      - models/segmenter
+      - data/grids
+    params:
+      - segmenter.rgm_offsets
+      - segmenter.store_dir
+      - masks
+    outs:
+      - data/masks
+    metrics:
+      - metrics/masks.json:
+          cache: false
+
+  # The RGM time-offset ablation: one segmenter per variant under an equal budget
+  # (segmenter_ablation.*), then one table and bar plot.
+  train_segmenter_ablation:
+    foreach:
+      none: {offsets: "[]"}
+      k1: {offsets: "[1]"}
+      k2: {offsets: "[2]"}
+      k5: {offsets: "[5]"}
+      k1-2-5: {offsets: "[1,2,5]"}
+    do:
+      cmd: >-
+        python pipelines/train_segmenter.py ${hydra_args}
+        'segmenter.rgm_offsets=${item.offsets}' segmenter.variant=${key}
+        segmenter.ablation_group=rgm_offsets
+        segmenter.checkpoint_dir=models/segmenter_ablation/${key}
+        segmenter.metrics_path=metrics/segmenter_ablation/${key}.json
+      deps:
+        - pipelines/train_segmenter.py
+        - src/dynocc/models
+        - src/dynocc/lit
+        - src/dynocc/stages/train_segmenter.py
+        - data/grids
+      params:
+        - seed
+        - segmenter
+        - segmenter_ablation
+        - trainer
+      outs:
+        - models/segmenter_ablation/${key}
+      metrics:
+        - metrics/segmenter_ablation/${key}.json:
+            cache: false
+
+  segmenter_ablation:
+    cmd: python pipelines/segmenter_ablation.py ${hydra_args}
+    deps:
+      - pipelines/segmenter_ablation.py
+      - src/dynocc/stages/segmenter_ablation.py
+      - metrics/segmenter_ablation/none.json
+      - metrics/segmenter_ablation/k1.json
+      - metrics/segmenter_ablation/k2.json
+      - metrics/segmenter_ablation/k5.json
+      - metrics/segmenter_ablation/k1-2-5.json
+    metrics:
+      - metrics/segmenter_ablation.json:
+          cache: false
+    plots:
+      - plots/segmenter_ablation.json:
+          cache: false
+          x: variant
+          y: iou_dynamic
+          template: bar_horizontal_sorted
+      - plots/segmenter_ablation.png:
+          cache: false

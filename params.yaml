@@ -47,6 +47,15 @@ data:
       - 0.0
       - 2.18
       rate_hz: 10.0
+trainer:
+  accelerator: cpu
+  devices: 1
+  num_nodes: 1
+  strategy: auto
+  precision: 32-true
+  deterministic: true
+  num_threads: 2
+  log_every_n_steps: 10
 seed: 0
 grid:
   size_cells: 128
@@ -82,6 +91,34 @@ preprocess:
     val: 0.1
     test: 0.3
   figure_frame: 30
+segmenter:
+  store_dir: data/grids
+  rgm_offsets:
+  - 5
+  width: 0.25
+  dropout: 0.2
+  batch_size: 8
+  max_epochs: 6
+  lr: 0.01
+  momentum: 0.9
+  weight_decay: 0.0001
+  warmup_epochs: 1.0
+  decay_per_epoch: 0.99
+  augment: true
+  max_frames_per_split: null
+  threshold_dilation: 0
+  checkpoint_dir: models/segmenter
+  metrics_path: metrics/segmenter.json
+  variant: main
+  ablation_group: ''
+  resume: false
+segmenter_ablation:
+  max_epochs: 3
+  max_frames_per_split: 160
+masks:
+  out_dir: data/masks
+  checkpoint: models/segmenter/best.ckpt
+  batch_size: 16
 tracking:
   enabled: true
   experiment: dynocc

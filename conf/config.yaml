@@ -3,7 +3,9 @@
 # No ${hydra:...} interpolations here: DVC drops the hydra node when it composes.
 defaults:
   - data: sim
+  - trainer: default
   - _self_
+  - experiment: null
 
 seed: 0
 
@@ -35,6 +37,39 @@ preprocess:
   box_enlarge_m: 0.4
   split_ratios: {train: 0.6, val: 0.1, test: 0.3}
   figure_frame: 30
+
+# Static / dynamic segmentation: SalsaNext on [SGM one-hot, RGM channels].
+segmenter:
+  store_dir: data/grids
+  rgm_offsets: [5]            # the paper's choice (0.5 s), picked on validation
+  width: 0.25                 # channel multiplier; 1.0 is the paper's 6.7 M network
+  dropout: 0.2
+  batch_size: 8
+  max_epochs: 6               # the paper: 60 (conf/experiment/paper.yaml)
+  lr: 0.01
+  momentum: 0.9
+  weight_decay: 0.0001
+  warmup_epochs: 1.0
+  decay_per_epoch: 0.99
+  augment: true
+  max_frames_per_split: null
+  threshold_dilation: 0       # of the RGM in the non-learned baseline, cells
+  checkpoint_dir: models/segmenter
+  metrics_path: metrics/segmenter.json
+  variant: main
+  ablation_group: ""
+  resume: false               # continue from <checkpoint_dir>/last.ckpt if it exists
+
+# The RGM time-offset ablation (dvc.yaml foreach stage `train_segmenter_ablation`):
+# each variant trains under this smaller, equal budget.
+segmenter_ablation:
+  max_epochs: 3
+  max_frames_per_split: 160
+
+masks:
+  out_dir: data/masks
+  checkpoint: models/segmenter/best.ckpt
+  batch_size: 16
 
 tracking:
   enabled: true

@@ -68,3 +68,55 @@ def test_preprocess_writes_store_manifest_metrics_and_figures(simulated, workdir
     assert metrics["frames"] == 6 and metrics["ground_precision"] > 0.9 and metrics["ground_recall"] > 0.9
     assert set(metrics["ms_per_frame"]) == {"ground", "sgm", "dynamic", "rgm", "eogm"}
     assert any((workdir / "plots/preprocess").glob("*.png"))
+
+
+SEGMENTER_TINY = [
+    "segmenter.width=0.125",
+    "segmenter.max_epochs=1",
+    "segmenter.batch_size=2",
+    "segmenter.rgm_offsets=[1]",
+    "segmenter.max_frames_per_split=4",
+    "trainer.num_threads=1",
+]
+
+
+def test_segmenter_masks_and_ablation_stages(simulated, workdir, tiny_sim_overrides):
+    from dynocc.stages import generate_masks, segmenter_ablation, train_segmenter
+    from dynocc.stages.generate_masks import read_masks
+
+    base = [*tiny_sim_overrides, *SEGMENTER_TINY, "data.sim.num_segments=3", "data.sim.frames_per_segment=4",
+            "segmenter_ablation.max_epochs=1", "segmenter_ablation.max_frames_per_split=4"]
+    cfg = compose_conf(base)
+    simulate.run(cfg)
+    preprocess.run(cfg)
+    result = train_segmenter.run(cfg)
+    for key in ("iou_static", "iou_dynamic", "iou_mean", "precision_dynamic", "recall_dynamic"):
+        assert 0.0 <= result[key] <= 1.0
+        assert key in result["rgm_threshold"]
+    assert (workdir / "models/segmenter/best.ckpt").exists()
+    assert json.loads((workdir / "metrics/segmenter.json").read_text())["variant"] == "main"
+
+    masks = generate_masks.run(cfg)
+    manifest = store.read_manifest(workdir / "data/grids/manifest.json")
+    for entry in manifest["segments"]:
+        predicted, probability = read_masks(workdir / "data/masks/segments" / f"{entry['name']}.npz")
+        grids = store.read_segment_grids(workdir / "data/grids" / entry["file"])
+        assert predicted.shape == grids.dynamic_mask.shape == probability.shape
+        assert not predicted[grids.sgm != Cell.OCCUPIED].any(), "only occupied cells can be dynamic"
+    assert set(masks) <= {"train", "val", "test"} and "iou_dynamic" in next(iter(masks.values()))
+
+    for variant, offsets in (("none", "[]"), ("k1", "[1]")):
+        train_segmenter.run(compose_conf([
+            *base, f"segmenter.rgm_offsets={offsets}", f"segmenter.variant={variant}",
+            "segmenter.ablation_group=rgm_offsets", f"segmenter.checkpoint_dir=models/segmenter_ablation/{variant}",
+            f"segmenter.metrics_path=metrics/segmenter_ablation/{variant}.json",
+        ]))
+    table = segmenter_ablation.run(cfg)
+    assert list(table) == ["none", "k1"]
+    assert (workdir / "plots/segmenter_ablation.png").exists()
+    client = MlflowClient(tracking_uri(workdir))
+    runs = client.search_runs([client.get_experiment_by_name("dynocc").experiment_id])
+    parents = {r.data.tags.get("mlflow.parentRunId") for r in runs if r.info.run_name != "ablation:rgm_offsets"
+               and r.data.tags.get("dynocc.ablation")}
+    named = {r.info.run_id: r.info.run_name for r in runs}
+    assert len(parents) == 1 and named[parents.pop()] == "ablation:rgm_offsets"

@@ -60,3 +60,10 @@ def fingerprint(payload: Any) -> str:
 
     text = json.dumps({"payload": payload, "version": __version__}, sort_keys=True, default=str)
     return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def atomic_copy(source: Path | str, destination: Path | str) -> None:
+    import shutil
+
+    with atomic_path(destination) as tmp:
+        shutil.copyfile(source, tmp)

@@ -170,7 +170,7 @@ def stage_run(
         enabled: when False, yields a run object whose logging calls do nothing.
     """
     if not enabled:
-        yield StageRun(None, None)
+        yield StageRun(None, None, None)
         return
     import mlflow
     from mlflow.tracking import MlflowClient
@@ -193,7 +193,7 @@ def stage_run(
         tags.update(sweep.tags)
     run = client.create_run(experiment_id, run_name=stage, tags=tags)
     run_id = run.info.run_id
-    handle = StageRun(client, run_id)
+    handle = StageRun(client, run_id, uri)
     status = "FAILED"
     try:
         handle.log_params(params)
@@ -225,9 +225,10 @@ def _store_lock(uri: str) -> Iterator[None]:
 class StageRun:
     """Thin wrapper over an MLflow run id; every method is a no-op when tracking is off."""
 
-    def __init__(self, client: Any, run_id: str | None):
+    def __init__(self, client: Any, run_id: str | None, uri: str | None):
         self.client = client
         self.run_id = run_id
+        self.uri = uri
 
     def log_params(self, params: Mapping[str, Any]) -> None:
         if self.client is None:

@@ -132,6 +132,83 @@ class PreprocessConfig:
 
 
 @dataclass
+class TrainerConfig:
+    """Lightning ``Trainer`` settings shared by every training stage (``trainer=ddp`` for DDP)."""
+
+    accelerator: str = "cpu"
+    devices: int = 1
+    num_nodes: int = 1
+    strategy: str = "auto"
+    precision: str = "32-true"
+    deterministic: bool = True
+    num_threads: int = 2
+    log_every_n_steps: int = 10
+
+    def validate(self) -> None:
+        _require(self.devices >= 1, "trainer.devices", self.devices, ">= 1")
+        _require(self.num_nodes >= 1, "trainer.num_nodes", self.num_nodes, ">= 1")
+        _require(self.num_threads >= 1, "trainer.num_threads", self.num_threads, ">= 1")
+
+
+@dataclass
+class SegmenterConfig:
+    """SalsaNext on SGM + RGM (``train_segmenter``), its threshold baseline and outputs."""
+
+    store_dir: str = "data/grids"
+    rgm_offsets: list[int] = field(default_factory=lambda: [5])
+    width: float = 0.25
+    dropout: float = 0.2
+    batch_size: int = 8
+    max_epochs: int = 6
+    lr: float = 0.01
+    momentum: float = 0.9
+    weight_decay: float = 1e-4
+    warmup_epochs: float = 1.0
+    decay_per_epoch: float = 0.99
+    augment: bool = True
+    max_frames_per_split: int | None = None
+    threshold_dilation: int = 0
+    checkpoint_dir: str = "models/segmenter"
+    metrics_path: str = "metrics/segmenter.json"
+    variant: str = "main"
+    ablation_group: str = ""
+    resume: bool = False
+
+    def validate(self) -> None:
+        offsets = list(self.rgm_offsets)
+        _require(all(k >= 1 for k in offsets), "segmenter.rgm_offsets", offsets, "offsets >= 1")
+        _require(0 < self.width <= 4, "segmenter.width", self.width, "in (0, 4]")
+        _require(0 <= self.dropout < 1, "segmenter.dropout", self.dropout, "in [0, 1)")
+        _require(self.batch_size >= 1, "segmenter.batch_size", self.batch_size, ">= 1")
+        _require(self.max_epochs >= 1, "segmenter.max_epochs", self.max_epochs, ">= 1")
+        _require(self.lr > 0, "segmenter.lr", self.lr, "> 0")
+        _require(self.threshold_dilation >= 0, "segmenter.threshold_dilation", self.threshold_dilation, ">= 0")
+
+
+@dataclass
+class SegmenterAblationConfig:
+    """The equal, smaller budget every RGM-offset ablation variant trains under."""
+
+    max_epochs: int = 3
+    max_frames_per_split: int | None = 160
+
+    def validate(self) -> None:
+        _require(self.max_epochs >= 1, "segmenter_ablation.max_epochs", self.max_epochs, ">= 1")
+
+
+@dataclass
+class MasksConfig:
+    """``generate_masks``: predicted dynamic masks for every frame of every split."""
+
+    out_dir: str = "data/masks"
+    checkpoint: str = "models/segmenter/best.ckpt"
+    batch_size: int = 16
+
+    def validate(self) -> None:
+        _require(self.batch_size >= 1, "masks.batch_size", self.batch_size, ">= 1")
+
+
+@dataclass
 class TrackingConfig:
     """MLflow: ``uri`` null means the checkout's ``sqlite:///<root>/mlflow.db``."""
 
@@ -147,6 +224,10 @@ class RootConfig:
     grid: GridConfig = field(default_factory=GridConfig)
     simulate: SimulateStageConfig = field(default_factory=SimulateStageConfig)
     preprocess: PreprocessConfig = field(default_factory=PreprocessConfig)
+    trainer: TrainerConfig = field(default_factory=TrainerConfig)
+    segmenter: SegmenterConfig = field(default_factory=SegmenterConfig)
+    masks: MasksConfig = field(default_factory=MasksConfig)
+    segmenter_ablation: SegmenterAblationConfig = field(default_factory=SegmenterAblationConfig)
     tracking: TrackingConfig = field(default_factory=TrackingConfig)
 
 

@@ -1,0 +1,19 @@
+"""Stage `generate_masks`: predicted dynamic masks for every frame of every split.
+
+By hand (composes conf/):   python pipelines/generate_masks.py masks.batch_size=32
+From dvc.yaml:              python pipelines/generate_masks.py --config-dir . --config-name params ...
+"""
+
+import hydra
+from omegaconf import DictConfig
+
+from dynocc.stages import generate_masks, hydra_entry
+
+
+@hydra.main(version_base="1.3", config_path="../conf", config_name="config")
+def main(cfg: DictConfig) -> None:
+    hydra_entry(generate_masks.run, cfg)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,168 @@
+"""The ``train_segmenter`` stage: SalsaNext on SGM + RGM, and the RGM-threshold baseline.
+
+Outputs: ``<segmenter.checkpoint_dir>/best.ckpt`` (best validation dynamic IoU) and
+``last.ckpt`` (to resume), ``<segmenter.metrics_path>`` with the test-split keys
+``iou_static, iou_dynamic, iou_mean, precision_dynamic, recall_dynamic`` (over occupied
+cells; ``*_all_cells`` over every cell) for the network and, under ``rgm_threshold``, for
+the non-learned baseline. Everything is logged to one MLflow run through Lightning's
+``MLFlowLogger`` (metrics per epoch, the best checkpoint, example figures).
+
+The RGM time-offset ablation runs this stage once per variant (``dvc.yaml`` foreach stage
+``train_segmenter_ablation``, or a Hydra multirun); variants with the same
+``segmenter.ablation_group`` share one MLflow parent run and train under the equal budget
+of ``segmenter_ablation`` (epochs, frames per split).
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import lightning as L
+import torch
+from omegaconf import DictConfig, OmegaConf
+
+from dynocc import io
+from dynocc.config import validate_config
+from dynocc.lit.segmenter import (
+    METRIC_NAMES,
+    SegmenterDataModule,
+    SegmenterModule,
+    threshold_baseline_metrics,
+)
+from dynocc.tracking import SweepContext, repo_root, stage_run
+
+log = logging.getLogger(__name__)
+
+
+def ablation_sweep(cfg: DictConfig) -> SweepContext | None:
+    """Parent-run context shared by the variants of one ablation of one pipeline run.
+
+    The key is the group name and the configuration every variant shares (the composed
+    config without the variant's own keys), so one ``dvc repro`` gives one parent.
+    """
+    group = cfg.segmenter.ablation_group
+    if not group:
+        return None
+    shared = OmegaConf.to_container(cfg, resolve=True)
+    for key in ("rgm_offsets", "variant", "checkpoint_dir", "metrics_path"):
+        shared["segmenter"].pop(key, None)
+    digest = io.fingerprint(shared)[:12]
+    return SweepContext(
+        marker=repo_root() / ".dvc" / "tmp" / f"mlflow_parent_{group}_{digest}",
+        name=f"ablation:{group}",
+        tags={"dynocc.sweep": "ablation", "dynocc.ablation": group},
+    )
+
+
+def make_trainer(cfg: DictConfig, max_epochs: int, logger, callbacks, **overrides) -> L.Trainer:
+    """A Lightning Trainer from the ``trainer`` config section."""
+    torch.set_num_threads(cfg.trainer.num_threads)
+    kwargs = dict(
+        accelerator=cfg.trainer.accelerator,
+        devices=cfg.trainer.devices,
+        num_nodes=cfg.trainer.num_nodes,
+        strategy=cfg.trainer.strategy,
+        precision=cfg.trainer.precision,
+        deterministic=cfg.trainer.deterministic,
+        log_every_n_steps=cfg.trainer.log_every_n_steps,
+        max_epochs=max_epochs,
+        logger=logger,
+        callbacks=callbacks,
+        enable_model_summary=False,
+    )
+    kwargs.update(overrides)
+    return L.Trainer(**kwargs)
+
+
+def mlflow_logger(tracker, cfg: DictConfig):
+    """Lightning's MLFlowLogger attached to the stage's own run (same tags, same parent)."""
+    if tracker.client is None:
+        return False
+    from lightning.pytorch.loggers import MLFlowLogger
+
+    return MLFlowLogger(
+        experiment_name=cfg.tracking.experiment,
+        tracking_uri=tracker.uri,
+        run_id=tracker.run_id,
+        log_model=False,
+    )
+
+
+def run(cfg: DictConfig | dict, sweep: SweepContext | None = None, output_dir: Path = Path(".")) -> dict:
+    """Train, select on validation dynamic IoU, test; return the metrics written."""
+    from lightning.pytorch.callbacks import ModelCheckpoint
+
+    cfg = validate_config(cfg)
+    seg = cfg.segmenter
+    max_epochs, max_frames = seg.max_epochs, seg.max_frames_per_split
+    if seg.ablation_group:
+        # Every ablation variant trains under the same, smaller budget.
+        max_epochs = cfg.segmenter_ablation.max_epochs
+        max_frames = cfg.segmenter_ablation.max_frames_per_split
+    L.seed_everything(cfg.seed, workers=True)
+    checkpoint_dir = output_dir / seg.checkpoint_dir
+    metrics_path = output_dir / seg.metrics_path
+    offsets = [int(k) for k in seg.rgm_offsets]
+
+    datamodule = SegmenterDataModule(
+        seg.store_dir,
+        offsets,
+        batch_size=seg.batch_size,
+        augment=seg.augment,
+        max_frames_per_split=max_frames,
+        seed=cfg.seed,
+    )
+    module = SegmenterModule(
+        in_channels=datamodule.in_channels,
+        width=seg.width,
+        dropout=seg.dropout,
+        class_weights=datamodule.class_weights(),
+        lr=seg.lr,
+        momentum=seg.momentum,
+        weight_decay=seg.weight_decay,
+        warmup_epochs=seg.warmup_epochs,
+        decay_per_epoch=seg.decay_per_epoch,
+    )
+    with stage_run(
+        f"train_segmenter[{seg.variant}]",
+        OmegaConf.to_container(cfg, resolve=True),
+        experiment=cfg.tracking.experiment,
+        uri=cfg.tracking.uri,
+        sweep=sweep or ablation_sweep(cfg),
+        enabled=cfg.tracking.enabled,
+    ) as tracker:
+        tracker.set_tag("dynocc.variant", seg.variant)
+        tracker.log_params({"model.parameters": sum(p.numel() for p in module.parameters())})
+        best = ModelCheckpoint(
+            dirpath=checkpoint_dir, filename="best", monitor="val/iou_dynamic", mode="max", save_last=True,
+            enable_version_counter=False,
+        )
+        trainer = make_trainer(cfg, max_epochs, mlflow_logger(tracker, cfg), [best])
+        resume = checkpoint_dir / "last.ckpt"
+        resuming = seg.resume and resume.exists()
+        trainer.fit(module, datamodule=datamodule, ckpt_path=str(resume) if resuming else None)
+        best_path = Path(best.best_model_path or resume)
+        (tested,) = trainer.test(module, datamodule=datamodule, ckpt_path=str(best_path), verbose=False)
+        metrics = {name: round(float(tested[f"test/{name}"]), 5) for name in METRIC_NAMES}
+        metrics.update({f"{name}_all_cells": round(float(tested[f"test/{name}_all_cells"]), 5) for name in METRIC_NAMES})
+        baseline = threshold_baseline_metrics(
+            seg.store_dir, "test", offsets or [5], dilation=seg.threshold_dilation,
+            max_frames=max_frames, seed=cfg.seed,
+        ) if offsets else {}
+        result = {
+            **metrics,
+            "variant": seg.variant,
+            "rgm_offsets": offsets,
+            "best_epoch": int(torch.load(best_path, map_location="cpu", weights_only=False)["epoch"]),
+            "parameters": sum(p.numel() for p in module.parameters()),
+            "rgm_threshold": {k: round(float(v), 5) for k, v in baseline.items()},
+        }
+        io.write_json(metrics_path, result)
+        tracker.log_metrics({f"rgm_threshold.{k}": v for k, v in result["rgm_threshold"].items()})
+        tracker.log_artifact(metrics_path)
+        tracker.log_artifact(best_path, "checkpoints")
+        if best_path.name != "best.ckpt":
+            io.atomic_copy(best_path, checkpoint_dir / "best.ckpt")
+    log.info("segmenter %s: test %s; threshold baseline %s", seg.variant, metrics, result["rgm_threshold"])
+    return result
