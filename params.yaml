@@ -98,7 +98,7 @@ segmenter:
   width: 0.25
   dropout: 0.2
   batch_size: 8
-  max_epochs: 6
+  max_epochs: 5
   lr: 0.01
   momentum: 0.9
   weight_decay: 0.0001
@@ -113,8 +113,8 @@ segmenter:
   ablation_group: ''
   resume: false
 segmenter_ablation:
-  max_epochs: 3
-  max_frames_per_split: 160
+  max_epochs: 2
+  max_frames_per_split: 120
 masks:
   out_dir: data/masks
   checkpoint: models/segmenter/best.ckpt

@@ -159,7 +159,7 @@ class SegmenterConfig:
     width: float = 0.25
     dropout: float = 0.2
     batch_size: int = 8
-    max_epochs: int = 6
+    max_epochs: int = 5
     lr: float = 0.01
     momentum: float = 0.9
     weight_decay: float = 1e-4
@@ -189,8 +189,8 @@ class SegmenterConfig:
 class SegmenterAblationConfig:
     """The equal, smaller budget every RGM-offset ablation variant trains under."""
 
-    max_epochs: int = 3
-    max_frames_per_split: int | None = 160
+    max_epochs: int = 2
+    max_frames_per_split: int | None = 120
 
     def validate(self) -> None:
         _require(self.max_epochs >= 1, "segmenter_ablation.max_epochs", self.max_epochs, ">= 1")
