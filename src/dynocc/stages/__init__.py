@@ -12,6 +12,25 @@ from omegaconf import DictConfig
 from dynocc.config import ConfigError
 
 
+def tracked_run(cfg: DictConfig, stage: str, sweep=None, params: dict | None = None):
+    """The MLflow run of one stage execution, configured by ``cfg.tracking``.
+
+    Logs the whole resolved configuration as parameters unless ``params`` is given.
+    """
+    from omegaconf import OmegaConf
+
+    from dynocc.tracking import stage_run
+
+    return stage_run(
+        stage,
+        OmegaConf.to_container(cfg, resolve=True) if params is None else params,
+        experiment=cfg.tracking.experiment,
+        uri=cfg.tracking.uri,
+        sweep=sweep,
+        enabled=cfg.tracking.enabled,
+    )
+
+
 def hydra_entry(run: Callable[..., Any], cfg: DictConfig) -> Any:
     """Run a stage from a Hydra app: bad config exits with status 2 and a one-line message.
 

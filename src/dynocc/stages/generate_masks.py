@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 from torch.utils.data import DataLoader, Dataset
 from tqdm.auto import tqdm
 
@@ -29,9 +29,10 @@ from dynocc.lit.segmenter import (
     metrics_from_counts,
     segment_inputs,
 )
+from dynocc.stages import tracked_run
 from dynocc.stages.train_segmenter import make_trainer
 from dynocc.store import grids as store
-from dynocc.tracking import SweepContext, stage_run
+from dynocc.tracking import SweepContext
 
 log = logging.getLogger(__name__)
 
@@ -79,14 +80,7 @@ def run(cfg: DictConfig | dict, sweep: SweepContext | None = None, output_dir: P
     out_dir = output_dir / cfg.masks.out_dir
     counts = {split: {"occupied": np.zeros(4, np.int64), "all": np.zeros(4, np.int64)} for split in store.SPLITS}
 
-    with stage_run(
-        "generate_masks",
-        OmegaConf.to_container(cfg, resolve=True),
-        experiment=cfg.tracking.experiment,
-        uri=cfg.tracking.uri,
-        sweep=sweep,
-        enabled=cfg.tracking.enabled,
-    ) as tracker:
+    with tracked_run(cfg, "generate_masks", sweep=sweep) as tracker:
         trainer = make_trainer(cfg, 1, logger=False, callbacks=[], enable_progress_bar=False)
         for entry in tqdm(manifest["segments"], desc="generate_masks", unit="segment", dynamic_ncols=True):
             grids = store.read_segment_grids(store_dir / entry["file"])

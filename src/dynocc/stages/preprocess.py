@@ -22,7 +22,7 @@ from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 from tqdm.auto import tqdm
 
 from dynocc import io
@@ -35,8 +35,9 @@ from dynocc.representations import (
     RepresentationParams,
     segment_representations,
 )
+from dynocc.stages import tracked_run
 from dynocc.store import grids as store
-from dynocc.tracking import SweepContext, stage_run
+from dynocc.tracking import SweepContext
 
 log = logging.getLogger(__name__)
 
@@ -97,14 +98,7 @@ def run(cfg: DictConfig | dict, sweep: SweepContext | None = None, output_dir: P
     todo = [s for s in segments if not store.is_complete(paths[s.name], fingerprint)]
     log.info("preprocess: %d segments, %d to process", len(segments), len(todo))
 
-    with stage_run(
-        "preprocess",
-        OmegaConf.to_container(cfg, resolve=True),
-        experiment=cfg.tracking.experiment,
-        uri=cfg.tracking.uri,
-        sweep=sweep,
-        enabled=cfg.tracking.enabled,
-    ) as tracker:
+    with tracked_run(cfg, "preprocess", sweep=sweep) as tracker:
         started = time.perf_counter()
         results = _run_pool(todo, params, paths, fingerprint, cfg.preprocess.num_workers)
         wall_s = time.perf_counter() - started

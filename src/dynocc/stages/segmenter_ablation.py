@@ -15,8 +15,9 @@ from omegaconf import DictConfig, OmegaConf
 
 from dynocc import io
 from dynocc.config import ConfigError, validate_config
+from dynocc.stages import tracked_run
 from dynocc.stages.train_segmenter import ablation_sweep
-from dynocc.tracking import SweepContext, stage_run
+from dynocc.tracking import SweepContext
 
 VARIANT_DIR = Path("metrics/segmenter_ablation")
 TABLE_PATH = Path("metrics/segmenter_ablation.json")
@@ -61,14 +62,7 @@ def run(cfg: DictConfig | dict, sweep: SweepContext | None = None, output_dir: P
     plt.close(figure)
 
     group_cfg = OmegaConf.merge(cfg, {"segmenter": {"ablation_group": "rgm_offsets"}})
-    with stage_run(
-        "segmenter_ablation",
-        {"variants": list(table)},
-        experiment=cfg.tracking.experiment,
-        uri=cfg.tracking.uri,
-        sweep=sweep or ablation_sweep(group_cfg),
-        enabled=cfg.tracking.enabled,
-    ) as tracker:
+    with tracked_run(cfg, "segmenter_ablation", sweep=sweep or ablation_sweep(group_cfg), params={"variants": list(table)}) as tracker:
         tracker.log_metrics({f"{v}.iou_dynamic": m["iou_dynamic"] for v, m in table.items()})
         tracker.log_artifact(output_dir / TABLE_PATH)
         tracker.log_artifact(output_dir / PLOT_PATH, "figures")

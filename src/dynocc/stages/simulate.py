@@ -27,7 +27,8 @@ from dynocc import io
 from dynocc.config import validate_config
 from dynocc.data import archive
 from dynocc.data.sim.source import object_is_moving, segment_name, simulate_segment
-from dynocc.tracking import SweepContext, stage_run
+from dynocc.stages import tracked_run
+from dynocc.tracking import SweepContext
 
 log = logging.getLogger(__name__)
 
@@ -78,14 +79,7 @@ def run(cfg: DictConfig | dict, sweep: SweepContext | None = None, output_dir: P
     todo = [i for i, path in enumerate(paths) if not archive.is_complete(path, expected)]
     log.info("simulate: %d segments configured, %d to simulate", len(paths), len(todo))
 
-    with stage_run(
-        "simulate",
-        OmegaConf.to_container(cfg, resolve=True),
-        experiment=cfg.tracking.experiment,
-        uri=cfg.tracking.uri,
-        sweep=sweep,
-        enabled=cfg.tracking.enabled,
-    ) as tracker:
+    with tracked_run(cfg, "simulate", sweep=sweep) as tracker:
         started = time.perf_counter()
         _run_pool(sim_cfg, cfg.seed, todo, paths, cfg.simulate.num_workers)
         wall_s = time.perf_counter() - started

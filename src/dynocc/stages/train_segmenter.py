@@ -30,7 +30,8 @@ from dynocc.lit.segmenter import (
     SegmenterModule,
     threshold_baseline_metrics,
 )
-from dynocc.tracking import SweepContext, repo_root, stage_run
+from dynocc.stages import tracked_run
+from dynocc.tracking import SweepContext, repo_root
 
 log = logging.getLogger(__name__)
 
@@ -124,14 +125,7 @@ def run(cfg: DictConfig | dict, sweep: SweepContext | None = None, output_dir: P
         warmup_epochs=seg.warmup_epochs,
         decay_per_epoch=seg.decay_per_epoch,
     )
-    with stage_run(
-        f"train_segmenter[{seg.variant}]",
-        OmegaConf.to_container(cfg, resolve=True),
-        experiment=cfg.tracking.experiment,
-        uri=cfg.tracking.uri,
-        sweep=sweep or ablation_sweep(cfg),
-        enabled=cfg.tracking.enabled,
-    ) as tracker:
+    with tracked_run(cfg, f"train_segmenter[{seg.variant}]", sweep=sweep or ablation_sweep(cfg)) as tracker:
         tracker.set_tag("dynocc.variant", seg.variant)
         tracker.log_params({"model.parameters": sum(p.numel() for p in module.parameters())})
         best = ModelCheckpoint(
