@@ -56,7 +56,14 @@ def build_segmenter(name: str, **kwargs: Any) -> Any:
 
 def _import_builtin() -> None:
     # Importing the modules runs their @register decorators.
-    from dynocc.models import salsanext  # noqa: F401
+    import importlib
+
+    for module in ("salsanext", "prednet", "double_prong", "predrnnpp", "mim"):
+        try:
+            importlib.import_module(f"dynocc.models.{module}")
+        except ModuleNotFoundError as error:
+            if error.name != f"dynocc.models.{module}":
+                raise
 
 
 __all__ = ["available", "build", "build_segmenter", "register"]
