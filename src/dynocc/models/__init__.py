@@ -56,14 +56,7 @@ def build_segmenter(name: str, **kwargs: Any) -> Any:
 
 def _import_builtin() -> None:
     # Importing the modules runs their @register decorators.
-    import importlib
-
-    for module in ("salsanext", "prednet", "double_prong", "predrnnpp", "mim"):
-        try:
-            importlib.import_module(f"dynocc.models.{module}")
-        except ModuleNotFoundError as error:
-            if error.name != f"dynocc.models.{module}":
-                raise
+    from dynocc.models import double_prong, mim, prednet, predrnnpp, salsanext  # noqa: F401
 
 
 __all__ = ["available", "build", "build_segmenter", "register"]
