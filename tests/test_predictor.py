@@ -1,0 +1,249 @@
+"""Sequence windows, the two training modes and evaluation of ``dynocc.lit.predictor``."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import lightning as L
+import numpy as np
+import pytest
+import torch
+
+from dynocc.lit.predictor import (
+    PredictorDataModule,
+    PredictorModule,
+    SequenceDataset,
+    time_weights,
+    weighted_layer0_loss,
+)
+from dynocc.stages.generate_masks import write_masks
+from dynocc.store.grids import SegmentGrids, read_segment_grids, write_manifest, write_segment_grids
+
+torch.set_num_threads(1)
+
+SIZE, FRAMES, T, OBSERVED = 32, 14, 6, 2
+TINY = {
+    "double_prong": {"static_stack": (2, 8, 16), "dynamic_stack": (2, 8)},
+    "prednet": {"stack_sizes": (2, 8)},
+    "predrnnpp": {"num_hidden": (8, 8), "filter_size": 3, "patch_size": 4},
+    "mim": {"num_hidden": (8, 8), "filter_size": 3, "patch_size": 4},
+}
+
+
+def make_segment(name: str, frames: int, moving: bool, rng: np.random.Generator) -> SegmentGrids:
+    """Free background, a static 6x6 block and (``moving``) a 4x4 square moving 1 cell per
+    frame along x, marked dynamic."""
+    eogm = np.zeros((frames, 2, SIZE, SIZE), np.float32)
+    eogm[:, 1] = 0.6 + 0.05 * rng.random((frames, SIZE, SIZE))
+    eogm[:, 0, 20:26, 20:26], eogm[:, 1, 20:26, 20:26] = 0.95, 0.0
+    dynamic = np.zeros((frames, SIZE, SIZE), bool)
+    if moving:
+        for t in range(frames):
+            x = 2 + t
+            eogm[t, 0, 6:10, x : x + 4], eogm[t, 1, 6:10, x : x + 4] = 0.95, 0.0
+            dynamic[t, 6:10, x : x + 4] = True
+    return SegmentGrids(
+        name=name,
+        timestamps_us=np.arange(frames, dtype=np.int64) * 100_000,
+        poses=np.tile(np.eye(4), (frames, 1, 1)),
+        sgm=np.ones((frames, SIZE, SIZE), np.uint8),
+        eogm=eogm.astype(np.float16),
+        dynamic_mask=dynamic,
+        rgm=np.zeros((frames, 1, SIZE, SIZE), np.uint8),
+        rgm_offsets=np.array([5], np.int64),
+        rgm_valid=np.ones((frames, 1), bool),
+        resolution_m=1 / 3,
+    )
+
+
+@pytest.fixture(scope="module")
+def store(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("store")
+    rng = np.random.default_rng(0)
+    layout = [("a", "train", True), ("b", "train", False), ("c", "val", True), ("d", "test", True)]
+    entries = []
+    for name, split, moving in layout:
+        write_segment_grids(root / "segments" / f"{name}.npz", make_segment(name, FRAMES, moving, rng))
+        entries.append({"name": name, "file": f"segments/{name}.npz", "frames": FRAMES, "split": split})
+    write_manifest(root / "manifest.json", entries)
+    return root
+
+
+def first_batch(store: Path, split: str = "train", batch: int = 2) -> dict:
+    data = SequenceDataset(store, split, window=T, require_dynamic=True)
+    return next(iter(torch.utils.data.DataLoader(data, batch_size=batch)))
+
+
+# ----------------------------------------------------------------------------- data
+
+
+def test_window_shapes_and_strides(store):
+    train = SequenceDataset(store, "train", window=T)
+    assert len(train) == 2 * (FRAMES - T + 1)
+    item = train[0]
+    assert item["masses"].shape == (T, 2, SIZE, SIZE) and item["masses"].dtype == torch.float32
+    assert item["mask"].shape == item["true_mask"].shape == (T, 1, SIZE, SIZE)
+    assert item["segment"] == "a" and item["start"] == 0
+    test = SequenceDataset(store, "test", window=T)
+    starts = [test[i]["start"] for i in range(len(test))]
+    assert starts == [0, T]  # non-overlapping, last partial window dropped
+    assert len(SequenceDataset(store, "train", window=T, max_windows=3)) == 3
+
+
+def test_mask_sources(store, tmp_path):
+    grids = read_segment_grids(store / "segments" / "a.npz")
+    gt = SequenceDataset(store, "train", window=T)[1]
+    assert torch.equal(gt["mask"][:, 0].bool(), torch.from_numpy(grids.dynamic_mask[1 : 1 + T]))
+    assert torch.equal(gt["mask"], gt["true_mask"])
+    none = SequenceDataset(store, "train", window=T, mask_source="none")[1]
+    assert not none["mask"].any() and torch.equal(none["true_mask"], gt["true_mask"])
+    rng = np.random.default_rng(1)
+    predicted = {}
+    for name in "ab":
+        predicted[name] = rng.random((FRAMES, SIZE, SIZE)) < 0.3
+        write_masks(tmp_path / "segments" / f"{name}.npz", predicted[name], predicted[name] * 0.9)
+    item = SequenceDataset(store, "train", window=T, mask_source="predicted", masks_dir=tmp_path)[1]
+    assert torch.equal(item["mask"][:, 0].bool(), torch.from_numpy(predicted["a"][1 : 1 + T]))
+    assert torch.equal(item["true_mask"], gt["true_mask"])
+
+
+def test_require_dynamic_drops_static_windows(store):
+    data = SequenceDataset(store, "train", window=T, require_dynamic=True)
+    assert {data[i]["segment"] for i in range(len(data))} == {"a"}
+    assert all(data[i]["true_mask"].any() for i in range(len(data)))
+
+
+def test_datamodule_seeded_shuffle(store):
+    def order(seed: int) -> list[int]:
+        dm = PredictorDataModule(store, window=T, batch_size=4, require_dynamic=False, seed=seed)
+        dm.setup("fit")
+        return [int(s) for b in dm.train_dataloader() for s in b["start"]]
+
+    assert order(3) == order(3)
+    dm = PredictorDataModule(store, window=T, batch_size=4, seed=0)
+    dm.setup("test")
+    assert len(dm.dataset("test")) == 2
+
+
+# ----------------------------------------------------------------------------- losses
+
+
+def test_time_weights_ignore_frame_zero():
+    w = time_weights(T)
+    assert w[0] == 0 and torch.allclose(w[1:], torch.full((T - 1,), 1 / (T - 1)))
+    errors = torch.rand(3, T, 2)
+    changed = errors.clone()
+    changed[:, 0] = 1e6
+    assert torch.allclose(weighted_layer0_loss(errors), weighted_layer0_loss(changed))
+    assert torch.allclose(weighted_layer0_loss(errors), errors[:, 1:, 0].mean())
+
+
+@pytest.mark.parametrize("name", list(TINY))
+def test_mode2_feeds_back_its_own_outputs(store, name):
+    torch.manual_seed(0)
+    module = PredictorModule(name, TINY[name], mode=2, observed=OBSERVED).eval()
+    batch = first_batch(store)
+    noisy = {**batch, "masses": batch["masses"].clone(), "mask": batch["mask"].clone()}
+    noisy["masses"][:, OBSERVED:] = torch.rand_like(noisy["masses"][:, OBSERVED:])
+    noisy["mask"][:, OBSERVED:] = torch.rand_like(noisy["mask"][:, OBSERVED:]).round()
+    with torch.no_grad():
+        clean, perturbed = module.predict_future(batch), module.predict_future(noisy)
+        loss, _ = module.compute_loss(batch)
+    assert clean.shape == (2, T - OBSERVED, 2, SIZE, SIZE)
+    assert torch.equal(clean, perturbed)
+    assert torch.isfinite(loss)
+    assert module.hparams.num_parameters > 0
+
+
+def test_nan_batch_raises(store):
+    module = PredictorModule("prednet", TINY["prednet"], mode=1, observed=OBSERVED)
+    batch = first_batch(store)
+    batch["masses"][0, 3, 0, 5, 5] = float("nan")
+    with pytest.raises(FloatingPointError, match="non-finite"):
+        module.training_step(batch, 0)
+
+
+# ----------------------------------------------------------------------------- training
+
+
+class _Fixed(torch.utils.data.Dataset):
+    def __init__(self, batch: dict):
+        self.items = [{k: v[i] for k, v in batch.items()} for i in range(len(batch["start"]))]
+
+    def __len__(self) -> int:
+        return len(self.items)
+
+    def __getitem__(self, i: int) -> dict:
+        return self.items[i]
+
+
+def _fit(module: PredictorModule, batch: dict, steps: int) -> None:
+    loader = torch.utils.data.DataLoader(_Fixed(batch), batch_size=len(batch["start"]))
+    trainer = L.Trainer(
+        max_steps=steps,
+        accelerator="cpu",
+        logger=False,
+        enable_checkpointing=False,
+        enable_progress_bar=False,
+        enable_model_summary=False,
+        gradient_clip_val=1.0,
+    )
+    trainer.fit(module, loader)
+
+
+def _loss(module: PredictorModule, batch: dict) -> float:
+    with torch.no_grad():
+        return float(module.compute_loss(batch)[0])
+
+
+@pytest.mark.parametrize("name", ["double_prong", "predrnnpp"])
+def test_mode1_then_mode2_training(store, name):
+    torch.manual_seed(0)
+    batch = first_batch(store)
+    mode1 = PredictorModule(name, TINY[name], mode=1, observed=OBSERVED, lr=1e-2)
+    before = _loss(mode1, batch)
+    _fit(mode1, batch, 15)
+    after = _loss(mode1, batch)
+    assert after < before
+
+    mode2 = PredictorModule(name, TINY[name], mode=2, observed=OBSERVED, lr=1e-3, ss_steps=4)
+    mode2.load_model_weights(mode1.model.state_dict())
+    start = _loss(mode2, batch)
+    _fit(mode2, batch, 5)
+    end = _loss(mode2, batch)
+    assert np.isfinite(start) and np.isfinite(end)
+    if name == "predrnnpp":
+        assert mode2.teacher_forcing_probability() == 0.0
+
+
+def test_validation_logs_mse(store):
+    module = PredictorModule("prednet", TINY["prednet"], mode=2, observed=OBSERVED)
+    dm = PredictorDataModule(store, window=T, batch_size=2)
+    trainer = L.Trainer(accelerator="cpu", logger=False, enable_checkpointing=False,
+                        enable_progress_bar=False, enable_model_summary=False)
+    (metrics,) = trainer.validate(module, datamodule=dm)
+    assert {"val/mse", "val/loss", "val/dynamic_mse"} <= set(metrics)
+    assert 0 <= metrics["val/dynamic_mse"] <= metrics["val/mse"] <= 1
+
+
+def test_nan_stops_trainer_and_checkpoint_round_trip(store, tmp_path):
+    batch = first_batch(store)
+    module = PredictorModule("prednet", TINY["prednet"], mode=1, observed=OBSERVED, lr=1e-2)
+    loader = torch.utils.data.DataLoader(_Fixed(batch), batch_size=2)
+    trainer = L.Trainer(max_steps=1, accelerator="cpu", logger=False, enable_checkpointing=False,
+                        enable_progress_bar=False, enable_model_summary=False)
+    trainer.fit(module, loader)
+    path = tmp_path / "mode1.ckpt"
+    trainer.save_checkpoint(path)
+    loaded = PredictorModule.load_from_checkpoint(path, weights_only=False)
+    assert loaded.hparams.num_parameters == module.hparams.num_parameters
+    mode2 = PredictorModule("prednet", TINY["prednet"], mode=2, observed=OBSERVED)
+    mode2.load_model_weights(path)
+    for key, value in module.model.state_dict().items():
+        assert torch.equal(mode2.model.state_dict()[key], value)
+    bad = {**batch, "masses": batch["masses"].clone()}
+    bad["masses"][:, 2] = float("nan")
+    trainer = L.Trainer(max_steps=1, accelerator="cpu", logger=False, enable_checkpointing=False,
+                        enable_progress_bar=False, enable_model_summary=False)
+    with pytest.raises(FloatingPointError, match="non-finite loss at step"):
+        trainer.fit(mode2, torch.utils.data.DataLoader(_Fixed(bad), batch_size=2))
