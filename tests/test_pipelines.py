@@ -65,3 +65,12 @@ def test_bad_override_exits_with_a_message_naming_the_key(workdir):
     result = _run(["+data.sim.lidar.num_lasers=3"], workdir)
     assert result.returncode == 2
     assert "data.sim.lidar.num_lasers" in result.stderr
+
+
+def test_missing_input_exits_with_a_message_naming_it(workdir):
+    result = subprocess.run(
+        [sys.executable, str(REPO_ROOT / "pipelines" / "preprocess.py"), "tracking.enabled=false"],
+        cwd=workdir, capture_output=True, text=True, timeout=600,
+    )
+    assert result.returncode == 3
+    assert "data/sim/manifest.json does not exist: run the simulate stage first" in result.stderr

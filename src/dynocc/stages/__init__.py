@@ -32,7 +32,8 @@ def tracked_run(cfg: DictConfig, stage: str, sweep=None, params: dict | None = N
 
 
 def hydra_entry(run: Callable[..., Any], cfg: DictConfig) -> Any:
-    """Run a stage from a Hydra app: bad config exits with status 2 and a one-line message.
+    """Run a stage from a Hydra app: bad config exits with status 2, bad input data (missing
+    or corrupt files, broken frame records) with status 3, each with a one-line message.
 
     In a multirun every job writes its outputs (data, models, metrics, plots) under its own
     Hydra job folder (``outputs/multirun/<date>/<time>/<job>/``), so the jobs of a sweep
@@ -47,8 +48,15 @@ def hydra_entry(run: Callable[..., Any], cfg: DictConfig) -> Any:
         from hydra.core.hydra_config import HydraConfig
 
         output_dir = Path(HydraConfig.get().runtime.output_dir)
+    from dynocc.data.frame import FrameError
+    from dynocc.data.sources import SourceError
+    from dynocc.store.grids import StoreError
+
     try:
         return run(cfg, sweep=sweep, output_dir=output_dir)
     except ConfigError as error:
         print(f"dynocc: configuration error: {error}", file=sys.stderr)
         sys.exit(2)
+    except (FrameError, SourceError, StoreError) as error:
+        print(f"dynocc: input error: {error}", file=sys.stderr)
+        sys.exit(3)
