@@ -98,14 +98,14 @@ segmenter:
   width: 0.25
   dropout: 0.2
   batch_size: 8
-  max_epochs: 5
+  max_epochs: 12
   lr: 0.01
   momentum: 0.9
   weight_decay: 0.0001
   warmup_epochs: 1.0
   decay_per_epoch: 0.99
   augment: true
-  max_frames_per_split: null
+  max_frames_per_split: 200
   threshold_dilation: 0
   checkpoint_dir: models/segmenter
   metrics_path: metrics/segmenter.json
@@ -113,8 +113,8 @@ segmenter:
   ablation_group: ''
   resume: false
 segmenter_ablation:
-  max_epochs: 2
-  max_frames_per_split: 120
+  max_epochs: 3
+  max_frames_per_split: 100
 masks:
   out_dir: data/masks
   checkpoint: models/segmenter/best.ckpt

@@ -45,14 +45,14 @@ segmenter:
   width: 0.25                 # channel multiplier; 1.0 is the paper's 6.7 M network
   dropout: 0.2
   batch_size: 8
-  max_epochs: 5               # the paper: 60 (conf/experiment/paper.yaml)
+  max_epochs: 12              # the paper: 60 (conf/experiment/paper.yaml)
   lr: 0.01
   momentum: 0.9
   weight_decay: 0.0001
   warmup_epochs: 1.0
   decay_per_epoch: 0.99
   augment: true
-  max_frames_per_split: null
+  max_frames_per_split: 200   # seeded subset per split per run, to fit the CPU demo
   threshold_dilation: 0       # of the RGM in the non-learned baseline, cells
   checkpoint_dir: models/segmenter
   metrics_path: metrics/segmenter.json
@@ -63,8 +63,8 @@ segmenter:
 # The RGM time-offset ablation (dvc.yaml foreach stage `train_segmenter_ablation`):
 # each variant trains under this smaller, equal budget.
 segmenter_ablation:
-  max_epochs: 2
-  max_frames_per_split: 120
+  max_epochs: 3
+  max_frames_per_split: 100
 
 masks:
   out_dir: data/masks

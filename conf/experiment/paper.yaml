@@ -12,6 +12,7 @@ segmenter:
   width: 1.0
   batch_size: 16
   max_epochs: 60
+  max_frames_per_split: null
   rgm_offsets: [5]
 segmenter_ablation:
   max_epochs: 60

@@ -159,14 +159,14 @@ class SegmenterConfig:
     width: float = 0.25
     dropout: float = 0.2
     batch_size: int = 8
-    max_epochs: int = 5
+    max_epochs: int = 12
     lr: float = 0.01
     momentum: float = 0.9
     weight_decay: float = 1e-4
     warmup_epochs: float = 1.0
     decay_per_epoch: float = 0.99
     augment: bool = True
-    max_frames_per_split: int | None = None
+    max_frames_per_split: int | None = 200
     threshold_dilation: int = 0
     checkpoint_dir: str = "models/segmenter"
     metrics_path: str = "metrics/segmenter.json"
@@ -189,8 +189,8 @@ class SegmenterConfig:
 class SegmenterAblationConfig:
     """The equal, smaller budget every RGM-offset ablation variant trains under."""
 
-    max_epochs: int = 2
-    max_frames_per_split: int | None = 120
+    max_epochs: int = 3
+    max_frames_per_split: int | None = 100
 
     def validate(self) -> None:
         _require(self.max_epochs >= 1, "segmenter_ablation.max_epochs", self.max_epochs, ">= 1")
