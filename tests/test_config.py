@@ -59,3 +59,25 @@ def test_dvc_stage_params_exist_in_params_yaml():
             for part in key.split("."):
                 assert isinstance(node, dict) and part in node, f"stage {name}: param {key} not in params.yaml"
                 node = node[part]
+
+
+def test_schema_defaults_match_conf_except_the_demo_sensor():
+    """One set of defaults: the dataclasses mirror conf/, except the demo's smaller sensor
+    (the LidarConfig default is Waymo's 2650 azimuth steps, the demo uses 1024)."""
+    from omegaconf import OmegaConf
+
+    from dynocc.config.schema import RootConfig
+
+    schema = OmegaConf.to_container(OmegaConf.structured(RootConfig))
+    conf = composed_params()
+    assert schema["data"]["sim"]["lidar"].pop("azimuth_steps") == 2650
+    assert conf["data"]["sim"]["lidar"].pop("azimuth_steps") == 1024
+
+    def same(a, b):
+        if isinstance(a, dict):
+            return a.keys() == b.keys() and all(same(a[k], b[k]) for k in a)
+        if isinstance(a, list):
+            return len(a) == len(b) and all(same(x, y) for x, y in zip(a, b))
+        return a == pytest.approx(b) if isinstance(a, float) else a == b
+
+    assert same(schema, conf)
