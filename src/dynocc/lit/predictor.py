@@ -53,8 +53,9 @@ from typing import Any
 import lightning as L
 import numpy as np
 import torch
-from torch.utils.data import DataLoader, Dataset
+from torch.utils.data import Dataset
 
+from dynocc.lit.data import SplitDataModule
 from dynocc.models import build
 from dynocc.store.grids import StoreError, read_manifest, read_segment_grids
 
@@ -198,7 +199,7 @@ class SequenceDataset(Dataset):
         }
 
 
-class PredictorDataModule(L.LightningDataModule):
+class PredictorDataModule(SplitDataModule):
     """Train / val / test :class:`SequenceDataset` s of one store (``predict``: test).
 
     ``require_dynamic`` and ``max_windows`` apply to the training split only (evaluation uses
@@ -248,34 +249,6 @@ class PredictorDataModule(L.LightningDataModule):
                 seed=self.seed,
             )
         return self.datasets[split]
-
-    def setup(self, stage: str | None = None) -> None:
-        splits = {"fit": ("train", "val"), "validate": ("val",), "test": ("test",), "predict": ("test",)}
-        for split in splits.get(stage, ("train", "val", "test")):
-            self.dataset(split)
-
-    def _loader(self, split: str, shuffle: bool) -> DataLoader:
-        generator = torch.Generator().manual_seed(self.seed) if shuffle else None
-        return DataLoader(
-            self.dataset(split),
-            batch_size=self.batch_size,
-            shuffle=shuffle,
-            num_workers=self.num_workers,
-            persistent_workers=self.num_workers > 0,
-            generator=generator,
-        )
-
-    def train_dataloader(self) -> DataLoader:
-        return self._loader("train", shuffle=True)
-
-    def val_dataloader(self) -> DataLoader:
-        return self._loader("val", shuffle=False)
-
-    def test_dataloader(self) -> DataLoader:
-        return self._loader("test", shuffle=False)
-
-    def predict_dataloader(self) -> DataLoader:
-        return self._loader("test", shuffle=False)
 
 
 # ----------------------------------------------------------------------------- losses

@@ -39,10 +39,11 @@ import lightning as L
 import numpy as np
 import torch
 from torch import nn
-from torch.utils.data import DataLoader, Dataset
+from torch.utils.data import Dataset
 from torchmetrics.classification import BinaryPrecision, BinaryRecall, MulticlassJaccardIndex
 
 from dynocc.grids import Cell
+from dynocc.lit.data import SplitDataModule
 from dynocc.lit.losses import inverse_frequency_weights, lovasz_softmax, masked_cross_entropy
 from dynocc.models import build_segmenter
 from dynocc.store.grids import SegmentGrids, StoreError, read_manifest, read_segment_grids
@@ -348,7 +349,7 @@ def random_square_symmetry(*arrays: np.ndarray) -> list[np.ndarray]:
     return square_symmetry(arrays, quarter_turns, mirror)
 
 
-class SegmenterDataModule(L.LightningDataModule):
+class SegmenterDataModule(SplitDataModule):
     """Train / val / test :class:`SegmentationDataset` s of one store (``predict``: test).
 
     Args:
@@ -397,44 +398,10 @@ class SegmenterDataModule(L.LightningDataModule):
             )
         return self.datasets[split]
 
-    def setup(self, stage: str | None = None) -> None:
-        splits = {
-            "fit": ("train", "val"),
-            "validate": ("val",),
-            "test": ("test",),
-            "predict": ("test",),
-        }
-        for split in splits.get(stage, ("train", "val", "test")):
-            self.dataset(split)
-
     def class_weights(self) -> list[float]:
         """Inverse-frequency weights ``[static, dynamic]`` over the training split's occupied
         cells (see ``dynocc.lit.losses.inverse_frequency_weights``)."""
         return inverse_frequency_weights(self.dataset("train").class_counts()).tolist()
-
-    def _loader(self, split: str, shuffle: bool) -> DataLoader:
-        generator = torch.Generator().manual_seed(self.seed) if shuffle else None
-        return DataLoader(
-            self.dataset(split),
-            batch_size=self.batch_size,
-            shuffle=shuffle,
-            num_workers=self.num_workers,
-            persistent_workers=self.num_workers > 0,
-            pin_memory=False,
-            generator=generator,
-        )
-
-    def train_dataloader(self) -> DataLoader:
-        return self._loader("train", shuffle=True)
-
-    def val_dataloader(self) -> DataLoader:
-        return self._loader("val", shuffle=False)
-
-    def test_dataloader(self) -> DataLoader:
-        return self._loader("test", shuffle=False)
-
-    def predict_dataloader(self) -> DataLoader:
-        return self._loader("test", shuffle=False)
 
 
 # ----------------------------------------------------------------------------- module
