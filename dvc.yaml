@@ -35,13 +35,15 @@ stages:
       - src/dynocc/representations.py
       - src/dynocc/stages/preprocess.py
       - src/dynocc/store
-      - data/sim
+      - src/dynocc/data
+      # the configured dataset folder: data/sim (the simulate stage's output) by default,
+      # a Waymo v2 or SemanticKITTI folder with -S data=waymo_v2 -S data.root=/path
+      - ${data.root}
     params:
       - seed
       - grid
       - preprocess
-      - data.source
-      - data.root
+      - data
     outs:
       - data/grids:
           persist: true
@@ -141,3 +143,95 @@ stages:
           template: bar_horizontal_sorted
       - plots/segmenter_ablation.png:
           cache: false
+
+  # Occupancy prediction: the double prong under each mask source and the baselines, each
+  # trained in mode 1 then mode 2 under the same budget (predictor.*). A foreach over
+  # (model, mask source) pairs: a full DVC matrix would also train the baselines under mask
+  # sources they do not read.
+  train_predictor:
+    foreach:
+      double_prong_predicted: {model: double_prong, mask: predicted}
+      double_prong_gt: {model: double_prong, mask: gt}
+      double_prong_none: {model: double_prong, mask: none}
+      prednet: {model: prednet, mask: none}
+      predrnnpp: {model: predrnnpp, mask: none}
+      mim: {model: mim, mask: none}
+    do:
+      cmd: >-
+        python pipelines/train_predictor.py ${hydra_args}
+        predictor.model=${item.model} predictor.mask_source=${item.mask} predictor.name=${key}
+      deps:
+        - pipelines/train_predictor.py
+        - src/dynocc/models
+        - src/dynocc/lit
+        - src/dynocc/stages/train_predictor.py
+        - data/grids
+        - data/masks
+      params:
+        - seed
+        - predictor
+        - trainer
+      outs:
+        - models/predictor/${key}
+      metrics:
+        - metrics/predictor/${key}.json:
+            cache: false
+
+  evaluate:
+    cmd: python pipelines/evaluate.py ${hydra_args}
+    deps:
+      - pipelines/evaluate.py
+      - src/dynocc/stages/evaluate.py
+      - src/dynocc/metrics
+      - src/dynocc/lit
+      - src/dynocc/models
+      - data/grids
+      - data/masks
+      - models/predictor/double_prong_predicted
+      - models/predictor/double_prong_gt
+      - models/predictor/double_prong_none
+      - models/predictor/prednet
+      - models/predictor/predrnnpp
+      - models/predictor/mim
+      - metrics/segmenter.json
+      - metrics/masks.json
+      - metrics/segmenter_ablation.json
+    params:
+      - seed
+      - grid
+      - predictor.window
+      - predictor.observed
+      - predictor.metrics_dir
+      - evaluate
+      - trainer
+    outs:
+      - reports:
+          cache: false
+    metrics:
+      - metrics/eval.json:
+          cache: false
+    plots:
+      - plots/eval_by_horizon.json:
+          cache: false
+      - plots/eval_by_horizon:
+          cache: false
+      - plots/eval_by_horizon.png:
+          cache: false
+
+# Per-horizon curves of every model (`dvc plots show`): one line per model.
+plots:
+  - eval_mse_by_horizon:
+      template: linear
+      x: seconds
+      y:
+        plots/eval_by_horizon/mse.json: [double_prong_predicted, double_prong_gt, double_prong_none, prednet, predrnnpp, mim, last_frame, ego_compensated_last_frame]
+  - eval_dynamic_mse_by_horizon:
+      template: linear
+      x: seconds
+      y:
+        plots/eval_by_horizon/dynamic_mse.json: [double_prong_predicted, double_prong_gt, double_prong_none, prednet, predrnnpp, mim, last_frame, ego_compensated_last_frame]
+  - eval_image_similarity_by_horizon:
+      template: linear
+      x: seconds
+      y:
+        plots/eval_by_horizon/image_similarity.json: [double_prong_predicted, double_prong_gt, double_prong_none, prednet, predrnnpp, mim, last_frame, ego_compensated_last_frame]

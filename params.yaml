@@ -47,6 +47,18 @@ data:
       - 0.0
       - 2.18
       rate_hz: 10.0
+  waymo_v2:
+    lidars:
+    - TOP
+    returns: 1
+    segments: []
+  semantickitti:
+    sequences: []
+    use_labels: true
+    sensor_xyz_m:
+    - 0.81
+    - 0.0
+    - 1.73
 trainer:
   accelerator: cpu
   devices: 1
@@ -79,6 +91,7 @@ preprocess:
   - 1
   - 2
   - 5
+  rgm_tolerance_cells: 1
   alpha: 0.9
   occupied_mass: 0.95
   free_mass: 0.95
@@ -107,6 +120,8 @@ segmenter:
   augment: true
   max_frames_per_split: 200
   threshold_dilation: 0
+  class_weight_power: 1.0
+  calibrate_threshold: true
   checkpoint_dir: models/segmenter
   metrics_path: metrics/segmenter.json
   variant: main
@@ -119,6 +134,79 @@ masks:
   out_dir: data/masks
   checkpoint: models/segmenter/best.ckpt
   batch_size: 16
+predictor:
+  store_dir: data/grids
+  masks_dir: data/masks
+  model: double_prong
+  mask_source: predicted
+  name: double_prong_predicted
+  checkpoint_root: models/predictor
+  metrics_dir: metrics/predictor
+  window: 20
+  observed: 5
+  batch_size: 4
+  require_dynamic: true
+  train_stride: 1
+  max_windows: 64
+  max_eval_windows: 16
+  train_crop_cells: 64
+  gradient_clip_val: 1.0
+  dynamic_weight: 10.0
+  full_weight: 10.0
+  ss_start: 1.0
+  ss_steps: null
+  num_workers: 0
+  mode1:
+    max_epochs: 2
+    lr: 0.001
+  mode2:
+    max_epochs: 1
+    lr: 0.0001
+  networks:
+    double_prong:
+      static_stack:
+      - 2
+      - 16
+      - 32
+      dynamic_stack:
+      - 2
+      - 16
+    prednet:
+      stack_sizes:
+      - 2
+      - 16
+      - 32
+    predrnnpp:
+      num_hidden:
+      - 16
+      - 16
+      filter_size: 5
+      patch_size: 4
+    mim:
+      num_hidden:
+      - 16
+      - 16
+      - 16
+      filter_size: 5
+      patch_size: 4
+evaluate:
+  models:
+  - double_prong_predicted
+  - double_prong_gt
+  - double_prong_none
+  - prednet
+  - predrnnpp
+  - mim
+  baselines:
+  - last_frame
+  - ego_compensated_last_frame
+  checkpoint_root: models/predictor
+  store_dir: data/grids
+  masks_dir: data/masks
+  batch_size: 4
+  max_test_windows: null
+  latency_repeats: 5
+  report_path: reports/results.md
 tracking:
   enabled: true
   experiment: dynocc

@@ -9,6 +9,18 @@ defaults:
 
 seed: 0
 
+# Options of the real-data readers (used when data=waymo_v2 or data=semantickitti picks the
+# source; kept here so that every data choice composes the same keys).
+data:
+  waymo_v2:
+    lidars: [TOP]             # TOP (the paper), FRONT, SIDE_LEFT, SIDE_RIGHT, REAR
+    returns: 1                # 1: first return only, 2: both returns
+    segments: []              # context names to read; empty: every segment under data.root
+  semantickitti:
+    sequences: []             # e.g. ["00", "08"]; empty: every folder under data.root/sequences
+    use_labels: true          # read labels/ where a sequence has it
+    sensor_xyz_m: [0.81, 0.0, 1.73]   # Velodyne in the vehicle frame (ground below the rear axle), approx.
+
 # Bird's-eye grid around the ego vehicle, vehicle frame, metres.
 grid:
   size_cells: 128
@@ -28,6 +40,7 @@ preprocess:
   num_workers: 2
   ground_method: mrf          # mrf | rings (the predecessors' rule, for comparison)
   rgm_offsets: [1, 2, 5]      # residual offsets stored, in frames
+  rgm_tolerance_cells: 1      # a class 'changes' only if absent within this many cells (0: the paper)
   alpha: 0.9                  # information aging of the evidential filter
   occupied_mass: 0.95
   free_mass: 0.95
@@ -54,6 +67,8 @@ segmenter:
   augment: true
   max_frames_per_split: 200   # seeded subset per split per run, to fit the CPU demo
   threshold_dilation: 0       # of the RGM in the non-learned baseline, cells
+  class_weight_power: 1.0      # CE weights (1 / (freq + 0.001)) ** power; 1: LiDAR-MOS
+  calibrate_threshold: true   # pick the dynamic-probability threshold on validation (else 0.5)
   checkpoint_dir: models/segmenter
   metrics_path: metrics/segmenter.json
   variant: main
@@ -70,6 +85,50 @@ masks:
   out_dir: data/masks
   checkpoint: models/segmenter/best.ckpt
   batch_size: 16
+
+# Occupancy prediction (dvc.yaml foreach stage `train_predictor`): one model per entry,
+# trained in mode 1 (t+1, teacher forcing) then mode 2 (recursive, from mode 1).
+predictor:
+  store_dir: data/grids
+  masks_dir: data/masks
+  model: double_prong         # double_prong | prednet | predrnnpp | mim
+  mask_source: predicted      # gt | predicted | none (double_prong only)
+  name: double_prong_predicted   # outputs: <checkpoint_root>/<name>/, <metrics_dir>/<name>.json
+  checkpoint_root: models/predictor
+  metrics_dir: metrics/predictor
+  window: 20                  # frames per window (2 s at 10 Hz)
+  observed: 5                 # observed frames; the other 15 are predicted
+  batch_size: 4
+  require_dynamic: true       # train only on windows with a dynamic cell (the predecessors)
+  train_stride: 1             # training windows overlap; evaluation windows never do
+  max_windows: 64             # seeded subset of training windows (CPU demo); null: all
+  max_eval_windows: 16        # seeded subset of val / test windows; null: all
+  train_crop_cells: 64        # random square crops for training (CPU demo); null: whole grid
+  gradient_clip_val: 1.0
+  dynamic_weight: 10.0        # mode 1: static + 10 x dynamic layer-0 error
+  full_weight: 10.0           # mode 2: 10 x full + 1 x dynamic
+  ss_start: 1.0               # RNN baselines, mode 2: scheduled sampling from this
+  ss_steps: null              # ... down to 0 over this many steps; null: the whole mode-2 run
+  num_workers: 0
+  mode1: {max_epochs: 2, lr: 0.001}   # the paper: lr 1e-4 (conf/experiment/paper.yaml)
+  mode2: {max_epochs: 1, lr: 0.0001}  # the paper: lr 1e-5
+  networks:                   # CPU demo sizes; the paper's are in conf/experiment/paper.yaml
+    double_prong: {static_stack: [2, 16, 32], dynamic_stack: [2, 16]}
+    prednet: {stack_sizes: [2, 16, 32]}
+    predrnnpp: {num_hidden: [16, 16], filter_size: 5, patch_size: 4}
+    mim: {num_hidden: [16, 16, 16], filter_size: 5, patch_size: 4}
+
+# The evaluation of every trained predictor and of the trivial baselines on the test split.
+evaluate:
+  models: [double_prong_predicted, double_prong_gt, double_prong_none, prednet, predrnnpp, mim]
+  baselines: [last_frame, ego_compensated_last_frame]
+  checkpoint_root: models/predictor   # <checkpoint_root>/<model>/mode2.ckpt
+  store_dir: data/grids
+  masks_dir: data/masks
+  batch_size: 4
+  max_test_windows: null      # null: every non-overlapping test window
+  latency_repeats: 5          # 15-step predictions of one window timed per model
+  report_path: reports/results.md
 
 tracking:
   enabled: true

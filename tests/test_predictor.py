@@ -247,3 +247,31 @@ def test_nan_stops_trainer_and_checkpoint_round_trip(store, tmp_path):
                         enable_progress_bar=False, enable_model_summary=False)
     with pytest.raises(FloatingPointError, match="non-finite loss at step"):
         trainer.fit(mode2, torch.utils.data.DataLoader(_Fixed(bad), batch_size=2))
+
+
+def test_trivial_forecaster_through_trainer_test_matches_numpy(store):
+    """Trainer.test of the last-frame baseline on the two non-overlapping test windows gives
+    the MSE of the repeated last observed frame computed by hand, per step and overall, with
+    the standard error over the two windows; the moving square makes the error grow with the
+    horizon."""
+    from dynocc.lit.predictor import TrivialForecaster
+
+    module = TrivialForecaster("last_frame", observed=OBSERVED)
+    dm = PredictorDataModule(store, window=T, batch_size=1)
+    trainer = L.Trainer(accelerator="cpu", logger=False, enable_progress_bar=False, enable_model_summary=False)
+    trainer.test(module, datamodule=dm, verbose=False)
+    grids = read_segment_grids(store / "segments" / "d.npz")
+    eogm = grids.eogm.astype(np.float32)
+    p = 0.5 * eogm[:, 0] + 0.5 * (1 - eogm[:, 1])
+    per_window = []
+    for start in (0, T):
+        last = p[start + OBSERVED - 1]
+        per_window.append([((last - p[start + t]) ** 2).mean() for t in range(OBSERVED, T)])
+    per_window = np.array(per_window)
+    summary = module.test_summary
+    assert summary["num_sequences"] == 2
+    np.testing.assert_allclose(summary["mse_per_step"], per_window.mean(axis=0), rtol=1e-5)
+    assert summary["mse"] == pytest.approx(per_window.mean(), rel=1e-5)
+    assert summary["mse_se"] == pytest.approx(per_window.mean(axis=1).std(ddof=1) / np.sqrt(2), rel=1e-4)
+    assert np.all(np.diff(summary["dynamic_mse_per_step"]) > 0)
+    assert np.all(np.diff(summary["image_similarity_per_step"]) >= 0)

@@ -285,6 +285,23 @@ def test_parameter_counts_against_paper():
     assert count(double.dynamic) == _prednet_params((2, 48)) == 275_518
     assert count(double) == 1_878_716
     assert abs(count(double) / 1.8e6 - 1.0) < 0.10
+    # The PredNet baseline of the paper configuration (conf/experiment/paper.yaml) is sized
+    # to the paper's 1.2 M: stacks (2, 42, 84).
+    baseline = PredNet(stack_sizes=(2, 42, 84))
+    assert count(baseline) == _prednet_params((2, 42, 84)) == 1_228_222
+    assert abs(count(baseline) / 1.2e6 - 1.0) < 0.10
+
+
+def test_paper_configuration_sizes_the_predictors_to_the_paper():
+    """conf/experiment/paper.yaml builds every predictor within 10 % of the paper's count."""
+    from dynocc.config.compose import composed_params
+    from dynocc.models import build
+
+    networks = composed_params(["experiment=paper"])["predictor"]["networks"]
+    paper = {"double_prong": 1.8e6, "prednet": 1.2e6, "predrnnpp": 1.8e6, "mim": 6.8e6}
+    for name, target in paper.items():
+        net = build("predictor", name, **networks[name])
+        assert abs(sum(p.numel() for p in net.parameters()) / target - 1.0) < 0.10, name
 
 
 def test_double_prong_prediction_mode_backward_is_finite():

@@ -120,3 +120,100 @@ def test_segmenter_masks_and_ablation_stages(simulated, workdir, tiny_sim_overri
                and r.data.tags.get("dynocc.ablation")}
     named = {r.info.run_id: r.info.run_name for r in runs}
     assert len(parents) == 1 and named[parents.pop()] == "ablation:rgm_offsets"
+
+    # The calibrated decision threshold travels in the checkpoint to generate_masks.
+    saved = json.loads((workdir / "metrics/segmenter.json").read_text())
+    assert 0.0 < saved["decision_threshold"] < 1.0 and set(saved["argmax"]) >= {"iou_dynamic"}
+    from dynocc.lit.segmenter import SegmenterModule
+
+    loaded = SegmenterModule.load_from_checkpoint(workdir / "models/segmenter/best.ckpt", weights_only=False)
+    assert loaded.hparams.decision_threshold == pytest.approx(saved["decision_threshold"], abs=1e-4)
+
+    _check_predictor_stage(workdir, base)
+
+
+PREDICTOR_TINY = [
+    "predictor.window=4",
+    "predictor.observed=2",
+    "predictor.batch_size=1",
+    "predictor.require_dynamic=false",
+    "predictor.train_crop_cells=32",
+    "predictor.max_windows=2",
+    "predictor.max_eval_windows=2",
+    "predictor.mode1.max_epochs=1",
+    "predictor.mode2.max_epochs=1",
+    "predictor.networks.double_prong={static_stack: [2, 4], dynamic_stack: [2, 4]}",
+    "predictor.networks.prednet={stack_sizes: [2, 4]}",
+]
+
+
+def _check_predictor_stage(workdir, base):
+    """train_predictor on the store and masks of the segmenter test: both modes' checkpoints,
+    metrics, mode 2 initialised from mode 1, one MLflow parent for the models of a run."""
+    import torch
+
+    from dynocc.stages import train_predictor
+
+    results = {}
+    for name, model, mask in (("double_prong_predicted", "double_prong", "predicted"), ("prednet", "prednet", "none")):
+        cfg = compose_conf([*base, *PREDICTOR_TINY, f"predictor.model={model}",
+                            f"predictor.mask_source={mask}", f"predictor.name={name}"])
+        results[name] = train_predictor.run(cfg)
+        folder = workdir / "models/predictor" / name
+        mode1 = torch.load(folder / "mode1.ckpt", weights_only=False)
+        mode2 = torch.load(folder / "mode2.ckpt", weights_only=False)
+        assert (mode1["hyper_parameters"]["mode"], mode2["hyper_parameters"]["mode"]) == (1, 2)
+        assert mode2["hyper_parameters"]["lr"] == pytest.approx(mode1["hyper_parameters"]["lr"] / 10)
+        # Mode 2 starts from the mode-1 weights: after two Adam steps of lr 1e-4 every weight
+        # is within 2e-4 + eps of them (a fresh initialisation is off by O(0.1)).
+        drift = max((mode2["state_dict"][k] - v).abs().max().item() for k, v in mode1["state_dict"].items())
+        assert drift < 5e-4
+        saved = json.loads((workdir / "metrics/predictor" / f"{name}.json").read_text())
+        assert saved["parameters"] == mode1["hyper_parameters"]["num_parameters"] > 0
+        for mode in ("mode1", "mode2"):
+            assert saved[mode]["test_mse"] >= 0 and saved[mode]["test_dynamic_mse"] >= 0
+            assert saved[mode]["val_mse"] >= 0
+    assert results["double_prong_predicted"]["mask_source"] == "predicted"
+    assert results["prednet"]["mask_source"] is None
+
+    client = MlflowClient(tracking_uri(workdir))
+    runs = client.search_runs([client.get_experiment_by_name("dynocc").experiment_id])
+    children = [r for r in runs if r.info.run_name.startswith("train_predictor[")]
+    assert len(children) == 2
+    parents = {r.data.tags.get("mlflow.parentRunId") for r in children}
+    assert len(parents) == 1 and {r.info.run_id: r.info.run_name for r in runs}[parents.pop()] == "predictors"
+    keys = set(children[0].data.metrics)
+    assert {"mode1-train/loss_epoch", "mode2-train/loss_epoch", "mode1-val/mse"} <= keys, keys
+
+    _check_evaluate_stage(workdir, [*base, *PREDICTOR_TINY, "evaluate.models=[double_prong_predicted,prednet]"])
+
+
+EVAL_FIELDS = {"params_m", "mse", "mse_se", "dynamic_mse", "dynamic_mse_se", "image_similarity",
+               "image_similarity_se", "latency_ms"}
+
+
+def _check_evaluate_stage(workdir, overrides):
+    from dynocc.stages import evaluate
+
+    results = evaluate.run(compose_conf(overrides))
+    saved = json.loads((workdir / "metrics/eval.json").read_text())
+    assert list(saved) == ["double_prong_predicted", "prednet", "last_frame", "ego_compensated_last_frame"]
+    for name, row in saved.items():
+        assert EVAL_FIELDS <= set(row), (name, row)
+        assert row["mse"] >= 0 and row["image_similarity"] >= 0 and row["latency_ms"] > 0
+    assert saved["last_frame"]["params_m"] == 0 and saved["prednet"]["params_m"] > 0
+    assert results == saved
+    curves = json.loads((workdir / "plots/eval_by_horizon.json").read_text())
+    steps = 2  # window 4, observed 2
+    assert len(curves) == 4 * steps
+    assert {tuple(sorted(r)) for r in curves} == {("dynamic_mse", "image_similarity", "model", "mse", "seconds", "step")}
+    assert [r["seconds"] for r in curves[:steps]] == [0.1, 0.2]
+    wide = json.loads((workdir / "plots/eval_by_horizon/mse.json").read_text())
+    first = next(r for r in curves if r["model"] == "prednet" and r["step"] == 1)
+    assert wide[0]["step"] == 1 and wide[0]["prednet"] == first["mse"]
+    report = (workdir / "reports/results.md").read_text()
+    for text in ("| model | params (M) |", "PredNet", "last frame (no motion)", "**", "The paper's table",
+                 "qualitative.png", "eval_by_horizon.png", "Static / dynamic segmentation"):
+        assert text in report, text
+    assert (workdir / "reports/figures/qualitative.png").stat().st_size > 1000
+    assert (workdir / "plots/eval_by_horizon.png").stat().st_size > 1000

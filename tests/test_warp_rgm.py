@@ -282,3 +282,25 @@ def test_residual_grid_maps_offsets_and_validity():
             assert rgms[t, n].sum() < 0.02 * (sgms[t] != Cell.OCCLUDED).sum()
     with pytest.raises(ValueError):
         residual_grid_maps(sgms, poses, [0], SPEC)
+
+
+def test_rgm_tolerance_ignores_one_cell_jitter_but_not_motion():
+    """A wall shifted by one cell (warp aliasing) is a change at r = 0, none at r = 1; a car
+    moved by three cells is still a change at r = 1 (on its leading and trailing cells)."""
+    from dynocc.grids.rgm import residual_grid_map
+
+    past = np.full((16, 16), Cell.FREE, np.uint8)
+    current = past.copy()
+    past[2:14, 3] = Cell.OCCUPIED
+    current[2:14, 4] = Cell.OCCUPIED  # the wall, one cell over
+    past[10:12, 8:10] = Cell.OCCUPIED
+    current[10:12, 11:13] = Cell.OCCUPIED  # the car, three cells over
+    strict = residual_grid_map(current, past, 0)
+    tolerant = residual_grid_map(current, past, 1)
+    assert strict[2:14, 3:5].all()
+    assert not tolerant[:, :6].any()
+    assert tolerant[10:12, 11:13].all() and tolerant[10:12, 8:10].all()
+    assert (tolerant <= strict).all()
+    # occluded cells never count, with or without tolerance
+    current[0, :] = Cell.OCCLUDED
+    assert not residual_grid_map(current, past, 1)[0].any()

@@ -8,6 +8,8 @@ data:
     frames_per_segment: 199
     lidar:
       azimuth_steps: 2650
+preprocess:
+  rgm_tolerance_cells: 0
 segmenter:
   width: 1.0
   batch_size: 16
@@ -17,3 +19,15 @@ segmenter:
 segmenter_ablation:
   max_epochs: 60
   max_frames_per_split: null
+predictor:
+  batch_size: 16
+  max_windows: null
+  max_eval_windows: null
+  train_crop_cells: null
+  mode1: {max_epochs: 30, lr: 0.0001}
+  mode2: {max_epochs: 10, lr: 0.00001}
+  networks:
+    double_prong: {static_stack: [2, 48, 96], dynamic_stack: [2, 48]}   # 1.88 M (paper 1.8 M)
+    prednet: {stack_sizes: [2, 42, 84]}                                  # 1.23 M (paper 1.2 M)
+    predrnnpp: {num_hidden: [28, 28, 28, 28], filter_size: 5, patch_size: 4}   # 1.83 M
+    mim: {num_hidden: [54, 54, 54, 54], filter_size: 5, patch_size: 4}         # 6.89 M

@@ -40,6 +40,7 @@ class RepresentationParams:
     ego_y_m: tuple[float, float]
     ground_method: str
     rgm_offsets: list[int]
+    rgm_tolerance_cells: int
     alpha: float
     occupied_mass: float
     free_mass: float
@@ -165,7 +166,9 @@ def segment_representations(segment: Segment, params: RepresentationParams) -> t
     sgm_stack = np.stack(sgms)
     pose_stack = np.stack(poses).astype(np.float64)
     started = time.perf_counter()
-    rgms, rgm_valid = residual_grid_maps(sgm_stack, pose_stack, list(params.rgm_offsets), spec)
+    rgms, rgm_valid = residual_grid_maps(
+        sgm_stack, pose_stack, list(params.rgm_offsets), spec, tolerance_cells=params.rgm_tolerance_cells
+    )
     stats.seconds["rgm"] += time.perf_counter() - started
     started = time.perf_counter()
     eogm = evidential_ogms(

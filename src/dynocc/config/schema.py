@@ -8,6 +8,7 @@ values (each dataclass's ``validate``), always naming the offending key and valu
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass, field, fields, is_dataclass
 from typing import Any
 
@@ -70,16 +71,47 @@ class SimConfig:
                 raise ConfigError(f"{prefix}: {error}") from error
 
 
-SOURCES = ("sim",)
+SOURCES = ("sim", "waymo_v2", "semantickitti")
+WAYMO_LASERS = ("TOP", "FRONT", "SIDE_LEFT", "SIDE_RIGHT", "REAR")
+
+
+@dataclass
+class WaymoV2Config:
+    """Waymo Open Dataset v2 reader (``data.source=waymo_v2``, :mod:`dynocc.data.waymo_v2`)."""
+
+    lidars: list[str] = field(default_factory=lambda: ["TOP"])
+    returns: int = 1
+    segments: list[str] = field(default_factory=list)
+
+    def validate(self) -> None:
+        lidars = list(self.lidars)
+        _require(len(lidars) > 0 and all(name in WAYMO_LASERS for name in lidars), "data.waymo_v2.lidars", lidars, f"a non-empty list of {list(WAYMO_LASERS)}")
+        _require(self.returns in (1, 2), "data.waymo_v2.returns", self.returns, "1 (first return) or 2 (both)")
+
+
+@dataclass
+class SemanticKittiConfig:
+    """SemanticKITTI-layout reader (``data.source=semantickitti``, :mod:`dynocc.data.semantickitti`)."""
+
+    sequences: list[str] = field(default_factory=list)
+    use_labels: bool = True
+    sensor_xyz_m: list[float] = field(default_factory=lambda: [0.81, 0.0, 1.73])
+
+    def validate(self) -> None:
+        xyz = list(self.sensor_xyz_m)
+        _require(len(xyz) == 3, "data.semantickitti.sensor_xyz_m", xyz, "three numbers [x, y, z]")
 
 
 @dataclass
 class DataConfig:
-    """Where frames come from: ``source`` picks the reader, ``root`` its folder."""
+    """Where frames come from: ``source`` picks the reader, ``root`` its folder; each real
+    source's options live under its own key (``waymo_v2``, ``semantickitti``)."""
 
     source: str = "sim"
     root: str = "data/sim"
     sim: SimConfig = field(default_factory=SimConfig)
+    waymo_v2: WaymoV2Config = field(default_factory=WaymoV2Config)
+    semantickitti: SemanticKittiConfig = field(default_factory=SemanticKittiConfig)
 
     def validate(self) -> None:
         _require(self.source in SOURCES, "data.source", self.source, f"one of {list(SOURCES)}")
@@ -104,6 +136,7 @@ class PreprocessConfig:
     num_workers: int = 2
     ground_method: str = "mrf"
     rgm_offsets: list[int] = field(default_factory=lambda: [1, 2, 5])
+    rgm_tolerance_cells: int = 1
     alpha: float = 0.9
     occupied_mass: float = 0.95
     free_mass: float = 0.95
@@ -119,6 +152,7 @@ class PreprocessConfig:
         _require(self.ground_method in ("mrf", "rings"), "preprocess.ground_method", self.ground_method, "'mrf' or 'rings'")
         offsets = list(self.rgm_offsets)
         _require(len(offsets) > 0 and all(k >= 1 for k in offsets), "preprocess.rgm_offsets", offsets, "a non-empty list of offsets >= 1")
+        _require(0 <= self.rgm_tolerance_cells <= 3, "preprocess.rgm_tolerance_cells", self.rgm_tolerance_cells, "in [0, 3]")
         _require(0 < self.alpha <= 1, "preprocess.alpha", self.alpha, "in (0, 1]")
         for name in ("occupied_mass", "free_mass"):
             _require(0 < getattr(self, name) <= 1, f"preprocess.{name}", getattr(self, name), "in (0, 1]")
@@ -168,6 +202,8 @@ class SegmenterConfig:
     augment: bool = True
     max_frames_per_split: int | None = 200
     threshold_dilation: int = 0
+    class_weight_power: float = 1.0
+    calibrate_threshold: bool = True
     checkpoint_dir: str = "models/segmenter"
     metrics_path: str = "metrics/segmenter.json"
     variant: str = "main"
@@ -209,6 +245,106 @@ class MasksConfig:
 
 
 @dataclass
+class PredictorModeConfig:
+    """The budget and learning rate of one training mode of the predictors."""
+
+    max_epochs: int = 1
+    lr: float = 1e-4
+
+
+PREDICTOR_MODELS = ("double_prong", "prednet", "predrnnpp", "mim")
+
+# The CPU demo's network sizes (``predictor.networks``); the paper's are in
+# ``conf/experiment/paper.yaml``.
+DEMO_PREDICTOR_NETWORKS = {
+    "double_prong": {"static_stack": [2, 16, 32], "dynamic_stack": [2, 16]},
+    "prednet": {"stack_sizes": [2, 16, 32]},
+    "predrnnpp": {"num_hidden": [16, 16], "filter_size": 5, "patch_size": 4},
+    "mim": {"num_hidden": [16, 16, 16], "filter_size": 5, "patch_size": 4},
+}
+MASK_SOURCES = ("gt", "predicted", "none")
+
+
+@dataclass
+class PredictorConfig:
+    """``train_predictor``: one occupancy predictor, trained in mode 1 (t+1) then mode 2
+    (recursive), on windows of ``window`` frames of which ``observed`` are given."""
+
+    store_dir: str = "data/grids"
+    masks_dir: str = "data/masks"
+    model: str = "double_prong"
+    mask_source: str = "predicted"
+    name: str = "double_prong_predicted"
+    checkpoint_root: str = "models/predictor"
+    metrics_dir: str = "metrics/predictor"
+    window: int = 20
+    observed: int = 5
+    batch_size: int = 4
+    require_dynamic: bool = True
+    train_stride: int = 1
+    max_windows: int | None = 64
+    max_eval_windows: int | None = 16
+    train_crop_cells: int | None = 64
+    gradient_clip_val: float = 1.0
+    dynamic_weight: float = 10.0
+    full_weight: float = 10.0
+    ss_start: float = 1.0
+    ss_steps: int | None = None
+    num_workers: int = 0
+    mode1: PredictorModeConfig = field(default_factory=lambda: PredictorModeConfig(max_epochs=2, lr=1e-3))
+    mode2: PredictorModeConfig = field(default_factory=lambda: PredictorModeConfig(max_epochs=1, lr=1e-4))
+    networks: dict[str, Any] = field(default_factory=lambda: copy.deepcopy(DEMO_PREDICTOR_NETWORKS))
+
+    def validate(self) -> None:
+        _require(self.model in PREDICTOR_MODELS, "predictor.model", self.model, f"one of {list(PREDICTOR_MODELS)}")
+        _require(self.mask_source in MASK_SOURCES, "predictor.mask_source", self.mask_source, f"one of {list(MASK_SOURCES)}")
+        _require(bool(self.name) and "/" not in self.name, "predictor.name", self.name, "a non-empty name without '/'")
+        _require(self.window >= 2, "predictor.window", self.window, ">= 2")
+        _require(1 <= self.observed < self.window, "predictor.observed", self.observed, f"in [1, window={self.window})")
+        _require(self.batch_size >= 1, "predictor.batch_size", self.batch_size, ">= 1")
+        _require(self.train_stride >= 1, "predictor.train_stride", self.train_stride, ">= 1")
+        for key in ("max_windows", "max_eval_windows", "train_crop_cells", "ss_steps"):
+            value = getattr(self, key)
+            _require(value is None or value >= 1, f"predictor.{key}", value, "null or >= 1")
+        _require(self.gradient_clip_val >= 0, "predictor.gradient_clip_val", self.gradient_clip_val, ">= 0")
+        _require(0 <= self.ss_start <= 1, "predictor.ss_start", self.ss_start, "in [0, 1]")
+        for mode in ("mode1", "mode2"):
+            sub = getattr(self, mode)
+            _require(sub.max_epochs >= 0, f"predictor.{mode}.max_epochs", sub.max_epochs, ">= 0")
+            _require(sub.lr > 0, f"predictor.{mode}.lr", sub.lr, "> 0")
+        _require(self.mode1.max_epochs >= 1, "predictor.mode1.max_epochs", self.mode1.max_epochs, ">= 1")
+        unknown = sorted(set(self.networks) - set(PREDICTOR_MODELS))
+        _require(not unknown, "predictor.networks", unknown, f"keys among {list(PREDICTOR_MODELS)}")
+
+
+@dataclass
+class EvaluateConfig:
+    """``evaluate``: the trained predictors and trivial baselines on the test windows."""
+
+    models: list[str] = field(default_factory=lambda: [
+        "double_prong_predicted", "double_prong_gt", "double_prong_none", "prednet", "predrnnpp", "mim",
+    ])
+    baselines: list[str] = field(default_factory=lambda: ["last_frame", "ego_compensated_last_frame"])
+    checkpoint_root: str = "models/predictor"
+    store_dir: str = "data/grids"
+    masks_dir: str = "data/masks"
+    batch_size: int = 4
+    max_test_windows: int | None = None
+    latency_repeats: int = 5
+    report_path: str = "reports/results.md"
+
+    def validate(self) -> None:
+        known = ("last_frame", "ego_compensated_last_frame")
+        bad = [b for b in self.baselines if b not in known]
+        _require(not bad, "evaluate.baselines", bad, f"among {list(known)}")
+        _require(len(set(self.models)) == len(self.models), "evaluate.models", list(self.models), "unique names")
+        _require(self.batch_size >= 1, "evaluate.batch_size", self.batch_size, ">= 1")
+        _require(self.latency_repeats >= 1, "evaluate.latency_repeats", self.latency_repeats, ">= 1")
+        _require(self.max_test_windows is None or self.max_test_windows >= 1, "evaluate.max_test_windows",
+                 self.max_test_windows, "null or >= 1")
+
+
+@dataclass
 class TrackingConfig:
     """MLflow: ``uri`` null means the checkout's ``sqlite:///<root>/mlflow.db``."""
 
@@ -228,6 +364,8 @@ class RootConfig:
     segmenter: SegmenterConfig = field(default_factory=SegmenterConfig)
     masks: MasksConfig = field(default_factory=MasksConfig)
     segmenter_ablation: SegmenterAblationConfig = field(default_factory=SegmenterAblationConfig)
+    predictor: PredictorConfig = field(default_factory=PredictorConfig)
+    evaluate: EvaluateConfig = field(default_factory=EvaluateConfig)
     tracking: TrackingConfig = field(default_factory=TrackingConfig)
 
 

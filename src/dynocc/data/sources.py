@@ -1,7 +1,13 @@
 """One entry point from a ``data`` config section to the segments of a dataset.
 
 ``sim``: the frame archives the ``simulate`` stage wrote under ``data.root``.
-Real datasets (Waymo v2, SemanticKITTI layout) plug in here and yield the same records.
+``waymo_v2``: Waymo Open Dataset v2 parquet components under ``data.root``
+(:mod:`dynocc.data.waymo_v2`, options ``data.waymo_v2``).
+``semantickitti``: SemanticKITTI-layout sequences under ``data.root/sequences``
+(:mod:`dynocc.data.semantickitti`, options ``data.semantickitti``).
+
+A real-data segment that cannot be opened comes back as an empty segment whose frames
+raise :class:`SourceError`, so that a stage reports it and goes on with the others.
 """
 
 from __future__ import annotations
@@ -27,4 +33,28 @@ def open_segments(data_cfg: Any) -> list[Segment]:
             raise SourceError(f"{manifest_path} does not exist: run the simulate stage first (dvc repro simulate)")
         manifest = json.loads(manifest_path.read_text())
         return [archive.read_segment(root / entry["file"]) for entry in manifest["segments"]]
+    if data_cfg.source == "waymo_v2":
+        from dynocc.data import waymo_v2
+
+        options = data_cfg.waymo_v2
+        return waymo_v2.open_segments(
+            root, lidars=list(options.lidars), returns=int(options.returns), segments=list(options.segments)
+        )
+    if data_cfg.source == "semantickitti":
+        from dynocc.data import semantickitti
+
+        options = data_cfg.semantickitti
+        return semantickitti.open_segments(
+            root,
+            sequences=[str(s) for s in options.sequences],
+            use_labels=bool(options.use_labels),
+            sensor_xyz_m=list(options.sensor_xyz_m),
+        )
     raise SourceError(f"data.source {data_cfg.source!r} has no reader")
+
+
+def has_dynamic_labels(segment: Segment) -> bool:
+    """Whether the segment's frames carry what dynamic ground truth needs (per-point moving
+    labels or tracked boxes); False for e.g. an unlabelled SemanticKITTI sequence, whose
+    stored dynamic masks are empty and must be replaced by the segmenter's predictions."""
+    return bool(getattr(segment.frames, "has_dynamic_labels", True))

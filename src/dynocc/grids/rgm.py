@@ -5,6 +5,15 @@ A cell is 1 where both SGMs are known (``Cell.FREE`` or ``Cell.OCCUPIED``) and d
 0; occluded and ego cells never count. The past SGM at ``t - k`` is warped into the vehicle
 frame of ``t`` with the full pose (rotation included) and nearest-cell class lookup
 (:func:`dynocc.grids.warp.warp_classes`).
+
+Tolerance (``tolerance_cells = r > 0``): a cell whose classes differ is not a change when the
+difference is explained by a shift of at most ``r`` cells (Chebyshev distance): the current
+class appears in the warped past SGM within ``r`` cells and the past class appears in the
+current SGM within ``r`` cells. The nearest-cell warp moves thin structures by up to one
+cell when the ego turns, which the paper's definition (``r = 0``) reports as change. On the
+simulated demo data (offset 5, 6 segments) ``r = 1`` flags 1.7 % of the static occupied
+cells instead of 16 % and 41 % of the dynamic cells instead of 52 %: the precision of
+"changed" as a dynamic-cell detector rises from 0.21 to 0.66.
 """
 
 from __future__ import annotations
@@ -12,6 +21,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
+from scipy.ndimage import maximum_filter
 
 from dynocc.grids import Cell, GridSpec
 from dynocc.grids.warp import relative_se2, warp_classes
@@ -21,8 +31,17 @@ def _known(grid: np.ndarray) -> np.ndarray:
     return (grid == Cell.FREE) | (grid == Cell.OCCUPIED)
 
 
-def residual_grid_map(current: np.ndarray, past_warped: np.ndarray) -> np.ndarray:
-    """``(H, W)`` uint8: 1 where both SGMs are FREE or OCCUPIED and differ, else 0.
+def _near(mask: np.ndarray, radius: int) -> np.ndarray:
+    """``mask`` dilated by a ``(2 r + 1)`` square (cells within Chebyshev distance ``r``)."""
+    if radius == 0:
+        return mask
+    return maximum_filter(mask, size=2 * radius + 1, mode="constant", cval=False)
+
+
+def residual_grid_map(current: np.ndarray, past_warped: np.ndarray, tolerance_cells: int = 0) -> np.ndarray:
+    """``(H, W)`` uint8: 1 where both SGMs are FREE or OCCUPIED and differ, else 0; with
+    ``tolerance_cells = r``, 1 only where the current class is absent from the past within
+    ``r`` cells (see the module doc).
 
     ``current`` and ``past_warped`` are ``(H, W)`` uint8 SGMs in the same (current) vehicle
     frame; ``past_warped`` is already ego-motion compensated.
@@ -31,7 +50,18 @@ def residual_grid_map(current: np.ndarray, past_warped: np.ndarray) -> np.ndarra
     past_warped = np.asarray(past_warped)
     if current.shape != past_warped.shape:
         raise ValueError(f"shapes differ: {current.shape} vs {past_warped.shape}")
-    return (_known(current) & _known(past_warped) & (current != past_warped)).astype(np.uint8)
+    if tolerance_cells < 0:
+        raise ValueError(f"tolerance_cells must be >= 0, got {tolerance_cells}")
+    changed = _known(current) & _known(past_warped) & (current != past_warped)
+    if tolerance_cells:
+        # explained: each SGM's class at the cell appears in the other SGM nearby
+        current_found = np.zeros_like(changed)
+        past_found = np.zeros_like(changed)
+        for cls in (Cell.FREE, Cell.OCCUPIED):
+            current_found |= (current == cls) & _near(past_warped == cls, tolerance_cells)
+            past_found |= (past_warped == cls) & _near(current == cls, tolerance_cells)
+        changed &= ~(current_found & past_found)
+    return changed.astype(np.uint8)
 
 
 def residual_grid_maps(
@@ -39,6 +69,7 @@ def residual_grid_maps(
     poses: np.ndarray,
     offsets: Sequence[int],
     spec: GridSpec,
+    tolerance_cells: int = 0,
 ) -> tuple[np.ndarray, np.ndarray]:
     """RGMs of every frame of a segment against the frames ``k`` steps earlier.
 
@@ -47,6 +78,7 @@ def residual_grid_maps(
         poses: ``(T, 4, 4)`` world_from_vehicle poses of those frames, metres.
         offsets: the ``K`` frame offsets ``k >= 1`` (e.g. ``[5]``, or ``[1, 2, ..., 8]``).
         spec: grid geometry.
+        tolerance_cells: see :func:`residual_grid_map`.
 
     Returns:
         ``rgms`` ``(T, K, H, W)`` uint8, ``rgms[t, n]`` compares frame ``t`` with frame
@@ -72,7 +104,7 @@ def residual_grid_maps(
                 continue
             transform = relative_se2(poses[t - k], poses[t])
             past = warp_classes(sgms[t - k], transform, spec)
-            rgms[t, n] = residual_grid_map(sgms[t], past)
+            rgms[t, n] = residual_grid_map(sgms[t], past, tolerance_cells)
             valid[t, n] = True
     return rgms, valid
 

@@ -27,13 +27,14 @@ import torch
 import torch.nn.functional as F
 
 
-def inverse_frequency_weights(counts, epsilon: float = 0.001) -> torch.Tensor:
-    """``(C,)`` class counts -> ``(C,)`` float32 weights ``1 / (freq + epsilon)``, min weight 1."""
+def inverse_frequency_weights(counts, epsilon: float = 0.001, power: float = 1.0) -> torch.Tensor:
+    """``(C,)`` class counts -> ``(C,)`` float32 weights ``(1 / (freq + epsilon)) ** power``,
+    scaled to a minimum weight of 1 (``power`` 1: LiDAR-MOS; 0.5: square root; 0: uniform)."""
     counts = torch.as_tensor(np.asarray(counts, dtype=np.float64))
     total = counts.sum()
     if total <= 0:
         raise ValueError("class counts are all zero: no valid cells to compute weights from")
-    weights = 1.0 / (counts / total + epsilon)
+    weights = (1.0 / (counts / total + epsilon)) ** power
     return (weights / weights.min()).to(torch.float32)
 
 

@@ -8,6 +8,8 @@ Items (one item = one window of ``T`` consecutive frames of one segment)
       ``dynocc.stages.generate_masks``), or zeros (``"none"``: everything static).
     * ``true_mask (T, 1, H, W)`` float32: always the ground-truth dynamic mask (dynamic loss
       of mode 2, dynamic metrics).
+    * ``poses (T, 4, 4)`` float64: world-from-vehicle poses of the frames (the ego-motion
+      compensated baseline uses them).
     * ``segment`` (str, the segment name) and ``start`` (int, first frame of the window).
 
 Windows start every ``stride`` frames (default 1 for ``train``, ``window`` for ``val`` /
@@ -46,6 +48,7 @@ checkpoint callback keeps the last good checkpoint).
 
 from __future__ import annotations
 
+import math
 from collections import OrderedDict
 from pathlib import Path
 from typing import Any
@@ -103,6 +106,10 @@ class SequenceDataset(Dataset):
         max_windows: keep at most this many windows, a seeded random subset (kept in order).
         seed: seed of that subset.
         cache_size: segments kept in memory (least recently used evicted).
+        crop_cells: return a random ``crop_cells x crop_cells`` crop of each window (the same
+            crop for every frame and channel; drawn from torch's global generator, so seeded
+            runs repeat). None: the whole grid. The networks are convolutional, so a model
+            trained on crops runs on the whole grid.
     """
 
     def __init__(
@@ -117,6 +124,7 @@ class SequenceDataset(Dataset):
         max_windows: int | None = None,
         seed: int = 0,
         cache_size: int = 4,
+        crop_cells: int | None = None,
     ):
         if mask_source not in MASK_SOURCES:
             raise ValueError(f"mask_source must be one of {MASK_SOURCES}, got {mask_source!r}")
@@ -133,6 +141,7 @@ class SequenceDataset(Dataset):
         self.mask_source = mask_source
         self.masks_dir = None if masks_dir is None else Path(masks_dir)
         self.cache_size = max(1, int(cache_size))
+        self.crop_cells = None if crop_cells is None else int(crop_cells)
         manifest = read_manifest(self.store_dir / "manifest.json")
         entries = [e for e in manifest["segments"] if e["split"] == split]
         self.files = [self.store_dir / e["file"] for e in entries]
@@ -149,7 +158,7 @@ class SequenceDataset(Dataset):
             keep = np.sort(np.random.default_rng(seed).choice(len(index), max_windows, replace=False))
             index = [index[i] for i in keep]
         self.index = index
-        self._cache: OrderedDict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = OrderedDict()
+        self._cache: OrderedDict[int, tuple[np.ndarray, ...]] = OrderedDict()
 
     def __len__(self) -> int:
         return len(self.index)
@@ -159,8 +168,9 @@ class SequenceDataset(Dataset):
         state["_cache"] = OrderedDict()
         return state
 
-    def _segment(self, segment: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``(eogm (T, 2, H, W) float16, true mask (T, H, W) bool, input mask (T, H, W))``."""
+    def _segment(self, segment: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``(eogm (T, 2, H, W) float16, true mask (T, H, W) bool, input mask (T, H, W),
+        poses (T, 4, 4))``."""
         if segment in self._cache:
             self._cache.move_to_end(segment)
             return self._cache[segment]
@@ -181,19 +191,28 @@ class SequenceDataset(Dataset):
                 raise StoreError(
                     f"predicted masks {path} have shape {mask.shape}, the store {true_mask.shape}"
                 )
-        self._cache[segment] = (grids.eogm, true_mask, mask)
+        self._cache[segment] = (grids.eogm, true_mask, mask, grids.poses)
         while len(self._cache) > self.cache_size:
             self._cache.popitem(last=False)
         return self._cache[segment]
 
     def __getitem__(self, index: int) -> dict[str, Any]:
         segment, start = self.index[index]
-        eogm, true_mask, mask = self._segment(segment)
+        eogm, true_mask, mask, poses = self._segment(segment)
         frames = slice(start, start + self.window)
+        rows = cols = slice(None)
+        if self.crop_cells is not None:
+            height, width = eogm.shape[-2:]
+            if self.crop_cells > min(height, width):
+                raise ValueError(f"crop_cells {self.crop_cells} exceeds the {height} x {width} grid")
+            top = int(torch.randint(0, height - self.crop_cells + 1, ()))
+            left = int(torch.randint(0, width - self.crop_cells + 1, ()))
+            rows, cols = slice(top, top + self.crop_cells), slice(left, left + self.crop_cells)
         return {
-            "masses": torch.from_numpy(eogm[frames].astype(np.float32)),
-            "mask": torch.from_numpy(mask[frames, None].astype(np.float32)),
-            "true_mask": torch.from_numpy(true_mask[frames, None].astype(np.float32)),
+            "masses": torch.from_numpy(eogm[frames, :, rows, cols].astype(np.float32)),
+            "mask": torch.from_numpy(mask[frames, None, rows, cols].astype(np.float32)),
+            "true_mask": torch.from_numpy(true_mask[frames, None, rows, cols].astype(np.float32)),
+            "poses": torch.from_numpy(np.ascontiguousarray(poses[frames], dtype=np.float64)),
             "segment": self.names[segment],
             "start": start,
         }
@@ -202,8 +221,9 @@ class SequenceDataset(Dataset):
 class PredictorDataModule(SplitDataModule):
     """Train / val / test :class:`SequenceDataset` s of one store (``predict``: test).
 
-    ``require_dynamic`` and ``max_windows`` apply to the training split only (evaluation uses
-    every non-overlapping window); ``stride`` None gives 1 for train, ``window`` otherwise.
+    ``require_dynamic``, ``max_windows`` and ``train_crop_cells`` apply to the training split
+    only (evaluation uses whole grids of every non-overlapping window, or a seeded subset of
+    ``max_eval_windows``); ``train_stride`` None gives 1 for train.
     """
 
     def __init__(
@@ -217,10 +237,12 @@ class PredictorDataModule(SplitDataModule):
         train_stride: int | None = None,
         max_windows: int | None = None,
         max_eval_windows: int | None = None,
+        train_crop_cells: int | None = None,
         num_workers: int = 0,
         seed: int = 0,
     ):
         super().__init__()
+        self.train_crop_cells = train_crop_cells
         self.store_dir = Path(store_dir)
         self.window = window
         self.batch_size = batch_size
@@ -247,6 +269,7 @@ class PredictorDataModule(SplitDataModule):
                 require_dynamic=self.require_dynamic and train,
                 max_windows=self.max_windows if train else self.max_eval_windows,
                 seed=self.seed,
+                crop_cells=self.train_crop_cells if train else None,
             )
         return self.datasets[split]
 
@@ -279,7 +302,100 @@ def count_parameters(module: torch.nn.Module) -> int:
 # ----------------------------------------------------------------------------- module
 
 
-class PredictorModule(L.LightningModule):
+class OccupancyForecaster(L.LightningModule):
+    """Evaluation shared by the learned predictors and the trivial baselines.
+
+    Subclasses implement :meth:`predict_future` and set ``hparams.observed``. ``test_step``
+    feeds :class:`dynocc.metrics.OccupancyPredictionMetrics` (MSE, dynamic MSE, Image
+    Similarity per window and step); after ``Trainer.test``, :attr:`test_summary` holds its
+    ``compute()`` as numpy arrays and :attr:`test_per_sequence` the ``(N, S)`` values.
+    """
+
+    def __init__(self) -> None:
+        super().__init__()
+        from dynocc.metrics import OccupancyPredictionMetrics
+
+        self.test_metrics = OccupancyPredictionMetrics()
+        self.test_summary: dict[str, np.ndarray] | None = None
+        self.test_per_sequence: dict[str, np.ndarray] | None = None
+
+    def predict_future(self, batch: dict) -> torch.Tensor:
+        raise NotImplementedError
+
+    def _forecast_metrics(self, batch: dict, future: torch.Tensor, stage: str, extra: dict | None = None) -> dict:
+        k = int(self.hparams.observed)
+        predicted = occupancy_probability(future)
+        truth = occupancy_probability(batch["masses"][:, k:])
+        true_mask = batch["true_mask"][:, k:, 0]
+        values = {
+            **(extra or {}),
+            "mse": (predicted - truth).pow(2).mean(),
+            "dynamic_mse": ((predicted - truth) * true_mask).pow(2).mean(),
+        }
+        if stage == "test":
+            self.test_metrics.update(future, batch["masses"][:, k:], true_mask)
+        size = batch["masses"].shape[0]
+        for key, value in values.items():
+            self.log(f"{stage}/{key}", value, batch_size=size, sync_dist=True, prog_bar=key == "mse")
+        return values
+
+    def test_step(self, batch: dict, batch_idx: int) -> dict[str, torch.Tensor]:
+        return self._forecast_metrics(batch, self.predict_future(batch), "test")
+
+    def on_test_epoch_start(self) -> None:
+        self.test_metrics.reset()
+
+    def on_test_epoch_end(self) -> None:
+        self.test_summary = {k: v.detach().cpu().numpy() for k, v in self.test_metrics.compute().items()}
+        self.test_per_sequence = {k: v.detach().cpu().numpy() for k, v in self.test_metrics.per_sequence().items()}
+        self.log("test/image_similarity", float(self.test_summary["image_similarity"]), sync_dist=False)
+
+
+class TrivialForecaster(OccupancyForecaster):
+    """The trivial baselines of every table (:mod:`dynocc.metrics.baselines`), as modules
+    that ``Trainer.test`` runs like a trained predictor.
+
+    Args:
+        kind: ``"last_frame"`` (the last observed eOGM repeated) or
+            ``"ego_compensated_last_frame"`` (moved by the known future ego motion).
+        observed: observed frames.
+        resolution_m: grid resolution, metres.
+        ego_x_m, ego_y_m: the ego footprint (vehicle frame, metres) kept in place by the
+            ego-compensated baseline.
+    """
+
+    KINDS = ("last_frame", "ego_compensated_last_frame")
+
+    def __init__(
+        self,
+        kind: str,
+        observed: int = 5,
+        resolution_m: float = 1.0 / 3.0,
+        ego_x_m: tuple[float, float] = (-0.8, 4.371),
+        ego_y_m: tuple[float, float] = (-1.0, 1.0),
+    ):
+        super().__init__()
+        if kind not in self.KINDS:
+            raise ValueError(f"kind must be one of {self.KINDS}, got {kind!r}")
+        self.save_hyperparameters()
+
+    def predict_future(self, batch: dict) -> torch.Tensor:
+        from dynocc.metrics import ego_compensated_last_frame, last_frame
+
+        masses, k = batch["masses"], int(self.hparams.observed)
+        if self.hparams.kind == "last_frame":
+            return last_frame(masses, k)
+        from dynocc.grids import GridSpec
+        from dynocc.grids.raytrace import ego_footprint_mask
+
+        spec = GridSpec(size=masses.shape[-1], resolution_m=self.hparams.resolution_m)
+        ego = ego_footprint_mask(spec, tuple(self.hparams.ego_x_m), tuple(self.hparams.ego_y_m))
+        return ego_compensated_last_frame(
+            masses, batch["poses"], k, self.hparams.resolution_m, ego_mask=ego
+        )
+
+
+class PredictorModule(OccupancyForecaster):
     """Occupancy predictor (double-prong PredNet or a baseline) with the two training modes
     of the module doc. Batches are :class:`SequenceDataset` dicts.
 
@@ -292,8 +408,14 @@ class PredictorModule(L.LightningModule):
         lr: Adam learning rate (paper: 1e-4 in mode 1, 1e-5 in mode 2; chosen by the stage).
         dynamic_weight: weight of the dynamic prong's layer-0 error in mode 1 (paper 10).
         full_weight: weight of the fused-mass MAE in mode 2 (paper 10; the dynamic MAE has 1).
-        ss_start, ss_steps: scheduled sampling of the RNN baselines in mode 2.
+        ss_start, ss_steps: scheduled sampling of the RNN baselines in mode 2 (``ss_steps``
+            None: decay to 0 over the whole mode-2 run, ``Trainer.estimated_stepping_batches``).
         num_parameters: ignored (recomputed; stored in ``hparams`` so checkpoints record it).
+        mask_source: the mask source the model was trained with (``gt``, ``predicted``,
+            ``none``; None for the baselines): recorded so that evaluation feeds the same.
+        log_figures: log an example prediction figure (last observed frame, truth and
+            prediction at 0.1 / 0.5 / 1.0 / 1.5 s ahead) per validation epoch to an
+            ``MLFlowLogger`` (rank zero only).
 
     Gradient clipping is the Trainer's (``gradient_clip_val``).
     """
@@ -308,9 +430,11 @@ class PredictorModule(L.LightningModule):
         dynamic_weight: float = 10.0,
         full_weight: float = 10.0,
         ss_start: float = 1.0,
-        ss_steps: int = 50000,
+        ss_steps: int | None = 50000,
         seed: int = 0,
         num_parameters: int | None = None,
+        log_figures: bool = True,
+        mask_source: str | None = None,
     ):
         super().__init__()
         if model_name not in MODELS:
@@ -325,6 +449,7 @@ class PredictorModule(L.LightningModule):
         self.hparams["model_kwargs"] = model_kwargs
         self.hparams["num_parameters"] = count_parameters(self.model)
         self._ss_generator = torch.Generator().manual_seed(seed)
+        self._example: dict[str, np.ndarray] | None = None
 
     @property
     def is_rnn(self) -> bool:
@@ -346,7 +471,12 @@ class PredictorModule(L.LightningModule):
 
     def teacher_forcing_probability(self) -> float:
         """Scheduled-sampling probability at the current optimiser step (RNN mode 2)."""
-        steps = max(1, int(self.hparams.ss_steps))
+        steps = self.hparams.ss_steps
+        if steps is None:
+            trainer = getattr(self, "_trainer", None)
+            total = trainer.estimated_stepping_batches if trainer is not None else float("inf")
+            steps = total if math.isfinite(total) else 50000
+        steps = max(1, int(steps))
         fraction = max(0.0, 1.0 - self.global_step / steps)
         return float(self.hparams.ss_start) * fraction
 
@@ -416,9 +546,9 @@ class PredictorModule(L.LightningModule):
         loss, parts = self.compute_loss(batch, training=True)
         self._check_finite(loss, batch, f"train batch {batch_idx}")
         size = batch["masses"].shape[0]
-        self.log("train/loss", loss, prog_bar=True, batch_size=size)
+        self.log("train/loss", loss, prog_bar=True, on_step=True, on_epoch=True, batch_size=size)
         for key, value in parts.items():
-            self.log(f"train/{key}", value, batch_size=size)
+            self.log(f"train/{key}", value, on_step=False, on_epoch=True, batch_size=size)
         if self.is_rnn and self.hparams.mode == 2:
             self.log("train/teacher_forcing", self.teacher_forcing_probability(), batch_size=size)
         return loss
@@ -426,24 +556,43 @@ class PredictorModule(L.LightningModule):
     def _evaluate(self, batch: dict, stage: str) -> dict[str, torch.Tensor]:
         loss, _ = self.compute_loss(batch, training=False)
         k = int(self.hparams.observed)
-        predicted = occupancy_probability(self.predict_future(batch))
-        truth = occupancy_probability(batch["masses"][:, k:])
-        true_mask = batch["true_mask"][:, k:, 0]
-        values = {
-            "loss": loss,
-            "mse": (predicted - truth).pow(2).mean(),
-            "dynamic_mse": ((predicted - truth) * true_mask).pow(2).mean(),
-        }
-        size = batch["masses"].shape[0]
-        for key, value in values.items():
-            self.log(f"{stage}/{key}", value, batch_size=size, sync_dist=True, prog_bar=key == "mse")
-        return values
+        future = self.predict_future(batch)
+        if stage == "val" and self._example is None:
+            self._example = {
+                "observed": batch["masses"][0, k - 1].detach().cpu().numpy(),
+                "truth": batch["masses"][0, k:].detach().cpu().numpy(),
+                "predicted": future[0].detach().cpu().numpy(),
+            }
+        return self._forecast_metrics(batch, future, stage, extra={"loss": loss})
 
     def validation_step(self, batch: dict, batch_idx: int) -> dict[str, torch.Tensor]:
         return self._evaluate(batch, "val")
 
     def test_step(self, batch: dict, batch_idx: int) -> dict[str, torch.Tensor]:
         return self._evaluate(batch, "test")
+
+    def on_validation_epoch_end(self) -> None:
+        if not self.trainer.sanity_checking:
+            self._log_figure()
+        self._example = None
+
+    def _log_figure(self, frame_seconds: float = 0.1) -> None:
+        from dynocc.lit.artifacts import log_figure, mlflow_figure_logger
+        from dynocc.viz.grids import eogm_rgb, grid_table
+
+        logger = mlflow_figure_logger(self)
+        if logger is None or self._example is None:
+            return
+
+        example = self._example
+        steps = [s for s in (1, 5, 10, 15) if s <= len(example["truth"])]
+        titles = ["last observed"] + [f"+{s * frame_seconds:.1f} s" for s in steps]
+        rows = [
+            ("ground truth", [eogm_rgb(example["observed"])] + [eogm_rgb(example["truth"][s - 1]) for s in steps]),
+            (self.hparams.model_name, [None] + [eogm_rgb(example["predicted"][s - 1]) for s in steps]),
+        ]
+        figure = grid_table(rows, titles, title=f"mode {self.hparams.mode}, validation epoch {self.current_epoch}")
+        log_figure(logger, figure, f"prediction/mode{self.hparams.mode}_val_epoch_{self.current_epoch:03d}.png")
 
     def predict_step(self, batch: dict, batch_idx: int, dataloader_idx: int = 0) -> torch.Tensor:
         return self.predict_future(batch)
@@ -456,8 +605,10 @@ __all__ = [
     "MASK_SOURCES",
     "MODELS",
     "PredictorDataModule",
+    "OccupancyForecaster",
     "PredictorModule",
     "SequenceDataset",
+    "TrivialForecaster",
     "count_parameters",
     "masks_path",
     "occupancy_probability",

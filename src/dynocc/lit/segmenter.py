@@ -99,6 +99,45 @@ def segmentation_metrics(pred, target, valid=None) -> dict[str, float]:
     return metrics_from_counts(confusion_counts(pred, target, valid))
 
 
+def best_threshold(
+    probability, target, valid=None, bins: int = 200, lowest: float = 0.05, highest: float = 0.95
+) -> tuple[float, float]:
+    """``(threshold, iou_dynamic)``: the decision threshold on the dynamic probability that
+    maximises dynamic IoU of ``probability > threshold`` against ``target`` over the ``valid``
+    cells, searched on a ``bins``-step grid over ``[lowest, highest]``.
+
+    Vectorised: with the probabilities of positives and negatives sorted, the positives
+    above each candidate give TP, the negatives above it FP, the positives at or below it FN.
+    Ties go to the lowest threshold. No dynamic cell: ``(0.5, 0.0)``.
+    """
+    probability = np.asarray(_as_numpy(probability), np.float64)
+    target = _as_bool(target)
+    if valid is not None:
+        keep = _as_bool(valid)
+        probability, target = probability[keep], target[keep]
+    if not target.any():
+        return 0.5, 0.0
+    edges = np.linspace(lowest, highest, bins + 1)
+    positives = np.sort(probability[target])
+    negatives = np.sort(probability[~target])
+    tp = positives.size - np.searchsorted(positives, edges, side="right")
+    fp = negatives.size - np.searchsorted(negatives, edges, side="right")
+    fn = positives.size - tp
+    iou = tp / np.maximum(tp + fp + fn, 1)
+    best = int(np.argmax(iou))
+    return float(edges[best]), float(iou[best])
+
+
+def calibrate_threshold(trainer: L.Trainer, module: SegmenterModule, loader) -> tuple[float, float]:
+    """Run ``module`` over ``loader`` (dataset dicts, e.g. the validation split) and return
+    :func:`best_threshold` over its occupied cells."""
+    batches = trainer.predict(module, loader)
+    probability = torch.cat([b["probability"] for b in batches]).numpy()
+    target = torch.cat([b["target"] for b in batches]).numpy()
+    valid = torch.cat([b["valid"] for b in batches]).numpy()
+    return best_threshold(probability, target, valid)
+
+
 def _as_bool(array) -> np.ndarray:
     if isinstance(array, torch.Tensor):
         array = array.detach().cpu().numpy()
@@ -398,10 +437,10 @@ class SegmenterDataModule(SplitDataModule):
             )
         return self.datasets[split]
 
-    def class_weights(self) -> list[float]:
+    def class_weights(self, power: float = 1.0) -> list[float]:
         """Inverse-frequency weights ``[static, dynamic]`` over the training split's occupied
-        cells (see ``dynocc.lit.losses.inverse_frequency_weights``)."""
-        return inverse_frequency_weights(self.dataset("train").class_counts()).tolist()
+        cells, raised to ``power`` (see ``dynocc.lit.losses.inverse_frequency_weights``)."""
+        return inverse_frequency_weights(self.dataset("train").class_counts(), power=power).tolist()
 
 
 # ----------------------------------------------------------------------------- module
@@ -463,6 +502,9 @@ class SegmenterModule(L.LightningModule):
         network: segmenter name in ``dynocc.models``.
         channels_last: keep weights and inputs in channels-last memory format (measured on the
             2-core CPU at 128 x 128, batch 8: about 20 % faster training steps).
+        decision_threshold: an occupied cell is dynamic where its softmax probability of
+            "dynamic" exceeds this (0.5: argmax). ``train_segmenter`` can calibrate it on the
+            validation split (:func:`calibrate_threshold`) and stores it in the checkpoint.
     """
 
     def __init__(
@@ -482,8 +524,11 @@ class SegmenterModule(L.LightningModule):
         log_figures: bool = True,
         network: str = "salsanext",
         channels_last: bool = False,
+        decision_threshold: float = 0.5,
     ):
         super().__init__()
+        if not 0.0 < decision_threshold < 1.0:
+            raise ValueError(f"decision_threshold must be in (0, 1), got {decision_threshold}")
         if class_weights is not None:
             class_weights = [float(w) for w in class_weights]
         self.save_hyperparameters()
@@ -557,7 +602,7 @@ class SegmenterModule(L.LightningModule):
             f"{stage}/loss", loss, on_step=False, on_epoch=True, sync_dist=True, batch_size=size
         )
         valid = batch["valid"]
-        pred = (self.dynamic_probability(logits, valid) > 0.5).long()
+        pred = (self.dynamic_probability(logits, valid) > self.hparams.decision_threshold).long()
         target = batch["target"].long()
         self._update(self.metrics[f"{stage}_occupied"], pred[valid], target[valid])
         self._update(self.metrics[f"{stage}_all"], pred.flatten(), target.flatten())
@@ -612,25 +657,26 @@ class SegmenterModule(L.LightningModule):
         self, batch: dict, batch_idx: int, dataloader_idx: int = 0
     ) -> dict[str, torch.Tensor]:
         """``{"probability": (B, H, W) float, "mask": (B, H, W) bool}``; non-occupied cells
-        get probability 0 and are static. ``batch``: a dataset dict or an input tensor."""
+        get probability 0 and are static; ``mask`` applies ``decision_threshold``.
+        ``batch``: a dataset dict (its ``target`` and ``valid`` are passed through) or an
+        input tensor."""
         inputs = batch["input"] if isinstance(batch, dict) else batch
         occupied = inputs[:, int(Cell.OCCUPIED)] > 0.5
         probability = self.dynamic_probability(self(inputs), occupied)
-        return {"probability": probability, "mask": probability > 0.5}
+        out = {"probability": probability, "mask": probability > self.hparams.decision_threshold}
+        if isinstance(batch, dict) and "target" in batch:
+            out.update(target=batch["target"], valid=batch["valid"])
+        return out
 
     # -- figures
 
     def _log_figure(self) -> None:
-        from lightning.pytorch.loggers import MLFlowLogger
-
-        logger = self.logger
-        if not (self.hparams.log_figures and isinstance(logger, MLFlowLogger)):
-            return
-        if self._example is None or not self.trainer.is_global_zero:
-            return
-        import matplotlib.pyplot as plt
-
+        from dynocc.lit.artifacts import log_figure, mlflow_figure_logger
         from dynocc.viz.grids import grid_panels, mask_rgb, rgm_rgb, sgm_rgb
+
+        logger = mlflow_figure_logger(self)
+        if logger is None or self._example is None:
+            return
 
         example = self._example
         sgm = example["input"][:NUM_SGM_CLASSES].argmax(axis=0).astype(np.uint8)
@@ -642,12 +688,7 @@ class SegmenterModule(L.LightningModule):
             ("ground truth", mask_rgb(example["target"])),
         ]
         figure = grid_panels(panels, title=f"validation, epoch {self.current_epoch}")
-        try:
-            logger.experiment.log_figure(
-                logger.run_id, figure, f"segmentation/val_epoch_{self.current_epoch:03d}.png"
-            )
-        finally:
-            plt.close(figure)
+        log_figure(logger, figure, f"segmentation/val_epoch_{self.current_epoch:03d}.png")
 
     def _rgm_offsets_for_figure(self) -> list[int | None]:
         datamodule = getattr(self.trainer, "datamodule", None)
@@ -699,6 +740,8 @@ __all__ = [
     "SegmenterDataModule",
     "SegmenterModule",
     "WarmupExponential",
+    "best_threshold",
+    "calibrate_threshold",
     "confusion_counts",
     "dilate",
     "encode_input",

@@ -5,11 +5,14 @@ from __future__ import annotations
 import sys
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from omegaconf import DictConfig
 
 from dynocc.config import ConfigError
+
+if TYPE_CHECKING:
+    import lightning
 
 
 def tracked_run(cfg: DictConfig, stage: str, sweep=None, params: dict | None = None):
@@ -31,9 +34,58 @@ def tracked_run(cfg: DictConfig, stage: str, sweep=None, params: dict | None = N
     )
 
 
+def make_trainer(cfg: DictConfig, max_epochs: int, logger, callbacks, **overrides) -> lightning.Trainer:
+    """A Lightning Trainer from the ``trainer`` config section."""
+    import lightning as L
+    import torch
+
+    torch.set_num_threads(cfg.trainer.num_threads)
+    kwargs = dict(
+        accelerator=cfg.trainer.accelerator,
+        devices=cfg.trainer.devices,
+        num_nodes=cfg.trainer.num_nodes,
+        strategy=cfg.trainer.strategy,
+        precision=cfg.trainer.precision,
+        deterministic=cfg.trainer.deterministic,
+        log_every_n_steps=cfg.trainer.log_every_n_steps,
+        max_epochs=max_epochs,
+        logger=logger,
+        callbacks=callbacks,
+        enable_model_summary=False,
+    )
+    kwargs.update(overrides)
+    return L.Trainer(**kwargs)
+
+
+def mlflow_logger(tracker, cfg: DictConfig, prefix: str = ""):
+    """Lightning's MLFlowLogger attached to the stage's own run (same tags, same parent);
+    ``prefix`` is prepended to every metric key (``<prefix>-<key>``)."""
+    if tracker.client is None:
+        return False
+    from lightning.pytorch.loggers import MLFlowLogger
+
+    class StageMLFlowLogger(MLFlowLogger):
+        """Prefixes hyper-parameter names too: several Lightning fits share one MLflow run,
+        and MLflow refuses to change a logged parameter."""
+
+        def log_hyperparams(self, params) -> None:
+            if prefix:
+                params = {f"{prefix}{self.LOGGER_JOIN_CHAR}{k}": v for k, v in dict(params).items()}
+            super().log_hyperparams(params)
+
+    return StageMLFlowLogger(
+        experiment_name=cfg.tracking.experiment,
+        tracking_uri=tracker.uri,
+        run_id=tracker.run_id,
+        log_model=False,
+        prefix=prefix,
+    )
+
+
 def hydra_entry(run: Callable[..., Any], cfg: DictConfig) -> Any:
     """Run a stage from a Hydra app: bad config exits with status 2, bad input data (missing
-    or corrupt files, broken frame records) with status 3, each with a one-line message.
+    or corrupt files, broken frame records) with status 3, a diverged training run (non-finite
+    loss; the last good checkpoint is kept) with status 4, each with a one-line message.
 
     In a multirun every job writes its outputs (data, models, metrics, plots) under its own
     Hydra job folder (``outputs/multirun/<date>/<time>/<job>/``), so the jobs of a sweep
@@ -60,3 +112,6 @@ def hydra_entry(run: Callable[..., Any], cfg: DictConfig) -> Any:
     except (FrameError, SourceError, StoreError) as error:
         print(f"dynocc: input error: {error}", file=sys.stderr)
         sys.exit(3)
+    except FloatingPointError as error:
+        print(f"dynocc: training diverged: {error}", file=sys.stderr)
+        sys.exit(4)

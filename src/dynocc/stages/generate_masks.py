@@ -29,8 +29,7 @@ from dynocc.lit.segmenter import (
     metrics_from_counts,
     segment_inputs,
 )
-from dynocc.stages import tracked_run
-from dynocc.stages.train_segmenter import make_trainer
+from dynocc.stages import make_trainer, tracked_run
 from dynocc.store import grids as store
 from dynocc.tracking import SweepContext
 

@@ -9,8 +9,10 @@ and ``metrics/preprocess.json`` and one figure per split, ``plots/preprocess/<sp
 Parallel over segments (``preprocess.num_workers`` processes) and resumable: a segment
 file is written atomically, carries the fingerprint of the configuration that made it,
 and is skipped when it is already there. A segment whose frames break the record contract
-(wrong point shape, missing or non-rigid pose, timestamps going backwards) is reported by
-name and frame in the metrics and skipped; the others continue.
+(wrong point shape, missing or non-rigid pose, timestamps going backwards) or whose files
+cannot be read (a corrupt or missing parquet file or field, a malformed scan or label file)
+is reported by name with the error under ``skipped_segments`` in the metrics and skipped;
+the others continue. If every segment fails the stage fails.
 """
 
 from __future__ import annotations
@@ -22,13 +24,13 @@ from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 from tqdm.auto import tqdm
 
 from dynocc import io
 from dynocc.config import validate_config
 from dynocc.data.frame import FrameError, Segment
-from dynocc.data.sources import open_segments
+from dynocc.data.sources import SourceError, has_dynamic_labels, open_segments
 from dynocc.grids import GridSpec
 from dynocc.representations import (
     STEPS,
@@ -54,6 +56,7 @@ def representation_params(cfg: DictConfig) -> RepresentationParams:
         ego_y_m=tuple(cfg.grid.ego_footprint_y_m),
         ground_method=pre.ground_method,
         rgm_offsets=list(pre.rgm_offsets),
+        rgm_tolerance_cells=pre.rgm_tolerance_cells,
         alpha=pre.alpha,
         occupied_mass=pre.occupied_mass,
         free_mass=pre.free_mass,
@@ -72,7 +75,7 @@ def _process_one(segment: Segment, params: RepresentationParams, path: str, fing
     started = time.perf_counter()
     try:
         grids, stats = segment_representations(segment, params)
-    except FrameError as error:
+    except (FrameError, SourceError) as error:
         return {"name": segment.name, "error": str(error)}
     stats_dict = asdict(stats)
     stats_dict["wall_seconds"] = time.perf_counter() - started
@@ -93,7 +96,10 @@ def run(cfg: DictConfig | dict, sweep: SweepContext | None = None, output_dir: P
     segments = open_segments(cfg.data)
     if not segments:
         raise FrameError(f"data source {cfg.data.source} at {cfg.data.root} has no segments")
-    fingerprint = io.fingerprint({"params": asdict(params), "source": cfg.data.source})
+    fingerprint_inputs = {"params": asdict(params), "source": cfg.data.source}
+    if cfg.data.source != "sim":  # the reader's options (lidars, returns, ...) shape the frames
+        fingerprint_inputs["reader"] = OmegaConf.to_container(cfg.data[cfg.data.source], resolve=True)
+    fingerprint = io.fingerprint(fingerprint_inputs)
     paths = {s.name: out_dir / "segments" / f"{s.name}.npz" for s in segments}
     todo = [s for s in segments if not store.is_complete(paths[s.name], fingerprint)]
     log.info("preprocess: %d segments, %d to process", len(segments), len(todo))
@@ -107,7 +113,10 @@ def run(cfg: DictConfig | dict, sweep: SweepContext | None = None, output_dir: P
             log.error("preprocess: skipped segment %s: %s", name, error)
         good = [s for s in segments if s.name not in failed and paths[s.name].exists()]
         if not good:
-            raise FrameError(f"preprocess: every segment failed, first: {next(iter(failed.values()))}")
+            raise FrameError(
+                f"preprocess: every segment of {cfg.data.source} at {cfg.data.root} failed "
+                f"({len(failed)}), first: {next(iter(failed.values()), 'no output')}"
+            )
 
         splits = store.assign_splits([s.name for s in good], dict(cfg.preprocess.split_ratios), cfg.seed)
         entries = [
@@ -116,6 +125,7 @@ def run(cfg: DictConfig | dict, sweep: SweepContext | None = None, output_dir: P
                 "file": str(paths[s.name].relative_to(out_dir)),
                 "frames": s.num_frames,
                 "split": splits[s.name],
+                "dynamic_labels": has_dynamic_labels(s),
             }
             for s in good
         ]
@@ -184,6 +194,7 @@ def summarise(all_stats: list[dict], wall_s: float, processed_now: int, failed: 
         "cell_fraction": {name: round(count / total_cells, 5) for name, count in cells.items()},
         "dynamic_cell_fraction": round(sum(s["dynamic_cells"] for s in all_stats) / total_cells, 6),
         "failed_segments": failed,
+        "skipped_segments": [{"name": name, "error": error} for name, error in sorted(failed.items())],
     }
     return metrics
 

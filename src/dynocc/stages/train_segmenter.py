@@ -24,13 +24,15 @@ from omegaconf import DictConfig, OmegaConf
 
 from dynocc import io
 from dynocc.config import validate_config
+from dynocc.lit.artifacts import update_hyperparameters
 from dynocc.lit.segmenter import (
     METRIC_NAMES,
     SegmenterDataModule,
     SegmenterModule,
+    calibrate_threshold,
     threshold_baseline_metrics,
 )
-from dynocc.stages import tracked_run
+from dynocc.stages import make_trainer, mlflow_logger, tracked_run
 from dynocc.tracking import SweepContext, repo_root
 
 log = logging.getLogger(__name__)
@@ -56,38 +58,12 @@ def ablation_sweep(cfg: DictConfig) -> SweepContext | None:
     )
 
 
-def make_trainer(cfg: DictConfig, max_epochs: int, logger, callbacks, **overrides) -> L.Trainer:
-    """A Lightning Trainer from the ``trainer`` config section."""
-    torch.set_num_threads(cfg.trainer.num_threads)
-    kwargs = dict(
-        accelerator=cfg.trainer.accelerator,
-        devices=cfg.trainer.devices,
-        num_nodes=cfg.trainer.num_nodes,
-        strategy=cfg.trainer.strategy,
-        precision=cfg.trainer.precision,
-        deterministic=cfg.trainer.deterministic,
-        log_every_n_steps=cfg.trainer.log_every_n_steps,
-        max_epochs=max_epochs,
-        logger=logger,
-        callbacks=callbacks,
-        enable_model_summary=False,
-    )
-    kwargs.update(overrides)
-    return L.Trainer(**kwargs)
-
-
-def mlflow_logger(tracker, cfg: DictConfig):
-    """Lightning's MLFlowLogger attached to the stage's own run (same tags, same parent)."""
-    if tracker.client is None:
-        return False
-    from lightning.pytorch.loggers import MLFlowLogger
-
-    return MLFlowLogger(
-        experiment_name=cfg.tracking.experiment,
-        tracking_uri=tracker.uri,
-        run_id=tracker.run_id,
-        log_model=False,
-    )
+def _test(trainer: L.Trainer, module: SegmenterModule, datamodule: SegmenterDataModule) -> dict:
+    """Test-split metrics of ``module`` (rounded), occupied cells and ``*_all_cells``."""
+    (tested,) = trainer.test(module, datamodule=datamodule, verbose=False)
+    metrics = {name: round(float(tested[f"test/{name}"]), 5) for name in METRIC_NAMES}
+    metrics.update({f"{name}_all_cells": round(float(tested[f"test/{name}_all_cells"]), 5) for name in METRIC_NAMES})
+    return metrics
 
 
 def run(cfg: DictConfig | dict, sweep: SweepContext | None = None, output_dir: Path = Path(".")) -> dict:
@@ -118,7 +94,7 @@ def run(cfg: DictConfig | dict, sweep: SweepContext | None = None, output_dir: P
         in_channels=datamodule.in_channels,
         width=seg.width,
         dropout=seg.dropout,
-        class_weights=datamodule.class_weights(),
+        class_weights=datamodule.class_weights(seg.class_weight_power),
         lr=seg.lr,
         momentum=seg.momentum,
         weight_decay=seg.weight_decay,
@@ -137,9 +113,16 @@ def run(cfg: DictConfig | dict, sweep: SweepContext | None = None, output_dir: P
         resuming = seg.resume and resume.exists()
         trainer.fit(module, datamodule=datamodule, ckpt_path=str(resume) if resuming else None)
         best_path = Path(best.best_model_path or resume)
-        (tested,) = trainer.test(module, datamodule=datamodule, ckpt_path=str(best_path), verbose=False)
-        metrics = {name: round(float(tested[f"test/{name}"]), 5) for name in METRIC_NAMES}
-        metrics.update({f"{name}_all_cells": round(float(tested[f"test/{name}_all_cells"]), 5) for name in METRIC_NAMES})
+        module = SegmenterModule.load_from_checkpoint(best_path, map_location="cpu", weights_only=False)
+        argmax_metrics = _test(trainer, module, datamodule)
+        threshold, val_iou = 0.5, None
+        if seg.calibrate_threshold:
+            threshold, val_iou = calibrate_threshold(trainer, module, datamodule.val_dataloader())
+            log.info("decision threshold %.3f (validation dynamic IoU %.4f)", threshold, val_iou)
+        module.hparams.decision_threshold = threshold
+        metrics = _test(trainer, module, datamodule) if threshold != 0.5 else argmax_metrics
+        # recorded in the checkpoint, so generate_masks applies the same threshold
+        update_hyperparameters(best_path, decision_threshold=float(threshold))
         baseline = threshold_baseline_metrics(
             seg.store_dir, "test", offsets or [5], dilation=seg.threshold_dilation,
             max_frames=max_frames, seed=cfg.seed,
@@ -148,12 +131,16 @@ def run(cfg: DictConfig | dict, sweep: SweepContext | None = None, output_dir: P
             **metrics,
             "variant": seg.variant,
             "rgm_offsets": offsets,
+            "decision_threshold": round(threshold, 4),
+            "val_iou_dynamic_calibrated": None if val_iou is None else round(val_iou, 5),
+            "argmax": argmax_metrics,
             "best_epoch": int(torch.load(best_path, map_location="cpu", weights_only=False)["epoch"]),
             "parameters": sum(p.numel() for p in module.parameters()),
             "rgm_threshold": {k: round(float(v), 5) for k, v in baseline.items()},
         }
         io.write_json(metrics_path, result)
         tracker.log_metrics({f"rgm_threshold.{k}": v for k, v in result["rgm_threshold"].items()})
+        tracker.log_metrics({"decision_threshold": threshold, **{f"argmax.{k}": v for k, v in argmax_metrics.items()}})
         tracker.log_artifact(metrics_path)
         tracker.log_artifact(best_path, "checkpoints")
         if best_path.name != "best.ckpt":

@@ -66,3 +66,29 @@ def grid_panels(panels: list[tuple[str, np.ndarray]], title: str = "", extent_m:
         figure.suptitle(title)
     figure.tight_layout()
     return figure
+
+
+def grid_table(rows: list[tuple[str, list[np.ndarray]]], column_titles: list[str], title: str = ""):
+    """A table of RGB grid images: one row per ``(label, images)``, one column per title
+    (e.g. the paper's Fig. 4: ground truth and each model's predictions at several horizons)."""
+    columns = len(column_titles)
+    figure, axes = plt.subplots(
+        len(rows), columns, figsize=(2.4 * columns, 2.5 * len(rows)), squeeze=False
+    )
+    for r, (label, images) in enumerate(rows):
+        for c in range(columns):
+            axis = axes[r][c]
+            axis.set_xticks([])
+            axis.set_yticks([])
+            if c < len(images) and images[c] is not None:
+                axis.imshow(images[c], interpolation="nearest")
+            else:
+                axis.set_axis_off()
+            if r == 0:
+                axis.set_title(column_titles[c], fontsize=9)
+            if c == 0:
+                axis.set_ylabel(label, fontsize=9)
+    if title:
+        figure.suptitle(title)
+    figure.tight_layout()
+    return figure

@@ -1,0 +1,90 @@
+"""Time the occupancy predictors on this machine: one training step and one inference.
+
+Usage: ``python benchmarks/predictor.py [--grid N] [--batch B] [--threads T] [--repeats R]
+[--config demo|paper] [--models double_prong,prednet,...]``. Prints one JSON line per model:
+parameters, milliseconds per training step (mode 1 loss, backward, Adam step; batch ``B`` of
+20-frame windows of ``N x N`` random valid masses) and per 15-step inference (batch 1,
+5 observed frames, ``torch.inference_mode``), medians over ``--repeats`` after one warm-up.
+``--config demo`` uses the network sizes of ``conf/`` (``predictor.networks``), ``paper``
+those of ``conf/experiment/paper.yaml``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import sys
+import time
+
+try:
+    import dynocc  # noqa: F401
+except ImportError:  # not installed: run from a checkout
+    sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "src"))
+
+import torch  # noqa: E402
+
+from dynocc.config.compose import composed_params  # noqa: E402
+from dynocc.lit.predictor import MODELS, PredictorModule  # noqa: E402
+
+
+def random_batch(batch: int, grid: int, window: int = 20, seed: int = 0) -> dict:
+    generator = torch.Generator().manual_seed(seed)
+    occupied = torch.rand((batch, window, 1, grid, grid), generator=generator)
+    free = (1 - occupied) * torch.rand((batch, window, 1, grid, grid), generator=generator)
+    mask = (torch.rand((batch, window, 1, grid, grid), generator=generator) > 0.95).float()
+    return {"masses": torch.cat([occupied, free], dim=2), "mask": mask, "true_mask": mask}
+
+
+def median_ms(function, repeats: int) -> float:
+    function()  # warm-up
+    times = []
+    for _ in range(repeats):
+        started = time.perf_counter()
+        function()
+        times.append((time.perf_counter() - started) * 1e3)
+    return statistics.median(times)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--grid", type=int, default=64)
+    parser.add_argument("--batch", type=int, default=4)
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--config", choices=("demo", "paper"), default="demo")
+    parser.add_argument("--models", default=",".join(MODELS))
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    overrides = ["experiment=paper"] if args.config == "paper" else []
+    networks = composed_params(overrides)["predictor"]["networks"]
+    train_batch = random_batch(args.batch, args.grid)
+    infer_batch = random_batch(1, args.grid, seed=1)
+    for name in args.models.split(","):
+        module = PredictorModule(model_name=name, model_kwargs=dict(networks.get(name) or {}), mode=1)
+        optimizer = torch.optim.Adam(module.parameters(), lr=1e-4)
+
+        def train_step(module=module, optimizer=optimizer):
+            optimizer.zero_grad()
+            loss, _ = module.compute_loss(train_batch, training=True)
+            loss.backward()
+            optimizer.step()
+
+        def infer(module=module):
+            with torch.inference_mode():
+                module.predict_future(infer_batch)
+
+        module.train()
+        train_ms = median_ms(train_step, args.repeats)
+        module.eval()
+        infer_ms = median_ms(infer, args.repeats)
+        print(json.dumps({
+            "model": name, "config": args.config, "grid": args.grid, "batch": args.batch,
+            "threads": args.threads, "parameters": sum(p.numel() for p in module.parameters()),
+            "train_step_ms": round(train_ms, 1), "inference_ms": round(infer_ms, 1),
+        }), flush=True)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,7 @@
+# Waymo Open Dataset v2 (perception, parquet): <root>/<component>/<segment>.parquet for the
+# components lidar, lidar_calibration, lidar_pose, lidar_box and vehicle_pose.
+#   dvc exp run -S data=waymo_v2 -S data.root=/path/to/waymo_v2/training
+# Reader options (which lidars, first or both returns, a subset of segments) are under
+# data.waymo_v2 in conf/config.yaml, e.g. -S 'data.waymo_v2.lidars=[TOP,FRONT]'.
+source: waymo_v2
+root: data/waymo_v2

@@ -1,0 +1,41 @@
+"""Checkpoint and figure plumbing shared by the Lightning modules and the stages."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import lightning as L
+import torch
+
+
+def update_hyperparameters(checkpoint: Path | str, **values: Any) -> None:
+    """Set ``values`` in a Lightning checkpoint's ``hyper_parameters``, atomically (temp file,
+    then rename), so that ``load_from_checkpoint`` builds the module with them."""
+    checkpoint = Path(checkpoint)
+    state = torch.load(checkpoint, map_location="cpu", weights_only=False)
+    state["hyper_parameters"].update(values)
+    tmp = checkpoint.with_name(checkpoint.name + ".tmp")
+    torch.save(state, tmp)
+    tmp.replace(checkpoint)
+
+
+def mlflow_figure_logger(module: L.LightningModule):
+    """The module's ``MLFlowLogger`` when it should log figures now (``hparams.log_figures``,
+    rank zero), else None."""
+    from lightning.pytorch.loggers import MLFlowLogger
+
+    logger = module.logger
+    if not (module.hparams.get("log_figures", True) and isinstance(logger, MLFlowLogger)):
+        return None
+    return logger if module.trainer.is_global_zero else None
+
+
+def log_figure(logger, figure, artifact_file: str) -> None:
+    """Log a matplotlib figure to the logger's MLflow run and close it."""
+    import matplotlib.pyplot as plt
+
+    try:
+        logger.experiment.log_figure(logger.run_id, figure, artifact_file)
+    finally:
+        plt.close(figure)

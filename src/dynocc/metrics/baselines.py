@@ -1,0 +1,147 @@
+"""Trivial occupancy prediction baselines, in the shape of the models' predictions.
+
+Given a window of ``T`` eOGM masses of which the first ``observed`` are observed, every
+baseline returns masses for the ``T - observed`` future frames ``observed .. T-1``:
+``(T - observed, 2, H, W)`` for one window ``(T, 2, H, W)``, ``(B, T - observed, 2, H, W)``
+for a batch ``(B, T, 2, H, W)`` (as ``PredictorModule.predict_future``). numpy in, numpy
+out; torch in, torch out (same device and dtype).
+
+* :func:`last_frame`: the last observed eOGM repeated, in its own vehicle frame (no
+  ego-motion compensation): the "nothing changes, nothing moves" baseline.
+* :func:`ego_compensated_last_frame`: the last observed eOGM moved into each future vehicle
+  frame with the known future ego poses (as in evaluation, where the poses of every frame
+  are known): the "static world" baseline.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from dynocc.grids import GridSpec
+from dynocc.grids.warp import relative_se2, warp_masses
+
+
+def _is_torch(x) -> bool:
+    return type(x).__module__.startswith("torch")
+
+
+def _check_window(masses, observed: int) -> None:
+    if masses.ndim not in (4, 5) or masses.shape[-3] != 2:
+        raise ValueError(
+            f"masses must be (T, 2, H, W) or (B, T, 2, H, W), got {tuple(masses.shape)}"
+        )
+    length = masses.shape[-4]
+    if not 1 <= observed < length:
+        raise ValueError(
+            f"observed must be in [1, {length - 1}] for {length} frames, got {observed}"
+        )
+
+
+def last_frame(masses, observed: int = 5):
+    """The last observed eOGM ``masses[..., observed - 1, :, :, :]`` repeated for every
+    future frame, without ego-motion compensation.
+
+    Args:
+        masses: ``(T, 2, H, W)`` or ``(B, T, 2, H, W)`` masses (m_O, m_F) of the window
+            (frames ``>= observed`` are not read).
+        observed: number of observed frames (paper: 5 of 20).
+
+    Returns ``(..., T - observed, 2, H, W)``, a new array / tensor of the input's type.
+    """
+    _check_window(masses, observed)
+    last = masses[..., observed - 1 : observed, :, :, :]
+    future = masses.shape[-4] - observed
+    if _is_torch(masses):
+        return last.expand(*last.shape[:-4], future, *last.shape[-3:]).clone()
+    return np.repeat(np.asarray(last), future, axis=-4)
+
+
+def ego_compensated_last_frame(
+    masses,
+    poses,
+    observed: int = 5,
+    resolution_m: float = 1.0 / 3.0,
+    method: str = "bilinear",
+    ego_mask: np.ndarray | None = None,
+):
+    """The last observed eOGM moved by the future ego motion into every future vehicle frame.
+
+    Future frame ``t`` (``observed <= t < T``) gets ``warp_masses(masses[observed - 1],
+    relative_se2(poses[observed - 1], poses[t]), spec, method)``: the grid of the last
+    observed frame resampled in the vehicle frame of ``t`` (:mod:`dynocc.grids.warp`); the
+    world is assumed static; cells with no source in the last grid are vacuous (p = 0.5).
+
+    Args:
+        masses: ``(T, 2, H, W)`` or ``(B, T, 2, H, W)`` masses (m_O, m_F), square grids
+            (``H = W``) in the convention of :mod:`dynocc.grids`.
+        poses: ``(T, 4, 4)`` or ``(B, T, 4, 4)`` world-from-vehicle poses of the window's
+            frames (metres), e.g. ``SegmentGrids.poses[start : start + T]``.
+        observed: number of observed frames.
+        resolution_m: grid resolution, metres per cell (``SegmentGrids.resolution_m``).
+        method: ``"bilinear"`` (default) or ``"nearest"``, see
+            :func:`dynocc.grids.warp.warp_masses`.
+        ego_mask: optional ``(H, W)`` bool ego footprint
+            (:func:`dynocc.grids.raytrace.ego_footprint_mask`). Given, the last frame's ego
+            cells are made vacuous before the warp (where the ego was is no observation, as
+            in the eOGM filter) and every future frame gets the last frame's masses on the
+            footprint (the ego is always there). None (default): a plain warp, the ego's
+            footprint moves with the rest.
+
+    Returns ``(..., T - observed, 2, H, W)`` of the input's type and floating dtype (torch:
+    the warp runs on CPU numpy, the result goes back to the input's device).
+    """
+    _check_window(masses, observed)
+    if _is_torch(masses):
+        import torch
+
+        array = masses.detach().cpu()
+        dtype = masses.dtype
+        if not array.is_floating_point() or array.element_size() < 4:
+            array = array.float()
+        out = ego_compensated_last_frame(
+            array.numpy(), _numpy(poses), observed, resolution_m, method, ego_mask
+        )
+        return torch.from_numpy(out).to(device=masses.device, dtype=dtype)
+    masses = np.asarray(masses)
+    poses = np.asarray(_numpy(poses), np.float64)
+    if masses.ndim == 5:
+        if poses.shape[0] != masses.shape[0]:
+            raise ValueError(f"poses {poses.shape} do not match a batch of {masses.shape[0]}")
+        return np.stack(
+            [
+                ego_compensated_last_frame(m, p, observed, resolution_m, method, ego_mask)
+                for m, p in zip(masses, poses)
+            ]
+        )
+    length, _, height, width = masses.shape
+    if height != width:
+        raise ValueError(f"grids must be square, got {height} x {width}")
+    if poses.shape != (length, 4, 4):
+        raise ValueError(f"poses must be ({length}, 4, 4), got {poses.shape}")
+    spec = GridSpec(size=height, resolution_m=float(resolution_m))
+    last = masses[observed - 1]
+    if ego_mask is not None:
+        ego_mask = np.asarray(ego_mask, dtype=bool)
+        if ego_mask.shape != (height, width):
+            raise ValueError(f"ego_mask must be ({height}, {width}), got {ego_mask.shape}")
+        source = last.copy()
+        source[:, ego_mask] = 0.0
+    else:
+        source = last
+    dtype = last.dtype if np.issubdtype(last.dtype, np.floating) else np.dtype(np.float64)
+    out = np.empty((length - observed, *last.shape), dtype=dtype)
+    for k, t in enumerate(range(observed, length)):
+        warped = warp_masses(source, relative_se2(poses[observed - 1], poses[t]), spec, method)
+        if ego_mask is not None:
+            warped[:, ego_mask] = last[:, ego_mask]
+        out[k] = warped
+    return out
+
+
+def _numpy(x):
+    if _is_torch(x):
+        return x.detach().cpu().numpy()
+    return np.asarray(x)
+
+
+__all__ = ["ego_compensated_last_frame", "last_frame"]

@@ -1,0 +1,346 @@
+"""Occupancy prediction metrics: MSE, dynamic MSE, Image Similarity, standard errors.
+
+Definitions (``shared/reference/method.md``, "Metrics"), all over the predicted frames
+(15 of the non-overlapping 20-frame test windows):
+
+* ``p = 0.5 m_O + 0.5 (1 - m_F)``, the occupancy probability of eOGM masses
+  (:func:`occupancy_probability`, which calls the project's numpy / torch versions).
+* **MSE**: ``mean over cells of (p_pred - p_true)^2``, per predicted frame (step); the
+  headline number averages it over steps and sequences (paper: x 1e-2).
+* **Dynamic MSE**: the ground-truth dynamic mask ``D`` (1 dynamic, 0 else) multiplies both
+  sides, then the MSE over *all* cells: ``mean((D p_pred - D p_true)^2)`` (paper: x 1e-3).
+* **Image Similarity** (Birk & Carpin), in cells, lower is better: see
+  :func:`image_similarity`.
+
+Shapes: a probability map is ``(H, W)``; a sequence of predicted frames is ``(S, H, W)``
+(S steps, step ``s`` = 1 .. S is ``s * 0.1`` s ahead at 10 Hz, :func:`horizon_seconds`); a
+batch is ``(B, S, H, W)``. The ``*_per_step`` functions reduce the last two (cell) axes
+and keep every leading axis, so ``(B, S, H, W) -> (B, S)``: one value per sequence and step.
+A "sequence" is one evaluation window; standard errors are over sequences
+(:func:`standard_error`, :func:`summarize`).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from scipy.ndimage import distance_transform_cdt
+
+from dynocc.grids.evidential import occupancy_probability as _occupancy_probability_numpy
+
+#: Class codes of :func:`classify_occupancy`.
+FREE, UNKNOWN, OCCUPIED = 0, 1, 2
+CLASSES = (FREE, UNKNOWN, OCCUPIED)
+#: ``p < FREE_BELOW`` is free, ``p >= OCCUPIED_FROM`` occupied, the rest unknown.
+FREE_BELOW = 0.20
+OCCUPIED_FROM = 0.85
+#: Seconds between frames (10 Hz LiDAR).
+FRAME_PERIOD_S = 0.1
+
+METRIC_NAMES = ("mse", "dynamic_mse", "image_similarity")
+
+
+def _is_torch(x: Any) -> bool:
+    return type(x).__module__.startswith("torch")
+
+
+def occupancy_probability(masses):
+    """``p = 0.5 m_O + 0.5 (1 - m_F)`` of masses ``(..., 2, H, W)`` -> ``(..., H, W)``.
+
+    numpy input goes to :func:`dynocc.grids.evidential.occupancy_probability` (channel axis
+    ``-3``), a torch tensor to :func:`dynocc.lit.predictor.occupancy_probability` (same
+    device and dtype; imported lazily so that ``dynocc.lit`` may import this package).
+    """
+    if _is_torch(masses):
+        from dynocc.lit.predictor import occupancy_probability as torch_probability
+
+        if masses.ndim < 3 or masses.shape[-3] != 2:
+            raise ValueError(f"masses must be (..., 2, H, W), got {tuple(masses.shape)}")
+        return torch_probability(masses)
+    return _occupancy_probability_numpy(np.asarray(masses), axis=-3)
+
+
+def _check_same_shape(*arrays) -> None:
+    shapes = [tuple(a.shape) for a in arrays]
+    if any(s != shapes[0] for s in shapes) or len(shapes[0]) < 2:
+        raise ValueError(f"expected equal shapes (..., H, W), got {shapes}")
+
+
+def mse_per_step(pred_p, target_p):
+    """Mean over the cells (last two axes) of ``(pred_p - target_p)^2``.
+
+    Args:
+        pred_p, target_p: ``(..., H, W)`` occupancy probabilities (numpy or torch, same type).
+
+    Returns ``(...)``: e.g. ``(B, S, H, W) -> (B, S)``; numpy float64, or a torch tensor of
+    the inputs' dtype and device.
+    """
+    _check_same_shape(pred_p, target_p)
+    if _is_torch(pred_p):
+        return (pred_p - target_p).pow(2).mean(dim=(-2, -1))
+    diff = np.asarray(pred_p, np.float64) - np.asarray(target_p, np.float64)
+    return np.mean(diff * diff, axis=(-2, -1))
+
+
+def dynamic_mse_per_step(pred_p, target_p, dynamic_mask):
+    """Dynamic MSE: ``mean over all cells of (D pred_p - D target_p)^2``.
+
+    ``D`` is the ground-truth dynamic mask (bool or 0/1), applied to both prediction and
+    target; static cells contribute 0 but still count in the mean (the cell count is
+    ``H * W``, as the paper's definition, not the number of dynamic cells).
+
+    Args:
+        pred_p, target_p: ``(..., H, W)`` occupancy probabilities.
+        dynamic_mask: ``(..., H, W)`` ground-truth dynamic mask, same shape.
+
+    Returns ``(...)``, like :func:`mse_per_step`.
+    """
+    _check_same_shape(pred_p, target_p, dynamic_mask)
+    if _is_torch(pred_p):
+        mask = dynamic_mask.to(pred_p.dtype)
+        return (pred_p * mask - target_p * mask).pow(2).mean(dim=(-2, -1))
+    mask = np.asarray(dynamic_mask, np.float64)
+    diff = np.asarray(pred_p, np.float64) * mask - np.asarray(target_p, np.float64) * mask
+    return np.mean(diff * diff, axis=(-2, -1))
+
+
+def classify_occupancy(
+    p, free_below: float = FREE_BELOW, occupied_from: float = OCCUPIED_FROM
+) -> np.ndarray:
+    """Threshold probabilities ``(..., H, W)`` into uint8 classes of the same shape:
+    :data:`OCCUPIED` (2) where ``p >= occupied_from``, :data:`FREE` (0) where
+    ``p < free_below``, :data:`UNKNOWN` (1) otherwise. Torch input is moved to CPU numpy."""
+    if not free_below <= occupied_from:
+        raise ValueError(f"free_below {free_below} must be <= occupied_from {occupied_from}")
+    p = _to_numpy(p)
+    classes = np.full(p.shape, UNKNOWN, np.uint8)
+    classes[p < free_below] = FREE
+    classes[p >= occupied_from] = OCCUPIED
+    return classes
+
+
+def manhattan_distance_transform(features: np.ndarray) -> np.ndarray:
+    """Exact L1 (taxicab) distance, in cells, from every cell to the nearest feature cell.
+
+    Args:
+        features: ``(H, W)`` bool, True on the feature cells.
+
+    Returns ``(H, W)`` float64: ``min over features (k, l) of |i - k| + |j - l|`` (0 on the
+    features); ``inf`` everywhere when there is no feature.
+
+    Computed by :func:`scipy.ndimage.distance_transform_cdt` with ``metric="taxicab"``: a
+    two-pass chamfer transform with the 4-neighbour unit mask, which is exact for the L1
+    distance (the shortest 4-connected path between two cells of an obstacle-free grid has
+    exactly ``|di| + |dj|`` unit steps); checked against brute force in the tests.
+    """
+    features = np.asarray(features, dtype=bool)
+    if features.ndim != 2:
+        raise ValueError(f"features must be (H, W), got {features.shape}")
+    if not features.any():
+        return np.full(features.shape, np.inf)
+    return distance_transform_cdt(~features, metric="taxicab").astype(np.float64)
+
+
+def image_similarity(
+    pred_p,
+    target_p,
+    free_below: float = FREE_BELOW,
+    occupied_from: float = OCCUPIED_FROM,
+    missing_penalty: float | None = None,
+) -> float:
+    """Image Similarity (Birk & Carpin's picture distance) of two ``(H, W)`` maps, in cells.
+
+    Both maps are thresholded by :func:`classify_occupancy` into free / unknown / occupied.
+    For a class ``c`` present in both maps (``A_c``, ``B_c`` its non-empty cell sets)::
+
+        d(A, B, c) = mean over a in A_c of  min over b in B_c of |a - b|_1
+        term_c     = d(A, B, c) + d(B, A, c)
+
+    and ``IS = term_free + term_unknown + term_occupied``. Lower is better; identical maps
+    give 0; the function is symmetric in its arguments.
+
+    Missing classes (decision): when a class is present in exactly one of the two maps,
+    ``term_c = missing_penalty`` (default ``H + W``), which *replaces both directions'
+    terms* of that class (it is not added once per direction). When a class is absent from
+    both maps the maps agree on it and ``term_c = 0``. (``H + W`` exceeds any one-direction
+    term, at most ``H + W - 2``, though not every two-direction sum.)
+
+    The distances come from exact Manhattan distance transforms
+    (:func:`manhattan_distance_transform`), one per class and map; no per-cell loop.
+    Torch input is moved to CPU numpy.
+    """
+    a = classify_occupancy(pred_p, free_below, occupied_from)
+    b = classify_occupancy(target_p, free_below, occupied_from)
+    if a.ndim != 2 or a.shape != b.shape:
+        raise ValueError(f"expected two (H, W) maps of equal shape, got {a.shape}, {b.shape}")
+    height, width = a.shape
+    penalty = float(height + width) if missing_penalty is None else float(missing_penalty)
+    total = 0.0
+    for c in CLASSES:
+        in_a, in_b = a == c, b == c
+        has_a, has_b = bool(in_a.any()), bool(in_b.any())
+        if not has_a and not has_b:
+            continue
+        if has_a != has_b:
+            total += penalty
+            continue
+        total += float(manhattan_distance_transform(in_b)[in_a].mean())
+        total += float(manhattan_distance_transform(in_a)[in_b].mean())
+    return total
+
+
+def image_similarity_per_step(
+    pred_p,
+    target_p,
+    free_below: float = FREE_BELOW,
+    occupied_from: float = OCCUPIED_FROM,
+    missing_penalty: float | None = None,
+) -> np.ndarray:
+    """:func:`image_similarity` of every map pair: ``(..., H, W) -> (...)`` float64 numpy
+    (e.g. ``(B, S, H, W) -> (B, S)``). Torch input is moved to CPU numpy."""
+    _check_same_shape(pred_p, target_p)
+    pred = _to_numpy(pred_p)
+    target = _to_numpy(target_p)
+    lead = pred.shape[:-2]
+    pred = pred.reshape(-1, *pred.shape[-2:])
+    target = target.reshape(-1, *target.shape[-2:])
+    values = [
+        image_similarity(x, y, free_below, occupied_from, missing_penalty)
+        for x, y in zip(pred, target)
+    ]
+    return np.asarray(values, np.float64).reshape(lead)
+
+
+def sequence_metrics(
+    pred_masses,
+    target_masses,
+    dynamic_mask,
+    with_image_similarity: bool = True,
+    free_below: float = FREE_BELOW,
+    occupied_from: float = OCCUPIED_FROM,
+    missing_penalty: float | None = None,
+) -> dict[str, np.ndarray]:
+    """All three metrics per step of predicted against true eOGM masses.
+
+    Args:
+        pred_masses, target_masses: ``(..., S, 2, H, W)`` masses (m_O, m_F) of the predicted
+            frames, e.g. ``(S, 2, H, W)`` or ``(B, S, 2, H, W)``; numpy or torch.
+        dynamic_mask: ``(..., S, H, W)`` ground-truth dynamic mask of the same frames (a
+            ``(..., S, 1, H, W)`` mask is accepted and squeezed).
+        with_image_similarity: skip the (CPU) Image Similarity when False.
+
+    The masses are cast to float64 first (so the thresholds of the Image Similarity see the
+    same ``p`` as :class:`dynocc.metrics.OccupancyPredictionMetrics`).
+
+    Returns ``{"mse", "dynamic_mse", "image_similarity"}`` -> float64 numpy ``(..., S)``
+    (``"image_similarity"`` only when ``with_image_similarity``).
+    """
+    pred_p = occupancy_probability(_float64(pred_masses))
+    target_p = occupancy_probability(_float64(target_masses))
+    mask = _squeeze_mask(dynamic_mask, pred_p.ndim)
+    out = {
+        "mse": _to_numpy(mse_per_step(pred_p, target_p)).astype(np.float64),
+        "dynamic_mse": _to_numpy(dynamic_mse_per_step(pred_p, target_p, mask)).astype(np.float64),
+    }
+    if with_image_similarity:
+        out["image_similarity"] = image_similarity_per_step(
+            pred_p, target_p, free_below, occupied_from, missing_penalty
+        )
+    return out
+
+
+def standard_error(values, axis: int = 0) -> np.ndarray | float:
+    """Standard error of the mean along ``axis``: ``std(ddof=1) / sqrt(n)``.
+
+    With ``n = 1`` (or 0) sample the standard error is undefined and NaN is returned (not 0,
+    which would claim a certain estimate); writers of JSON should map NaN to null. Returns a
+    float for 1-D input, else an array without ``axis``.
+    """
+    values = np.asarray(_to_numpy(values), np.float64)
+    n = values.shape[axis]
+    if n < 2:
+        result = np.full(np.delete(values.shape, axis), np.nan) if values.ndim > 1 else np.nan
+    else:
+        result = np.std(values, axis=axis, ddof=1) / np.sqrt(n)
+    return float(result) if np.ndim(result) == 0 else result
+
+
+def summarize(per_sequence) -> dict[str, Any]:
+    """Means and standard errors over sequences of per-sequence, per-step values.
+
+    Args:
+        per_sequence: ``(N, S)`` values of one metric, one row per sequence (window), one
+            column per prediction step.
+
+    Returns a dict of:
+        ``mean``: float, the mean over sequences and steps (equal to the mean over
+            sequences of each sequence's mean over steps);
+        ``se``: float, the standard error over sequences of the per-sequence step means;
+        ``mean_per_step``, ``se_per_step``: ``(S,)`` float64 arrays, over sequences;
+        ``n``: the number of sequences N.
+    Empty input (N = 0) gives NaN means; N = 1 gives NaN standard errors.
+    """
+    values = np.asarray(_to_numpy(per_sequence), np.float64)
+    if values.ndim != 2:
+        raise ValueError(f"per_sequence must be (N, S), got {values.shape}")
+    n, steps = values.shape
+    sequence_means = values.mean(axis=1) if steps else np.full(n, np.nan)
+    return {
+        "mean": float(sequence_means.mean()) if n else float("nan"),
+        "se": standard_error(sequence_means),
+        "mean_per_step": values.mean(axis=0) if n else np.full(steps, np.nan),
+        "se_per_step": standard_error(values, axis=0),
+        "n": int(n),
+    }
+
+
+def horizon_seconds(num_steps: int, frame_period_s: float = FRAME_PERIOD_S) -> np.ndarray:
+    """``(num_steps,)`` seconds ahead of prediction steps 1 .. num_steps (``step * 0.1``)."""
+    return np.arange(1, num_steps + 1) * frame_period_s
+
+
+def _squeeze_mask(mask, ndim: int):
+    if mask.ndim == ndim + 1 and mask.shape[-3] == 1:
+        return mask[..., 0, :, :]
+    return mask
+
+
+def _float64(x):
+    if _is_torch(x):
+        import torch
+
+        return x.detach().to(torch.float64)
+    return np.asarray(x, np.float64)
+
+
+def _to_numpy(x) -> np.ndarray:
+    if _is_torch(x):
+        x = x.detach().cpu()
+        if x.is_floating_point() and x.element_size() < 4:
+            x = x.float()  # float16 / bfloat16: numpy has no bfloat16
+        return x.numpy()
+    return np.asarray(x)
+
+
+__all__ = [
+    "CLASSES",
+    "FREE",
+    "FREE_BELOW",
+    "FRAME_PERIOD_S",
+    "METRIC_NAMES",
+    "OCCUPIED",
+    "OCCUPIED_FROM",
+    "UNKNOWN",
+    "classify_occupancy",
+    "dynamic_mse_per_step",
+    "horizon_seconds",
+    "image_similarity",
+    "image_similarity_per_step",
+    "manhattan_distance_transform",
+    "mse_per_step",
+    "occupancy_probability",
+    "sequence_metrics",
+    "standard_error",
+    "summarize",
+]

@@ -1,0 +1,206 @@
+"""The ``train_predictor`` stage: one occupancy predictor, trained in two modes.
+
+``predictor.model`` picks the network (``double_prong``, ``prednet``, ``predrnnpp``,
+``mim``; sizes under ``predictor.networks.<model>``), ``predictor.mask_source`` the mask that
+splits the double-prong inputs (``gt``, ``predicted`` = the ``generate_masks`` output,
+``none``); the baselines read no mask. ``predictor.name`` names the outputs:
+
+    <checkpoint_root>/<name>/mode1.ckpt   best mode-1 (t+1, teacher forcing) weights
+    <checkpoint_root>/<name>/mode2.ckpt   best mode-2 (recursive) weights, from mode 1
+    <checkpoint_root>/<name>/last.ckpt    the last good state of the last mode run
+    <metrics_dir>/<name>.json             validation / test loss, MSE, dynamic MSE per mode,
+                                          parameters, training seconds
+
+Both modes select on validation MSE of the occupancy probability over the predicted frames
+(free-running after ``observed`` frames in both modes). Mode 2 with ``max_epochs: 0`` keeps
+the mode-1 weights as ``mode2.ckpt`` (documented in the metrics as ``mode2_epochs: 0``).
+
+Every model of one pipeline run is one MLflow child run under one parent
+(``predictor:<digest>``, keyed by the configuration the models share), through Lightning's
+``MLFlowLogger``: losses, learning rate, parameter count, checkpoints and an example
+prediction figure. A non-finite loss stops the run with ``FloatingPointError`` (the stage
+script exits with status 4, the last good checkpoint stays).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from pathlib import Path
+
+import lightning as L
+from omegaconf import DictConfig, OmegaConf
+
+from dynocc import io
+from dynocc.config import ConfigError, validate_config
+from dynocc.lit.artifacts import update_hyperparameters
+from dynocc.lit.predictor import PredictorDataModule, PredictorModule
+from dynocc.stages import make_trainer, mlflow_logger, tracked_run
+from dynocc.tracking import SweepContext, repo_root
+
+log = logging.getLogger(__name__)
+
+# Keys that differ between the models of one pipeline run (not part of the parent key).
+VARIANT_KEYS = ("model", "mask_source", "name")
+
+
+def predictor_sweep(cfg: DictConfig) -> SweepContext:
+    """The MLflow parent run shared by every model trained under the same configuration."""
+    shared = OmegaConf.to_container(cfg, resolve=True)
+    for key in VARIANT_KEYS:
+        shared["predictor"].pop(key, None)
+    digest = io.fingerprint(shared)[:12]
+    return SweepContext(
+        marker=repo_root() / ".dvc" / "tmp" / f"mlflow_parent_predictor_{digest}",
+        name="predictors",
+        tags={"dynocc.sweep": "predictors"},
+    )
+
+
+def network_kwargs(cfg: DictConfig) -> dict:
+    """Constructor arguments of the configured network (``predictor.networks.<model>``)."""
+    networks = OmegaConf.to_container(cfg.predictor.networks, resolve=True)
+    return dict(networks.get(cfg.predictor.model) or {})
+
+
+def build_datamodule(cfg: DictConfig) -> PredictorDataModule:
+    pred = cfg.predictor
+    mask_source = pred.mask_source if pred.model == "double_prong" else "gt"
+    if mask_source == "predicted" and not (Path(pred.masks_dir) / "manifest.json").exists():
+        raise ConfigError(
+            f"predictor.mask_source=predicted needs the generate_masks output in "
+            f"predictor.masks_dir={pred.masks_dir}: run `dvc repro generate_masks` first"
+        )
+    return PredictorDataModule(
+        pred.store_dir,
+        window=pred.window,
+        batch_size=pred.batch_size,
+        mask_source=mask_source,
+        masks_dir=pred.masks_dir,
+        require_dynamic=pred.require_dynamic,
+        train_stride=pred.train_stride,
+        max_windows=pred.max_windows,
+        max_eval_windows=pred.max_eval_windows,
+        train_crop_cells=pred.train_crop_cells,
+        num_workers=pred.num_workers,
+        seed=cfg.seed,
+    )
+
+
+def build_module(cfg: DictConfig, mode: int) -> PredictorModule:
+    pred = cfg.predictor
+    settings = pred.mode1 if mode == 1 else pred.mode2
+    return PredictorModule(
+        model_name=pred.model,
+        model_kwargs=network_kwargs(cfg),
+        mode=mode,
+        observed=pred.observed,
+        lr=settings.lr,
+        dynamic_weight=pred.dynamic_weight,
+        full_weight=pred.full_weight,
+        ss_start=pred.ss_start,
+        ss_steps=pred.ss_steps,
+        seed=cfg.seed,
+        mask_source=pred.mask_source if pred.model == "double_prong" else None,
+    )
+
+
+def _train_mode(
+    cfg: DictConfig, mode: int, datamodule: PredictorDataModule, checkpoint_dir: Path, logger, init: Path | None
+) -> tuple[Path, dict, float]:
+    """Fit one mode; return (best checkpoint, its validation metrics, seconds)."""
+    from lightning.pytorch.callbacks import LearningRateMonitor, ModelCheckpoint
+
+    pred = cfg.predictor
+    settings = pred.mode1 if mode == 1 else pred.mode2
+    module = build_module(cfg, mode)
+    if init is not None:
+        module.load_model_weights(init)
+    best = ModelCheckpoint(
+        dirpath=checkpoint_dir, filename=f"mode{mode}", monitor="val/mse", mode="min",
+        save_last=True, enable_version_counter=False,
+    )
+    callbacks = [best]
+    if logger:
+        callbacks.append(LearningRateMonitor(logging_interval="epoch"))
+    trainer = make_trainer(
+        cfg, settings.max_epochs, logger, callbacks, gradient_clip_val=pred.gradient_clip_val or None,
+    )
+    started = time.perf_counter()
+    trainer.fit(module, datamodule=datamodule)
+    seconds = time.perf_counter() - started
+    best_path = Path(best.best_model_path)
+    if best_path.name != f"mode{mode}.ckpt":  # defensive: keep the fixed output name
+        io.atomic_copy(best_path, checkpoint_dir / f"mode{mode}.ckpt")
+        best_path = checkpoint_dir / f"mode{mode}.ckpt"
+    score = float(best.best_model_score) if best.best_model_score is not None else float("nan")
+    return best_path, {"val_mse": score}, seconds
+
+
+def _evaluate(cfg: DictConfig, checkpoint: Path, datamodule: PredictorDataModule) -> dict:
+    """Test-split loss, MSE and dynamic MSE of a checkpoint (free-running after ``observed``)."""
+    module = PredictorModule.load_from_checkpoint(checkpoint, map_location="cpu", weights_only=False)
+    trainer = make_trainer(cfg, 1, False, [], enable_progress_bar=False)
+    (tested,) = trainer.test(module, datamodule=datamodule, verbose=False)
+    return {f"test_{k.removeprefix('test/')}": round(float(v), 6) for k, v in tested.items()}
+
+
+def _copy_as_mode2(mode1: Path, mode2: Path) -> None:
+    """Mode 2 with no epochs: the mode-1 weights, re-labelled mode 2 (recursive evaluation)."""
+    io.atomic_copy(mode1, mode2)
+    update_hyperparameters(mode2, mode=2)
+
+
+def run(cfg: DictConfig | dict, sweep: SweepContext | None = None, output_dir: Path = Path(".")) -> dict:
+    """Train ``predictor.model`` in mode 1 then mode 2; write checkpoints and metrics."""
+    cfg = validate_config(cfg)
+    pred = cfg.predictor
+    L.seed_everything(cfg.seed, workers=True)
+    checkpoint_dir = output_dir / pred.checkpoint_root / pred.name
+    metrics_path = output_dir / pred.metrics_dir / f"{pred.name}.json"
+    datamodule = build_datamodule(cfg)
+    if len(datamodule.dataset("train")) == 0:
+        raise ConfigError(
+            f"no training windows of {pred.window} frames in {pred.store_dir} "
+            f"(predictor.require_dynamic={pred.require_dynamic}): segments are too short or static"
+        )
+
+    with tracked_run(cfg, f"train_predictor[{pred.name}]", sweep=sweep or predictor_sweep(cfg)) as tracker:
+        tracker.set_tag("dynocc.variant", pred.name)
+        tracker.set_tag("dynocc.model", pred.model)
+        tracker.set_tag("dynocc.mask_source", pred.mask_source if pred.model == "double_prong" else "n/a")
+        parameters = sum(p.numel() for p in build_module(cfg, 1).model.parameters())
+        tracker.log_params({"model.parameters": parameters})
+        mode1, val1, seconds1 = _train_mode(
+            cfg, 1, datamodule, checkpoint_dir, mlflow_logger(tracker, cfg, "mode1"), init=None
+        )
+        mode2_path = checkpoint_dir / "mode2.ckpt"
+        if pred.mode2.max_epochs > 0:
+            mode2, val2, seconds2 = _train_mode(
+                cfg, 2, datamodule, checkpoint_dir, mlflow_logger(tracker, cfg, "mode2"), init=mode1
+            )
+        else:
+            _copy_as_mode2(mode1, mode2_path)
+            mode2, val2, seconds2 = mode2_path, {}, 0.0
+        test1 = _evaluate(cfg, mode1, datamodule)
+        test2 = _evaluate(cfg, mode2, datamodule)
+        result = {
+            "name": pred.name,
+            "model": pred.model,
+            "mask_source": pred.mask_source if pred.model == "double_prong" else None,
+            "parameters": parameters,
+            "params_m": round(parameters / 1e6, 4),
+            "train_windows": len(datamodule.dataset("train")),
+            "mode1": {**{k: round(v, 6) for k, v in val1.items()}, **test1, "epochs": pred.mode1.max_epochs,
+                      "seconds": round(seconds1, 1)},
+            "mode2": {**{k: round(v, 6) for k, v in val2.items()}, **test2, "epochs": pred.mode2.max_epochs,
+                      "seconds": round(seconds2, 1)},
+        }
+        io.write_json(metrics_path, result)
+        tracker.log_metrics({f"{mode}.{k}": v for mode in ("mode1", "mode2") for k, v in result[mode].items()
+                             if isinstance(v, (int, float))})
+        tracker.log_artifact(metrics_path)
+        tracker.log_artifact(mode1, "checkpoints")
+        tracker.log_artifact(mode2, "checkpoints")
+    log.info("predictor %s: mode 1 %s; mode 2 %s", pred.name, result["mode1"], result["mode2"])
+    return result
