@@ -6,7 +6,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed-stamp
 export PATH := $(abspath $(VENV))/bin:$(PATH)
 
-.PHONY: install demo test params figure bench lint clean-demo
+.PHONY: install demo test params figure bench lint results clean-demo
 
 $(STAMP): pyproject.toml constraints.txt
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -27,6 +27,9 @@ params: $(STAMP)
 
 figure: $(STAMP)
 	$(PY) -m dynocc.viz.sweep --segment 6 --frame 55 --out docs/images/sim_sweep.png data.sim.lidar.azimuth_steps=2650
+
+results: $(STAMP)
+	$(PY) -m dynocc.stages.evaluate --readme README.md --report reports/results.md
 
 bench: $(STAMP)
 	$(PY) benchmarks/lidar.py

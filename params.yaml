@@ -120,8 +120,8 @@ segmenter:
   augment: true
   max_frames_per_split: 200
   threshold_dilation: 0
-  class_weight_power: 1.0
-  calibrate_threshold: true
+  class_weight_power: 0.0
+  calibrate_threshold: false
   checkpoint_dir: models/segmenter
   metrics_path: metrics/segmenter.json
   variant: main

@@ -67,8 +67,8 @@ segmenter:
   augment: true
   max_frames_per_split: 200   # seeded subset per split per run, to fit the CPU demo
   threshold_dilation: 0       # of the RGM in the non-learned baseline, cells
-  class_weight_power: 1.0      # CE weights (1 / (freq + 0.001)) ** power; 1: LiDAR-MOS
-  calibrate_threshold: true   # pick the dynamic-probability threshold on validation (else 0.5)
+  class_weight_power: 0.0      # CE weights (1 / (freq + 0.001)) ** power; 1: LiDAR-MOS (paper config)
+  calibrate_threshold: false  # pick the dynamic-probability threshold on validation (else 0.5)
   checkpoint_dir: models/segmenter
   metrics_path: metrics/segmenter.json
   variant: main

@@ -217,3 +217,17 @@ def _check_evaluate_stage(workdir, overrides):
         assert text in report, text
     assert (workdir / "reports/figures/qualitative.png").stat().st_size > 1000
     assert (workdir / "plots/eval_by_horizon.png").stat().st_size > 1000
+
+
+def test_readme_results_block_is_replaced_with_the_report():
+    from dynocc.stages.evaluate import README_BEGIN, README_END, readme_with_results
+
+    readme = f"# x\n\nintro\n\n## Results\n{README_BEGIN}\nold\n{README_END}\n\n## Next\n"
+    report = "# dynocc results\n\ntext\n\n## Occupancy prediction\n\n![curves](../plots/a.png)\n![q](figures/q.png)\n"
+    out = readme_with_results(readme, report, "reports")
+    assert "old" not in out and "### Occupancy prediction" in out and "dynocc results" not in out
+    assert "![curves](plots/a.png)" in out and "![q](reports/figures/q.png)" in out
+    assert out.startswith("# x\n\nintro") and out.endswith(f"{README_END}\n\n## Next\n")
+    assert readme_with_results(out, report, "reports") == out  # idempotent
+    with pytest.raises(ValueError, match="results:begin"):
+        readme_with_results("# no block\n", report)

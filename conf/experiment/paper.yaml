@@ -12,6 +12,7 @@ preprocess:
   rgm_tolerance_cells: 0
 segmenter:
   width: 1.0
+  class_weight_power: 1.0     # LiDAR-MOS's inverse-frequency CE weights
   batch_size: 16
   max_epochs: 60
   max_frames_per_split: null

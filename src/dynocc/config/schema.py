@@ -202,8 +202,8 @@ class SegmenterConfig:
     augment: bool = True
     max_frames_per_split: int | None = 200
     threshold_dilation: int = 0
-    class_weight_power: float = 1.0
-    calibrate_threshold: bool = True
+    class_weight_power: float = 0.0
+    calibrate_threshold: bool = False
     checkpoint_dir: str = "models/segmenter"
     metrics_path: str = "metrics/segmenter.json"
     variant: str = "main"
