@@ -183,6 +183,7 @@ stages:
       - pipelines/evaluate.py
       - src/dynocc/stages/evaluate.py
       - src/dynocc/metrics
+      - src/dynocc/viz
       - src/dynocc/lit
       - src/dynocc/models
       - data/grids

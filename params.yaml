@@ -144,12 +144,12 @@ predictor:
   metrics_dir: metrics/predictor
   window: 20
   observed: 5
-  batch_size: 4
+  batch_size: 8
   require_dynamic: true
   train_stride: 1
-  max_windows: 64
-  max_eval_windows: 16
-  train_crop_cells: 64
+  max_windows: 200
+  max_eval_windows: 8
+  train_crop_cells: 32
   gradient_clip_val: 1.0
   dynamic_weight: 10.0
   full_weight: 10.0
@@ -158,10 +158,10 @@ predictor:
   num_workers: 0
   mode1:
     max_epochs: 2
-    lr: 0.001
+    lr: 0.003
   mode2:
     max_epochs: 1
-    lr: 0.0001
+    lr: 0.0003
   networks:
     double_prong:
       static_stack:

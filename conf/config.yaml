@@ -98,20 +98,20 @@ predictor:
   metrics_dir: metrics/predictor
   window: 20                  # frames per window (2 s at 10 Hz)
   observed: 5                 # observed frames; the other 15 are predicted
-  batch_size: 4
+  batch_size: 8
   require_dynamic: true       # train only on windows with a dynamic cell (the predecessors)
   train_stride: 1             # training windows overlap; evaluation windows never do
-  max_windows: 64             # seeded subset of training windows (CPU demo); null: all
-  max_eval_windows: 16        # seeded subset of val / test windows; null: all
-  train_crop_cells: 64        # random square crops for training (CPU demo); null: whole grid
+  max_windows: 200            # seeded subset of training windows (CPU demo); null: all
+  max_eval_windows: 8         # seeded subset of validation windows; null: all
+  train_crop_cells: 32        # random square crops for training (CPU demo); null: whole grid
   gradient_clip_val: 1.0
   dynamic_weight: 10.0        # mode 1: static + 10 x dynamic layer-0 error
   full_weight: 10.0           # mode 2: 10 x full + 1 x dynamic
   ss_start: 1.0               # RNN baselines, mode 2: scheduled sampling from this
   ss_steps: null              # ... down to 0 over this many steps; null: the whole mode-2 run
   num_workers: 0
-  mode1: {max_epochs: 2, lr: 0.001}   # the paper: lr 1e-4 (conf/experiment/paper.yaml)
-  mode2: {max_epochs: 1, lr: 0.0001}  # the paper: lr 1e-5
+  mode1: {max_epochs: 2, lr: 0.003}   # the paper: lr 1e-4 (conf/experiment/paper.yaml)
+  mode2: {max_epochs: 1, lr: 0.0003}  # the paper: lr 1e-5
   networks:                   # CPU demo sizes; the paper's are in conf/experiment/paper.yaml
     double_prong: {static_stack: [2, 16, 32], dynamic_stack: [2, 16]}
     prednet: {stack_sizes: [2, 16, 32]}

@@ -314,3 +314,17 @@ def test_double_prong_prediction_mode_backward_is_finite():
     grads = [p.grad for p in net.parameters()]
     assert all(g is not None and torch.isfinite(g).all() for g in grads)
     assert sum(g.abs().sum() for g in grads) > 0
+
+
+def test_layer0_prediction_starts_active_on_every_channel():
+    """The layer-0 prediction bias starts positive, so no output channel starts with its ReLU
+    off everywhere (a dead channel gets no gradient and never learns)."""
+    from dynocc.models.prednet import AHAT0_INITIAL_BIAS
+
+    for seed in range(5):
+        torch.manual_seed(seed)
+        net = PredNet(stack_sizes=(2, 16, 32))
+        assert torch.all(net.ahat_convs[0].bias == AHAT0_INITIAL_BIAS)
+        out = net(torch.zeros(1, 3, 2, 16, 16), observed=None)
+        first = out["predictions"][:, 0]  # zero state: the prediction is ReLU(bias)
+        assert torch.all(first > 0), seed

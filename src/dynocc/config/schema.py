@@ -279,20 +279,20 @@ class PredictorConfig:
     metrics_dir: str = "metrics/predictor"
     window: int = 20
     observed: int = 5
-    batch_size: int = 4
+    batch_size: int = 8
     require_dynamic: bool = True
     train_stride: int = 1
-    max_windows: int | None = 64
-    max_eval_windows: int | None = 16
-    train_crop_cells: int | None = 64
+    max_windows: int | None = 200
+    max_eval_windows: int | None = 8
+    train_crop_cells: int | None = 32
     gradient_clip_val: float = 1.0
     dynamic_weight: float = 10.0
     full_weight: float = 10.0
     ss_start: float = 1.0
     ss_steps: int | None = None
     num_workers: int = 0
-    mode1: PredictorModeConfig = field(default_factory=lambda: PredictorModeConfig(max_epochs=2, lr=1e-3))
-    mode2: PredictorModeConfig = field(default_factory=lambda: PredictorModeConfig(max_epochs=1, lr=1e-4))
+    mode1: PredictorModeConfig = field(default_factory=lambda: PredictorModeConfig(max_epochs=2, lr=3e-3))
+    mode2: PredictorModeConfig = field(default_factory=lambda: PredictorModeConfig(max_epochs=1, lr=3e-4))
     networks: dict[str, Any] = field(default_factory=lambda: copy.deepcopy(DEMO_PREDICTOR_NETWORKS))
 
     def validate(self) -> None:

@@ -69,6 +69,9 @@ class ConvLSTMCell(nn.Module):
         return r, c
 
 
+AHAT0_INITIAL_BIAS = 0.1
+
+
 def _conv(in_channels: int, out_channels: int, kernel_size: int) -> nn.Conv2d:
     return nn.Conv2d(in_channels, out_channels, kernel_size, padding=kernel_size // 2)
 
@@ -131,6 +134,11 @@ class PredNet(nn.Module):
         self.ahat_convs = nn.ModuleList(
             _conv(r_stack_sizes[lay], stack_sizes[lay], ahat_filter) for lay in range(L)
         )
+        # The layer-0 prediction is ReLU(conv(R_0)) with R_0 in (-1, 1) and small weights: a
+        # negative initial bias leaves that output channel's ReLU off on every cell, with no
+        # gradient to turn it on (seen on the demo data: the free-mass channel never learned
+        # in 3 of 3 seeds). A small positive bias starts every prediction unit active.
+        nn.init.constant_(self.ahat_convs[0].bias, AHAT0_INITIAL_BIAS)
         self.a_convs = nn.ModuleList(
             _conv(2 * stack_sizes[lay], stack_sizes[lay + 1], a_filter) for lay in range(L - 1)
         )

@@ -362,6 +362,12 @@ def render_report(cfg: DictConfig, results: dict, figures: dict[str, Path], repo
         lines.append("Training time (mode 1 + mode 2, this machine): "
                      + ", ".join(f"{n} {s:.0f} s" for n, s in seconds.items()) + ".")
         lines.append("")
+    penalty = 2 * cfg.grid.size_cells
+    if any(r["image_similarity"] is not None and r["image_similarity"] >= penalty for r in results.values()):
+        lines.append(f"An Image Similarity of H + W = {penalty} cells or more means a model's predictions never "
+                     "reached one of the three classes (occupied p >= 0.85, free p < 0.20) over a whole "
+                     "window: the missing-class penalty.")
+        lines.append("")
     beaten = [n for n, ok in learned_beat.items() if not ok]
     if trained:
         lines.append(

@@ -88,7 +88,9 @@ def grid_table(rows: list[tuple[str, list[np.ndarray]]], column_titles: list[str
                 axis.set_title(column_titles[c], fontsize=9)
             if c == 0:
                 axis.set_ylabel(label, fontsize=9)
+    top = 1.0
     if title:
-        figure.suptitle(title)
-    figure.tight_layout()
+        figure.suptitle(title, fontsize=10)
+        top = 1.0 - 0.45 / figure.get_figheight()  # room for the title above the column titles
+    figure.tight_layout(rect=(0, 0, 1, top))
     return figure
