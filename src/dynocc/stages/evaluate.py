@@ -235,6 +235,8 @@ def _figures(output_dir: Path, results: dict, curves: list[dict], examples: dict
             axis.plot([r["seconds"] for r in rows], [r[metric] for r in rows], style, label=name)
         axis.set_xlabel("seconds ahead")
         axis.set_title(titles[metric])
+        if metric == "image_similarity":
+            axis.set_yscale("log")  # missing-class penalties (H + W) dwarf the rest
         axis.grid(alpha=0.3)
     axes[0].legend(fontsize=8)
     figure.tight_layout()
