@@ -3,5 +3,12 @@
 #   python pipelines/preprocess.py data=semantickitti data.root=/path/to/dataset
 # Reader options (sequences, labels, sensor mounting) are under data.semantickitti in
 # conf/config.yaml, e.g. data.semantickitti.sequences='["00","08"]'.
+# The simulator's settings stay in the composition (the simulate stage reads data.sim),
+# so that every stage of dvc.yaml resolves; `dvc exp run evaluate -S data=semantickitti ...` runs
+# only the stages upstream of evaluate, without simulate.
+defaults:
+  - sim
+  - _self_
+
 source: semantickitti
 root: data/semantickitti

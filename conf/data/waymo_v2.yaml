@@ -3,5 +3,12 @@
 #   dvc exp run -S data=waymo_v2 -S data.root=/path/to/waymo_v2/training
 # Reader options (which lidars, first or both returns, a subset of segments) are under
 # data.waymo_v2 in conf/config.yaml, e.g. -S 'data.waymo_v2.lidars=[TOP,FRONT]'.
+# The simulator's settings stay in the composition (the simulate stage reads data.sim),
+# so that every stage of dvc.yaml resolves; `dvc exp run evaluate -S data=waymo_v2 ...` runs
+# only the stages upstream of evaluate, without simulate.
+defaults:
+  - sim
+  - _self_
+
 source: waymo_v2
 root: data/waymo_v2
