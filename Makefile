@@ -17,7 +17,8 @@ install: $(STAMP)
 
 demo: $(STAMP)
 	dvc repro
-	dvc metrics show
+	@sed -n '/^## Occupancy prediction/,/^The paper/p' reports/results.md
+	@echo "(the whole report: reports/results.md; every metric: dvc metrics show)"
 
 test: $(STAMP)
 	$(PY) -m pytest -q

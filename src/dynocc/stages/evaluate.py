@@ -307,9 +307,10 @@ def segmentation_section(root: Path) -> str:
     if seg:
         keys = ("iou_dynamic", "iou_static", "iou_mean", "precision_dynamic", "recall_dynamic")
         out += ["| segmenter (test split, occupied cells) | " + " | ".join(keys) + " |", "|---|" + "---|" * len(keys)]
-        out.append(f"| SalsaNext (threshold {seg.get('decision_threshold', 0.5)}) | "
+        threshold = seg.get("decision_threshold", 0.5)
+        out.append(f"| SalsaNext{'' if threshold == 0.5 else f' (threshold {threshold})'} | "
                    + " | ".join(f"{seg[k]:.3f}" for k in keys) + " |")
-        if seg.get("argmax"):
+        if seg.get("argmax") and threshold != 0.5:
             out.append("| SalsaNext, argmax | " + " | ".join(f"{seg['argmax'][k]:.3f}" for k in keys) + " |")
         if seg.get("rgm_threshold"):
             out.append("| RGM threshold (no learning) | "
