@@ -16,7 +16,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from dynocc.data.frame import Frame, FrameError, Segment
+from dynocc.data.frame import Frame, Segment
+from dynocc.errors import FrameError
 from dynocc.grids import Cell, GridSpec
 from dynocc.grids.evidential import evidential_ogms
 from dynocc.grids.ground import height_filter, remove_ground

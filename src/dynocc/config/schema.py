@@ -16,11 +16,8 @@ from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
 from dynocc.data.sim.lidar import LidarConfig
+from dynocc.errors import ConfigError
 from dynocc.data.sim.world import WorldConfig
-
-
-class ConfigError(ValueError):
-    """The configuration has an unknown key or a bad value; the message names it."""
 
 
 def _require(condition: bool, key: str, value: Any, expectation: str) -> None:

@@ -27,7 +27,8 @@ from pathlib import Path
 
 import numpy as np
 
-from dynocc.data.frame import Boxes, Frame, FrameError, Segment
+from dynocc.data.frame import Boxes, Frame, Segment
+from dynocc.errors import ArchiveError, FrameError
 from dynocc.io import save_npz
 
 POINT_QUANTUM_M = 0.005
@@ -41,10 +42,6 @@ _BOX_FIELDS = {
     "box_track": "track_id",
     "box_velocity": "velocity",
 }
-
-
-class ArchiveError(FrameError):
-    """An archive file is missing, corrupt or inconsistent."""
 
 
 def write_segment(segment: Segment, path: Path | str, attrs: dict | None = None) -> None:

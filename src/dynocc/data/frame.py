@@ -18,6 +18,8 @@ from enum import IntEnum
 
 import numpy as np
 
+from dynocc.errors import FrameError
+
 
 class ObjectClass(IntEnum):
     """Object classes, numbered as Waymo's ``LiDARBoxComponent.type``."""
@@ -27,10 +29,6 @@ class ObjectClass(IntEnum):
     PEDESTRIAN = 2
     SIGN = 3
     CYCLIST = 4
-
-
-class FrameError(ValueError):
-    """A frame record breaks its contract (wrong shape, non-rigid pose, ...)."""
 
 
 @dataclass

@@ -37,8 +37,8 @@ from pathlib import Path
 
 import numpy as np
 
-from dynocc.data.frame import Boxes, Frame, FrameError, Segment, check_rigid
-from dynocc.data.sources import SourceError
+from dynocc.data.frame import Boxes, Frame, Segment, check_rigid
+from dynocc.errors import FrameError, SourceError
 
 log = logging.getLogger(__name__)
 

@@ -18,10 +18,7 @@ from typing import Any
 
 from dynocc.data import archive
 from dynocc.data.frame import Segment
-
-
-class SourceError(ValueError):
-    """A dataset folder is missing or does not look like the configured source."""
+from dynocc.errors import SourceError
 
 
 def open_segments(data_cfg: Any) -> list[Segment]:

@@ -51,8 +51,8 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
-from dynocc.data.frame import Boxes, Frame, FrameError, ObjectClass, Segment, check_rigid
-from dynocc.data.sources import SourceError
+from dynocc.data.frame import Boxes, Frame, ObjectClass, Segment, check_rigid
+from dynocc.errors import FrameError, SourceError
 
 log = logging.getLogger(__name__)
 

@@ -9,7 +9,7 @@ from typing import TYPE_CHECKING, Any
 
 from omegaconf import DictConfig
 
-from dynocc.config import ConfigError
+from dynocc.errors import ConfigError
 
 if TYPE_CHECKING:
     import lightning
@@ -100,16 +100,14 @@ def hydra_entry(run: Callable[..., Any], cfg: DictConfig) -> Any:
         from hydra.core.hydra_config import HydraConfig
 
         output_dir = Path(HydraConfig.get().runtime.output_dir)
-    from dynocc.data.frame import FrameError
-    from dynocc.data.sources import SourceError
-    from dynocc.store.grids import StoreError
+    from dynocc.errors import INPUT_ERRORS
 
     try:
         return run(cfg, sweep=sweep, output_dir=output_dir)
     except ConfigError as error:
         print(f"dynocc: configuration error: {error}", file=sys.stderr)
         sys.exit(2)
-    except (FrameError, SourceError, StoreError) as error:
+    except INPUT_ERRORS as error:
         print(f"dynocc: input error: {error}", file=sys.stderr)
         sys.exit(3)
     except FloatingPointError as error:

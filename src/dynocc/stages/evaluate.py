@@ -37,7 +37,8 @@ import torch
 from omegaconf import DictConfig
 
 from dynocc import io
-from dynocc.config import ConfigError, validate_config
+from dynocc.config import validate_config
+from dynocc.errors import ConfigError
 from dynocc.lit.predictor import (
     OccupancyForecaster,
     PredictorDataModule,

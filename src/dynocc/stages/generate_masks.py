@@ -21,7 +21,8 @@ from torch.utils.data import DataLoader, Dataset
 from tqdm.auto import tqdm
 
 from dynocc import io
-from dynocc.config import ConfigError, validate_config
+from dynocc.config import validate_config
+from dynocc.errors import ConfigError
 from dynocc.grids import Cell
 from dynocc.lit.segmenter import (
     SegmenterModule,

@@ -29,8 +29,9 @@ from tqdm.auto import tqdm
 
 from dynocc import io
 from dynocc.config import validate_config
-from dynocc.data.frame import FrameError, Segment
-from dynocc.data.sources import SourceError, has_dynamic_labels, open_segments
+from dynocc.data.frame import Segment
+from dynocc.data.sources import has_dynamic_labels, open_segments
+from dynocc.errors import FrameError, SourceError
 from dynocc.grids import GridSpec
 from dynocc.representations import (
     STEPS,

@@ -14,7 +14,8 @@ from pathlib import Path
 from omegaconf import DictConfig, OmegaConf
 
 from dynocc import io
-from dynocc.config import ConfigError, validate_config
+from dynocc.config import validate_config
+from dynocc.errors import ConfigError
 from dynocc.stages import tracked_run
 from dynocc.stages.train_segmenter import ablation_sweep
 from dynocc.tracking import SweepContext

@@ -32,7 +32,8 @@ import lightning as L
 from omegaconf import DictConfig, OmegaConf
 
 from dynocc import io
-from dynocc.config import ConfigError, validate_config
+from dynocc.config import validate_config
+from dynocc.errors import ConfigError
 from dynocc.lit.artifacts import update_hyperparameters
 from dynocc.lit.predictor import PredictorDataModule, PredictorModule
 from dynocc.stages import make_trainer, mlflow_logger, tracked_run

@@ -15,12 +15,9 @@ from pathlib import Path
 import numpy as np
 
 from dynocc import io
+from dynocc.errors import StoreError
 
 SPLITS = ("train", "val", "test")
-
-
-class StoreError(ValueError):
-    """A store file is missing, corrupt or inconsistent."""
 
 
 @dataclass

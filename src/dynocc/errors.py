@@ -1,0 +1,33 @@
+"""The project's error types, one home for all of them.
+
+Every stage entry (:func:`dynocc.stages.hydra_entry`) maps them to exit statuses:
+:class:`ConfigError` -> 2, :class:`FrameError` / :class:`SourceError` / :class:`StoreError`
+(bad input data) -> 3. Each message names the key, file or field at fault.
+"""
+
+from __future__ import annotations
+
+
+class ConfigError(ValueError):
+    """The configuration has an unknown key or a bad value; the message names it."""
+
+
+class FrameError(ValueError):
+    """A frame record breaks its contract (wrong shape, non-rigid pose, ...)."""
+
+
+class ArchiveError(FrameError):
+    """A simulator archive file is missing, corrupt or inconsistent."""
+
+
+class SourceError(ValueError):
+    """A dataset folder is missing or does not look like the configured source."""
+
+
+class StoreError(ValueError):
+    """A store file (grids or predicted masks) is missing, corrupt or inconsistent."""
+
+
+INPUT_ERRORS = (FrameError, SourceError, StoreError)
+
+__all__ = ["INPUT_ERRORS", "ArchiveError", "ConfigError", "FrameError", "SourceError", "StoreError"]
