@@ -30,7 +30,7 @@ figure: $(STAMP)
 	$(PY) -m dynocc.viz.sweep --segment 6 --frame 55 --out docs/images/sim_sweep.png data.sim.lidar.azimuth_steps=2650
 
 results: $(STAMP)
-	$(PY) -m dynocc.stages.evaluate --readme README.md --report reports/results.md
+	$(PY) -m dynocc.report.readme --readme README.md --report reports/results.md
 
 bench: $(STAMP)
 	$(PY) benchmarks/lidar.py

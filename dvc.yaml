@@ -12,6 +12,7 @@ stages:
       - src/dynocc/data/archive.py
       - src/dynocc/data/frame.py
       - src/dynocc/stages/simulate.py
+      - src/dynocc/stages/pool.py
     params:
       - seed
       - data.sim
@@ -34,6 +35,7 @@ stages:
       - src/dynocc/grids
       - src/dynocc/representations.py
       - src/dynocc/stages/preprocess.py
+      - src/dynocc/stages/pool.py
       - src/dynocc/store
       - src/dynocc/data
       # the configured dataset folder: data/sim (the simulate stage's output) by default,
@@ -60,6 +62,7 @@ stages:
       - pipelines/train_segmenter.py
       - src/dynocc/models
       - src/dynocc/lit
+      - src/dynocc/metrics
       - src/dynocc/stages/train_segmenter.py
       - data/grids
     params:
@@ -77,6 +80,7 @@ stages:
     deps:
       - pipelines/generate_masks.py
       - src/dynocc/stages/generate_masks.py
+      - src/dynocc/store/masks.py
       - models/segmenter
       - data/grids
     params:
@@ -89,8 +93,8 @@ stages:
       - metrics/masks.json:
           cache: false
 
-  # The RGM time-offset ablation: one segmenter per variant under an equal budget
-  # (segmenter_ablation.*), then one table and bar plot.
+  # The RGM time-offset ablation: one segmenter per variant under the equal budget of
+  # segmenter_ablation (passed explicitly below), then one table and bar plot.
   train_segmenter_ablation:
     foreach:
       none: {offsets: "[]"}
@@ -103,12 +107,15 @@ stages:
         python pipelines/train_segmenter.py ${hydra_args}
         'segmenter.rgm_offsets=${item.offsets}' segmenter.variant=${key}
         segmenter.ablation_group=rgm_offsets
+        segmenter.max_epochs=${segmenter_ablation.max_epochs}
+        segmenter.max_frames_per_split=${segmenter_ablation.max_frames_per_split}
         segmenter.checkpoint_dir=models/segmenter_ablation/${key}
         segmenter.metrics_path=metrics/segmenter_ablation/${key}.json
       deps:
         - pipelines/train_segmenter.py
         - src/dynocc/models
         - src/dynocc/lit
+        - src/dynocc/metrics
         - src/dynocc/stages/train_segmenter.py
         - data/grids
       params:
@@ -144,22 +151,16 @@ stages:
       - plots/segmenter_ablation.png:
           cache: false
 
-  # Occupancy prediction: the double prong under each mask source and the baselines, each
-  # trained in mode 1 then mode 2 under the same budget (predictor.*). A foreach over
-  # (model, mask source) pairs: a full DVC matrix would also train the baselines under mask
-  # sources they do not read.
+  # Occupancy prediction: one stage per entry of `predictors` in params.yaml (the double
+  # prong under each mask source and the baselines), each trained in mode 1 then mode 2
+  # under the same budget (predictor.*). A foreach over the table rather than a DVC matrix:
+  # a full matrix would also train the baselines under mask sources they do not read.
   train_predictor:
-    foreach:
-      double_prong_predicted: {model: double_prong, mask: predicted}
-      double_prong_gt: {model: double_prong, mask: gt}
-      double_prong_none: {model: double_prong, mask: none}
-      prednet: {model: prednet, mask: none}
-      predrnnpp: {model: predrnnpp, mask: none}
-      mim: {model: mim, mask: none}
+    foreach: ${predictors}
     do:
       cmd: >-
         python pipelines/train_predictor.py ${hydra_args}
-        predictor.model=${item.model} predictor.mask_source=${item.mask} predictor.name=${key}
+        predictor.model=${item.model} predictor.mask_source=${item.mask_source} predictor.name=${key}
       deps:
         - pipelines/train_predictor.py
         - src/dynocc/models
@@ -183,17 +184,14 @@ stages:
       - pipelines/evaluate.py
       - src/dynocc/stages/evaluate.py
       - src/dynocc/metrics
+      - src/dynocc/report
       - src/dynocc/viz
       - src/dynocc/lit
       - src/dynocc/models
       - data/grids
       - data/masks
-      - models/predictor/double_prong_predicted
-      - models/predictor/double_prong_gt
-      - models/predictor/double_prong_none
-      - models/predictor/prednet
-      - models/predictor/predrnnpp
-      - models/predictor/mim
+      # every train_predictor output (one folder per entry of `predictors`)
+      - models/predictor
       - metrics/segmenter.json
       - metrics/masks.json
       - metrics/segmenter_ablation.json
@@ -203,6 +201,7 @@ stages:
       - predictor.window
       - predictor.observed
       - predictor.metrics_dir
+      - predictors
       - evaluate
       - trainer
     outs:
@@ -219,20 +218,22 @@ stages:
       - plots/eval_by_horizon.png:
           cache: false
 
-# Per-horizon curves of every model (`dvc plots show`): one line per model.
+# Per-horizon curves of every model (`dvc plots show`): one line per model, from the long
+# table the evaluate stage writes (the `by_model` template colours the lines by its `model`
+# column, so the list of models lives only in params.yaml).
 plots:
   - eval_mse_by_horizon:
-      template: linear
+      template: by_model
       x: seconds
       y:
-        plots/eval_by_horizon/mse.json: [double_prong_predicted, double_prong_gt, double_prong_none, prednet, predrnnpp, mim, last_frame, ego_compensated_last_frame]
+        plots/eval_by_horizon.json: mse
   - eval_dynamic_mse_by_horizon:
-      template: linear
+      template: by_model
       x: seconds
       y:
-        plots/eval_by_horizon/dynamic_mse.json: [double_prong_predicted, double_prong_gt, double_prong_none, prednet, predrnnpp, mim, last_frame, ego_compensated_last_frame]
+        plots/eval_by_horizon.json: dynamic_mse
   - eval_image_similarity_by_horizon:
-      template: linear
+      template: by_model
       x: seconds
       y:
-        plots/eval_by_horizon/image_similarity.json: [double_prong_predicted, double_prong_gt, double_prong_none, prednet, predrnnpp, mim, last_frame, ego_compensated_last_frame]
+        plots/eval_by_horizon.json: image_similarity

@@ -1,3 +1,10 @@
+paths:
+  data: data
+  grids: data/grids
+  masks: data/masks
+  models: models
+  metrics: metrics
+  reports: reports
 data:
   source: sim
   root: data/sim
@@ -134,6 +141,25 @@ masks:
   out_dir: data/masks
   checkpoint: models/segmenter/best.ckpt
   batch_size: 16
+predictors:
+  double_prong_predicted:
+    model: double_prong
+    mask_source: predicted
+  double_prong_gt:
+    model: double_prong
+    mask_source: gt
+  double_prong_none:
+    model: double_prong
+    mask_source: none
+  prednet:
+    model: prednet
+    mask_source: none
+  predrnnpp:
+    model: predrnnpp
+    mask_source: none
+  mim:
+    model: mim
+    mask_source: none
 predictor:
   store_dir: data/grids
   masks_dir: data/masks

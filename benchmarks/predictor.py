@@ -26,7 +26,8 @@ except ImportError:  # not installed: run from a checkout
 import torch  # noqa: E402
 
 from dynocc.config.compose import composed_params  # noqa: E402
-from dynocc.lit.predictor import MODELS, PredictorModule  # noqa: E402
+from dynocc.lit.forecasters import family_names  # noqa: E402
+from dynocc.lit.predictor import PredictorModule  # noqa: E402
 
 
 def random_batch(batch: int, grid: int, window: int = 20, seed: int = 0) -> dict:
@@ -54,7 +55,7 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--config", choices=("demo", "paper"), default="demo")
-    parser.add_argument("--models", default=",".join(MODELS))
+    parser.add_argument("--models", default=",".join(family_names()))
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     overrides = ["experiment=paper"] if args.config == "paper" else []
@@ -62,7 +63,9 @@ def main() -> None:
     train_batch = random_batch(args.batch, args.grid)
     infer_batch = random_batch(1, args.grid, seed=1)
     for name in args.models.split(","):
-        module = PredictorModule(model_name=name, model_kwargs=dict(networks.get(name) or {}), mode=1)
+        module = PredictorModule(
+            model_name=name, model_kwargs=dict(networks.get(name) or {}), mode=1
+        )
         optimizer = torch.optim.Adam(module.parameters(), lr=1e-4)
 
         def train_step(module=module, optimizer=optimizer):
@@ -79,11 +82,21 @@ def main() -> None:
         train_ms = median_ms(train_step, args.repeats)
         module.eval()
         infer_ms = median_ms(infer, args.repeats)
-        print(json.dumps({
-            "model": name, "config": args.config, "grid": args.grid, "batch": args.batch,
-            "threads": args.threads, "parameters": sum(p.numel() for p in module.parameters()),
-            "train_step_ms": round(train_ms, 1), "inference_ms": round(infer_ms, 1),
-        }), flush=True)
+        print(
+            json.dumps(
+                {
+                    "model": name,
+                    "config": args.config,
+                    "grid": args.grid,
+                    "batch": args.batch,
+                    "threads": args.threads,
+                    "parameters": sum(p.numel() for p in module.parameters()),
+                    "train_step_ms": round(train_ms, 1),
+                    "inference_ms": round(infer_ms, 1),
+                }
+            ),
+            flush=True,
+        )
 
 
 if __name__ == "__main__":

@@ -32,7 +32,9 @@ from dynocc.stages.preprocess import representation_params  # noqa: E402
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--frames", type=int, default=30)
     parser.add_argument("--ground", default="mrf", choices=("mrf", "rings"))
     parser.add_argument("--azimuth-steps", type=int, default=2650)

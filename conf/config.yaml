@@ -2,6 +2,7 @@
 # params.yaml; stage scripts run by hand compose it directly (python pipelines/<stage>.py).
 # No ${hydra:...} interpolations here: DVC drops the hydra node when it composes.
 defaults:
+  - paths: default
   - data: sim
   - trainer: default
   - _self_
@@ -36,7 +37,7 @@ simulate:
 
 # Occupancy representations (SGM, RGM, eOGM, dynamic masks) and the splits.
 preprocess:
-  out_dir: data/grids
+  out_dir: ${paths.grids}
   num_workers: 2
   ground_method: mrf          # mrf | rings (the predecessors' rule, for comparison)
   rgm_offsets: [1, 2, 5]      # residual offsets stored, in frames
@@ -45,7 +46,7 @@ preprocess:
   occupied_mass: 0.95
   free_mass: 0.95
   dynamic_source: auto        # auto: per-point moving labels where a source has them, else boxes
-  dynamic_vehicle_mps: 1.3888888888888888   # 5 km/h
+  dynamic_vehicle_mps: 1.3888888888888888   # 5 km/h (the simulator's moving flags use the same)
   dynamic_other_mps: 0.8333333333333334     # 3 km/h
   box_enlarge_m: 0.4
   split_ratios: {train: 0.6, val: 0.1, test: 0.3}
@@ -53,7 +54,7 @@ preprocess:
 
 # Static / dynamic segmentation: SalsaNext on [SGM one-hot, RGM channels].
 segmenter:
-  store_dir: data/grids
+  store_dir: ${paths.grids}
   rgm_offsets: [5]            # the paper's choice (0.5 s), picked on validation
   width: 0.25                 # channel multiplier; 1.0 is the paper's 6.7 M network
   dropout: 0.2
@@ -69,33 +70,45 @@ segmenter:
   threshold_dilation: 0       # of the RGM in the non-learned baseline, cells
   class_weight_power: 0.0      # CE weights (1 / (freq + 0.001)) ** power; 1: LiDAR-MOS (paper config)
   calibrate_threshold: false  # pick the dynamic-probability threshold on validation (else 0.5)
-  checkpoint_dir: models/segmenter
-  metrics_path: metrics/segmenter.json
+  checkpoint_dir: ${paths.models}/segmenter
+  metrics_path: ${paths.metrics}/segmenter.json
   variant: main
   ablation_group: ""
   resume: false               # continue from <checkpoint_dir>/last.ckpt if it exists
 
 # The RGM time-offset ablation (dvc.yaml foreach stage `train_segmenter_ablation`):
-# each variant trains under this smaller, equal budget.
+# each variant trains under this smaller, equal budget (dvc.yaml passes it as
+# segmenter.max_epochs and segmenter.max_frames_per_split).
 segmenter_ablation:
   max_epochs: 3
   max_frames_per_split: 100
 
 masks:
-  out_dir: data/masks
-  checkpoint: models/segmenter/best.ckpt
+  out_dir: ${paths.masks}
+  checkpoint: ${paths.models}/segmenter/best.ckpt   # the main train_segmenter output
   batch_size: 16
 
-# Occupancy prediction (dvc.yaml foreach stage `train_predictor`): one model per entry,
-# trained in mode 1 (t+1, teacher forcing) then mode 2 (recursive, from mode 1).
+# Every predictor the pipeline trains and evaluates: name -> family (dynocc.lit.forecasters)
+# and mask source (gt | predicted | none; a family that reads no mask ignores it). The
+# dvc.yaml foreach stage `train_predictor` runs one entry each; `evaluate` runs them all.
+predictors:
+  double_prong_predicted: {model: double_prong, mask_source: predicted}
+  double_prong_gt: {model: double_prong, mask_source: gt}
+  double_prong_none: {model: double_prong, mask_source: none}
+  prednet: {model: prednet, mask_source: none}
+  predrnnpp: {model: predrnnpp, mask_source: none}
+  mim: {model: mim, mask_source: none}
+
+# Occupancy prediction (train_predictor): one model, trained in mode 1 (t+1, teacher forcing)
+# then mode 2 (recursive, from mode 1). model / mask_source / name pick one entry by hand.
 predictor:
-  store_dir: data/grids
-  masks_dir: data/masks
-  model: double_prong         # double_prong | prednet | predrnnpp | mim
-  mask_source: predicted      # gt | predicted | none (double_prong only)
+  store_dir: ${paths.grids}
+  masks_dir: ${paths.masks}
+  model: double_prong         # a family: double_prong | prednet | predrnnpp | mim | a plug-in
+  mask_source: predicted      # gt | predicted | none (families that read masks)
   name: double_prong_predicted   # outputs: <checkpoint_root>/<name>/, <metrics_dir>/<name>.json
-  checkpoint_root: models/predictor
-  metrics_dir: metrics/predictor
+  checkpoint_root: ${paths.models}/predictor
+  metrics_dir: ${paths.metrics}/predictor
   window: 20                  # frames per window (2 s at 10 Hz)
   observed: 5                 # observed frames; the other 15 are predicted
   batch_size: 8
@@ -120,15 +133,15 @@ predictor:
 
 # The evaluation of every trained predictor and of the trivial baselines on the test split.
 evaluate:
-  models: [double_prong_predicted, double_prong_gt, double_prong_none, prednet, predrnnpp, mim]
+  models: ${oc.dict.keys:predictors}   # every entry of `predictors`
   baselines: [last_frame, ego_compensated_last_frame]
-  checkpoint_root: models/predictor   # <checkpoint_root>/<model>/mode2.ckpt
-  store_dir: data/grids
-  masks_dir: data/masks
+  checkpoint_root: ${predictor.checkpoint_root}   # <checkpoint_root>/<model>/mode2.ckpt
+  store_dir: ${paths.grids}
+  masks_dir: ${paths.masks}
   batch_size: 4
   max_test_windows: null      # null: every non-overlapping test window
   latency_repeats: 5          # 15-step predictions of one window timed per model
-  report_path: reports/results.md
+  report_path: ${paths.reports}/results.md
 
 tracking:
   enabled: true

@@ -1,6 +1,6 @@
 """Test helpers: write simulated frames into the Waymo v2 and SemanticKITTI layouts.
 
-Both writers follow ``/work/shared/reference/formats.md`` exactly, so that the loaders in
+Both writers follow ``docs/formats.md`` exactly, so that the loaders in
 ``dynocc.data.waymo_v2`` and ``dynocc.data.semantickitti`` can be tested by a round trip:
 simulated frame -> dataset files -> loader -> frame, compared with the original.
 
@@ -50,7 +50,11 @@ TOP_YAW_DEG = 148.0
 @functools.lru_cache(maxsize=4)
 def simulated(num_frames: int = 4, index: int = 0) -> tuple[tuple[Frame, ...], LidarConfig]:
     """Frames of a tiny simulated segment (16 x 256 sweeps) and its sensor, cached."""
-    sim = OmegaConf.to_object(validate_config(compose_conf([*TINY_SIM, f"data.sim.frames_per_segment={num_frames}"])).data.sim)
+    sim = OmegaConf.to_object(
+        validate_config(
+            compose_conf([*TINY_SIM, f"data.sim.frames_per_segment={num_frames}"])
+        ).data.sim
+    )
     return tuple(simulate_segment(sim, seed=0, index=index)), sim.lidar
 
 
@@ -104,7 +108,9 @@ def waymo_range_image(frame: Frame, lidar: LidarConfig) -> tuple[np.ndarray, np.
 def _list_array(values: list[np.ndarray], item: pa.DataType) -> pa.Array:
     offsets = np.concatenate([[0], np.cumsum([v.size for v in values])]).astype(np.int32)
     flat = np.concatenate([np.asarray(v).ravel() for v in values]) if values else np.zeros(0)
-    return pa.ListArray.from_arrays(pa.array(offsets), pa.array(flat.astype(item.to_pandas_dtype()), item))
+    return pa.ListArray.from_arrays(
+        pa.array(offsets), pa.array(flat.astype(item.to_pandas_dtype()), item)
+    )
 
 
 def _write(path: Path, columns: dict[str, pa.Array], row_group_size: int | None = None) -> None:
@@ -178,29 +184,51 @@ def write_waymo_segment(
         pose_rows["s"].append(np.array(pose_image.shape, np.int32))
 
     def keys(ts: list[int], lasers: list[int] | None = None) -> dict[str, pa.Array]:
-        columns = {W.KEY_SEGMENT: pa.array([name] * len(ts), pa.string()), W.KEY_TIMESTAMP: pa.array(ts, pa.int64())}
+        columns = {
+            W.KEY_SEGMENT: pa.array([name] * len(ts), pa.string()),
+            W.KEY_TIMESTAMP: pa.array(ts, pa.int64()),
+        }
         if lasers is not None:
             columns[W.KEY_LASER] = pa.array(lasers, pa.int8())
         return columns
 
     lidar_cols = keys(lidar_rows["ts"], lidar_rows["laser"])
     for r in (1, 2):
-        lidar_cols[W._ri_column("LiDARComponent", r, "values")] = _list_array(lidar_rows[f"v{r}"], pa.float32())
-        lidar_cols[W._ri_column("LiDARComponent", r, "shape")] = _list_array(lidar_rows[f"s{r}"], pa.int32())
+        lidar_cols[W._ri_column("LiDARComponent", r, "values")] = _list_array(
+            lidar_rows[f"v{r}"], pa.float32()
+        )
+        lidar_cols[W._ri_column("LiDARComponent", r, "shape")] = _list_array(
+            lidar_rows[f"s{r}"], pa.int32()
+        )
     _write(root / "lidar" / f"{name}.parquet", lidar_cols, row_group_size)
 
     pose_cols = keys(pose_rows["ts"], pose_rows["laser"])
-    pose_cols[W._ri_column("LiDARPoseComponent", 1, "values")] = _list_array(pose_rows["v"], pa.float32())
-    pose_cols[W._ri_column("LiDARPoseComponent", 1, "shape")] = _list_array(pose_rows["s"], pa.int32())
+    pose_cols[W._ri_column("LiDARPoseComponent", 1, "values")] = _list_array(
+        pose_rows["v"], pa.float32()
+    )
+    pose_cols[W._ri_column("LiDARPoseComponent", 1, "shape")] = _list_array(
+        pose_rows["s"], pa.int32()
+    )
     _write(root / "lidar_pose" / f"{name}.parquet", pose_cols, row_group_size)
 
     lasers = [W.TOP] + ([W.LASER_NAMES["FRONT"]] if front else [])
-    calib = {W.KEY_SEGMENT: pa.array([name] * len(lasers)), W.KEY_LASER: pa.array(lasers, pa.int8())}
-    calib[W.CALIB_EXTRINSIC] = _list_array([extrinsic.ravel()] + ([front_extrinsic.ravel()] if front else []), pa.float64())
+    calib = {
+        W.KEY_SEGMENT: pa.array([name] * len(lasers)),
+        W.KEY_LASER: pa.array(lasers, pa.int8()),
+    }
+    calib[W.CALIB_EXTRINSIC] = _list_array(
+        [extrinsic.ravel()] + ([front_extrinsic.ravel()] if front else []), pa.float64()
+    )
     inclinations = lidar.beam_inclinations_rad()
-    calib[W.CALIB_INCLINATION_MIN] = pa.array([inclinations[0]] + ([-0.3] if front else []), pa.float64())
-    calib[W.CALIB_INCLINATION_MAX] = pa.array([inclinations[-1]] + ([0.2] if front else []), pa.float64())
-    calib[W.CALIB_INCLINATION_VALUES] = pa.array([inclinations.tolist()] + ([None] if front else []), pa.list_(pa.float64()))
+    calib[W.CALIB_INCLINATION_MIN] = pa.array(
+        [inclinations[0]] + ([-0.3] if front else []), pa.float64()
+    )
+    calib[W.CALIB_INCLINATION_MAX] = pa.array(
+        [inclinations[-1]] + ([0.2] if front else []), pa.float64()
+    )
+    calib[W.CALIB_INCLINATION_VALUES] = pa.array(
+        [inclinations.tolist()] + ([None] if front else []), pa.list_(pa.float64())
+    )
     _write(root / "lidar_calibration" / f"{name}.parquet", calib)
 
     box_ts, rows = [], {k: [] for k in ("id", "center", "size", "heading", "type", "speed")}

@@ -47,7 +47,9 @@ def test_round_trip_keeps_every_field(tmp_path):
     assert len(loaded) == 3
     for original, back in zip(frames, loaded):
         assert back.timestamp_us == original.timestamp_us
-        np.testing.assert_allclose(back.points, original.points, atol=archive.POINT_QUANTUM_M / 2 + 1e-6)
+        np.testing.assert_allclose(
+            back.points, original.points, atol=archive.POINT_QUANTUM_M / 2 + 1e-6
+        )
         np.testing.assert_array_equal(back.pose, original.pose)
         np.testing.assert_array_equal(back.ground, original.ground)
         np.testing.assert_array_equal(back.moving, original.moving)

@@ -57,7 +57,9 @@ def test_dvc_stage_params_exist_in_params_yaml():
                 continue
             node = params
             for part in key.split("."):
-                assert isinstance(node, dict) and part in node, f"stage {name}: param {key} not in params.yaml"
+                assert isinstance(node, dict) and part in node, (
+                    f"stage {name}: param {key} not in params.yaml"
+                )
                 node = node[part]
 
 
@@ -68,7 +70,7 @@ def test_schema_defaults_match_conf_except_the_demo_sensor():
 
     from dynocc.config.schema import RootConfig
 
-    schema = OmegaConf.to_container(OmegaConf.structured(RootConfig))
+    schema = OmegaConf.to_container(OmegaConf.structured(RootConfig), resolve=True)
     conf = composed_params()
     assert schema["data"]["sim"]["lidar"].pop("azimuth_steps") == 2650
     assert conf["data"]["sim"]["lidar"].pop("azimuth_steps") == 1024

@@ -20,7 +20,11 @@ def _run(args: list[str], cwd: Path) -> subprocess.CompletedProcess:
     env = {k: v for k, v in os.environ.items() if not k.startswith("DVC_")}
     return subprocess.run(
         [sys.executable, str(REPO_ROOT / "pipelines" / "simulate.py"), *args],
-        cwd=cwd, env=env, capture_output=True, text=True, timeout=600,
+        cwd=cwd,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
     )
 
 
@@ -38,7 +42,8 @@ def test_multirun_sweep_is_one_parent_with_a_child_per_job(workdir, tiny_sim_ove
     assert sorted(c.data.params["seed"] for c in children) == ["0", "1"]
     jobs = sorted((workdir / "outputs" / "multirun").glob("*/*/[01]"))
     assert [sorted(p.name for p in (job / "data/sim/segments").iterdir()) for job in jobs] == [
-        ["sim_s0_000.npz"], ["sim_s1_000.npz"]
+        ["sim_s0_000.npz"],
+        ["sim_s1_000.npz"],
     ], "each job writes its outputs in its own folder"
     assert not (workdir / "data").exists()
 
@@ -47,8 +52,14 @@ def test_dvc_style_invocation_runs_exactly_params_yaml(workdir, tiny_sim_overrid
     params = composed_params(tiny_sim_overrides)
     (workdir / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
     hydra_args = [
-        "--config-dir", ".", "--config-name", "params",
-        "hydra.run.dir=.", "hydra.output_subdir=null", "hydra/job_logging=stdout", "hydra/hydra_logging=none",
+        "--config-dir",
+        ".",
+        "--config-name",
+        "params",
+        "hydra.run.dir=.",
+        "hydra.output_subdir=null",
+        "hydra/job_logging=stdout",
+        "hydra/hydra_logging=none",
     ]
     result = _run(hydra_args, workdir)
     assert result.returncode == 0, result.stderr[-3000:]
@@ -70,7 +81,10 @@ def test_bad_override_exits_with_a_message_naming_the_key(workdir):
 def test_missing_input_exits_with_a_message_naming_it(workdir):
     result = subprocess.run(
         [sys.executable, str(REPO_ROOT / "pipelines" / "preprocess.py"), "tracking.enabled=false"],
-        cwd=workdir, capture_output=True, text=True, timeout=600,
+        cwd=workdir,
+        capture_output=True,
+        text=True,
+        timeout=600,
     )
     assert result.returncode == 3
     assert "data/sim/manifest.json does not exist: run the simulate stage first" in result.stderr

@@ -9,15 +9,11 @@ import numpy as np
 import pytest
 import torch
 
-from dynocc.lit.predictor import (
-    PredictorDataModule,
-    PredictorModule,
-    SequenceDataset,
-    time_weights,
-    weighted_layer0_loss,
-)
-from dynocc.stages.generate_masks import write_masks
+from dynocc.lit.forecasters.prednet import time_weights, weighted_layer0_loss
+from dynocc.lit.predictor import PredictorModule
+from dynocc.lit.predictor_data import PredictorDataModule, SequenceDataset
 from dynocc.store.grids import SegmentGrids, read_segment_grids, write_manifest, write_segment_grids
+from dynocc.store.masks import write_masks
 
 torch.set_num_threads(1)
 
@@ -63,8 +59,12 @@ def store(tmp_path_factory) -> Path:
     layout = [("a", "train", True), ("b", "train", False), ("c", "val", True), ("d", "test", True)]
     entries = []
     for name, split, moving in layout:
-        write_segment_grids(root / "segments" / f"{name}.npz", make_segment(name, FRAMES, moving, rng))
-        entries.append({"name": name, "file": f"segments/{name}.npz", "frames": FRAMES, "split": split})
+        write_segment_grids(
+            root / "segments" / f"{name}.npz", make_segment(name, FRAMES, moving, rng)
+        )
+        entries.append(
+            {"name": name, "file": f"segments/{name}.npz", "frames": FRAMES, "split": split}
+        )
     write_manifest(root / "manifest.json", entries)
     return root
 
@@ -152,7 +152,7 @@ def test_mode2_feeds_back_its_own_outputs(store, name):
     assert clean.shape == (2, T - OBSERVED, 2, SIZE, SIZE)
     assert torch.equal(clean, perturbed)
     assert torch.isfinite(loss)
-    assert module.hparams.num_parameters > 0
+    assert module.parameter_count > 0
 
 
 def test_nan_batch_raises(store):
@@ -213,14 +213,19 @@ def test_mode1_then_mode2_training(store, name):
     end = _loss(mode2, batch)
     assert np.isfinite(start) and np.isfinite(end)
     if name == "predrnnpp":
-        assert mode2.teacher_forcing_probability() == 0.0
+        assert mode2.family.teacher_forcing_probability(mode2) == 0.0
 
 
 def test_validation_logs_mse(store):
     module = PredictorModule("prednet", TINY["prednet"], mode=2, observed=OBSERVED)
     dm = PredictorDataModule(store, window=T, batch_size=2)
-    trainer = L.Trainer(accelerator="cpu", logger=False, enable_checkpointing=False,
-                        enable_progress_bar=False, enable_model_summary=False)
+    trainer = L.Trainer(
+        accelerator="cpu",
+        logger=False,
+        enable_checkpointing=False,
+        enable_progress_bar=False,
+        enable_model_summary=False,
+    )
     (metrics,) = trainer.validate(module, datamodule=dm)
     assert {"val/mse", "val/loss", "val/dynamic_mse"} <= set(metrics)
     assert 0 <= metrics["val/dynamic_mse"] <= metrics["val/mse"] <= 1
@@ -230,21 +235,33 @@ def test_nan_stops_trainer_and_checkpoint_round_trip(store, tmp_path):
     batch = first_batch(store)
     module = PredictorModule("prednet", TINY["prednet"], mode=1, observed=OBSERVED, lr=1e-2)
     loader = torch.utils.data.DataLoader(_Fixed(batch), batch_size=2)
-    trainer = L.Trainer(max_steps=1, accelerator="cpu", logger=False, enable_checkpointing=False,
-                        enable_progress_bar=False, enable_model_summary=False)
+    trainer = L.Trainer(
+        max_steps=1,
+        accelerator="cpu",
+        logger=False,
+        enable_checkpointing=False,
+        enable_progress_bar=False,
+        enable_model_summary=False,
+    )
     trainer.fit(module, loader)
     path = tmp_path / "mode1.ckpt"
     trainer.save_checkpoint(path)
     loaded = PredictorModule.load_from_checkpoint(path, weights_only=False)
-    assert loaded.hparams.num_parameters == module.hparams.num_parameters
+    assert loaded.parameter_count == module.parameter_count
     mode2 = PredictorModule("prednet", TINY["prednet"], mode=2, observed=OBSERVED)
     mode2.load_model_weights(path)
     for key, value in module.model.state_dict().items():
         assert torch.equal(mode2.model.state_dict()[key], value)
     bad = {**batch, "masses": batch["masses"].clone()}
     bad["masses"][:, 2] = float("nan")
-    trainer = L.Trainer(max_steps=1, accelerator="cpu", logger=False, enable_checkpointing=False,
-                        enable_progress_bar=False, enable_model_summary=False)
+    trainer = L.Trainer(
+        max_steps=1,
+        accelerator="cpu",
+        logger=False,
+        enable_checkpointing=False,
+        enable_progress_bar=False,
+        enable_model_summary=False,
+    )
     with pytest.raises(FloatingPointError, match="non-finite loss at step"):
         trainer.fit(mode2, torch.utils.data.DataLoader(_Fixed(bad), batch_size=2))
 
@@ -254,11 +271,13 @@ def test_trivial_forecaster_through_trainer_test_matches_numpy(store):
     the MSE of the repeated last observed frame computed by hand, per step and overall, with
     the standard error over the two windows; the moving square makes the error grow with the
     horizon."""
-    from dynocc.lit.predictor import TrivialForecaster
+    from dynocc.lit.forecasting import TrivialForecaster
 
     module = TrivialForecaster("last_frame", observed=OBSERVED)
     dm = PredictorDataModule(store, window=T, batch_size=1)
-    trainer = L.Trainer(accelerator="cpu", logger=False, enable_progress_bar=False, enable_model_summary=False)
+    trainer = L.Trainer(
+        accelerator="cpu", logger=False, enable_progress_bar=False, enable_model_summary=False
+    )
     trainer.test(module, datamodule=dm, verbose=False)
     grids = read_segment_grids(store / "segments" / "d.npz")
     eogm = grids.eogm.astype(np.float32)
@@ -272,6 +291,8 @@ def test_trivial_forecaster_through_trainer_test_matches_numpy(store):
     assert summary["num_sequences"] == 2
     np.testing.assert_allclose(summary["mse_per_step"], per_window.mean(axis=0), rtol=1e-5)
     assert summary["mse"] == pytest.approx(per_window.mean(), rel=1e-5)
-    assert summary["mse_se"] == pytest.approx(per_window.mean(axis=1).std(ddof=1) / np.sqrt(2), rel=1e-4)
+    assert summary["mse_se"] == pytest.approx(
+        per_window.mean(axis=1).std(ddof=1) / np.sqrt(2), rel=1e-4
+    )
     assert np.all(np.diff(summary["dynamic_mse_per_step"]) > 0)
     assert np.all(np.diff(summary["image_similarity_per_step"]) >= 0)

@@ -274,7 +274,7 @@ def test_parameter_counts_against_paper():
     double prong                1,878,716     1.8 M      1.04
     ==========================  ============  =========  ========
 
-    The (2, 48, 96) count equals ``shared/reference/baselines.md`` (1.60 M). The paper's
+    The (2, 48, 96) count equals ``docs/baselines.md`` (1.60 M). The paper's
     1.2 M PredNet baseline is not the static prong's configuration; the double prong at
     the paper's stacks lands within 5 % of its 1.8 M.
     """

@@ -81,10 +81,19 @@ def test_empty_sweep_is_all_occluded_and_vacuous(params):
 @pytest.mark.parametrize(
     ("breaker", "message"),
     [
-        (lambda f: setattr(f, "timestamp_us", 0), r"segment bad, frame 1: timestamp 0 us does not follow"),
+        (
+            lambda f: setattr(f, "timestamp_us", 0),
+            r"segment bad, frame 1: timestamp 0 us does not follow",
+        ),
         (lambda f: setattr(f, "pose", None), r"segment bad, frame 1: pose is missing"),
-        (lambda f: f.pose.__setitem__((0, 1), 0.5), r"segment bad, frame 1: pose is not a rigid transform"),
-        (lambda f: setattr(f, "points", f.points[:, :2]), r"segment bad, frame 1: points have shape"),
+        (
+            lambda f: f.pose.__setitem__((0, 1), 0.5),
+            r"segment bad, frame 1: pose is not a rigid transform",
+        ),
+        (
+            lambda f: setattr(f, "points", f.points[:, :2]),
+            r"segment bad, frame 1: points have shape",
+        ),
     ],
 )
 def test_broken_frames_name_segment_and_frame(params, breaker, message):

@@ -18,17 +18,18 @@ from dynocc.lit.losses import (
     lovasz_softmax_flat,
     masked_cross_entropy,
 )
-from dynocc.lit.segmenter import (
-    METRIC_NAMES,
+from dynocc.lit.segmenter import SegmenterModule, WarmupExponential
+from dynocc.lit.segmenter_data import (
     SegmentationDataset,
     SegmenterDataModule,
-    SegmenterModule,
-    WarmupExponential,
+    segment_inputs,
+    square_symmetry,
+)
+from dynocc.metrics.segmentation import (
+    METRIC_NAMES,
     dilate,
     rgm_threshold_masks,
-    segment_inputs,
     segmentation_metrics,
-    square_symmetry,
     threshold_baseline_metrics,
 )
 from dynocc.store.grids import (
@@ -561,7 +562,7 @@ def test_best_threshold_maximises_dynamic_iou_on_a_known_example():
     """Dynamic cells at probability 0.9, 0.8, 0.3, static ones at 0.7, 0.2, 0.1; a cell is
     dynamic where p > t. IoU by t: [0.8, 0.9) 1/3; [0.7, 0.8) 2/3; [0.3, 0.7) 2/4;
     [0.2, 0.3) 3/4 (the best); [0.1, 0.2) 3/5."""
-    from dynocc.lit.segmenter import best_threshold
+    from dynocc.metrics.segmentation import best_threshold
 
     probability = np.array([0.9, 0.8, 0.3, 0.7, 0.2, 0.1, 0.95])
     target = np.array([1, 1, 1, 0, 0, 0, 1], bool)
@@ -576,14 +577,20 @@ def test_decision_threshold_sets_predicted_masks():
     from dynocc.lit.segmenter import SegmenterModule
 
     torch.manual_seed(0)
-    strict = SegmenterModule(in_channels=5, width=0.125, decision_threshold=0.99, log_figures=False).eval()
-    loose = SegmenterModule(in_channels=5, width=0.125, decision_threshold=0.01, log_figures=False).eval()
+    strict = SegmenterModule(
+        in_channels=5, width=0.125, decision_threshold=0.99, log_figures=False
+    ).eval()
+    loose = SegmenterModule(
+        in_channels=5, width=0.125, decision_threshold=0.01, log_figures=False
+    ).eval()
     loose.load_state_dict(strict.state_dict())
     inputs = torch.zeros(1, 5, 32, 32)
     inputs[:, 2] = 1.0  # every cell occupied
     with torch.no_grad():
         a, b = strict.predict_step(inputs, 0), loose.predict_step(inputs, 0)
     assert torch.equal(a["probability"], b["probability"])
-    assert torch.equal(a["mask"], a["probability"] > 0.99) and torch.equal(b["mask"], b["probability"] > 0.01)
+    assert torch.equal(a["mask"], a["probability"] > 0.99) and torch.equal(
+        b["mask"], b["probability"] > 0.01
+    )
     with pytest.raises(ValueError, match="decision_threshold"):
         SegmenterModule(in_channels=5, decision_threshold=1.0)

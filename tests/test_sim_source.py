@@ -43,9 +43,12 @@ def test_no_point_lies_inside_the_ego_vehicle(frames):
     for frame in frames:
         p = frame.points
         inside = (
-            (p[:, 0] > EGO_FOOTPRINT_X_M[0]) & (p[:, 0] < EGO_FOOTPRINT_X_M[1])
-            & (p[:, 1] > EGO_FOOTPRINT_Y_M[0]) & (p[:, 1] < EGO_FOOTPRINT_Y_M[1])
-            & (p[:, 2] > 0.05) & (p[:, 2] < 2.0)
+            (p[:, 0] > EGO_FOOTPRINT_X_M[0])
+            & (p[:, 0] < EGO_FOOTPRINT_X_M[1])
+            & (p[:, 1] > EGO_FOOTPRINT_Y_M[0])
+            & (p[:, 1] < EGO_FOOTPRINT_Y_M[1])
+            & (p[:, 2] > 0.05)
+            & (p[:, 2] < 2.0)
         )
         assert not inside.any()
 
@@ -56,15 +59,25 @@ def test_moving_flags_agree_with_actor_speeds(frames):
     for frame in frames:
         boxes = frame.boxes
         speed = np.linalg.norm(boxes.velocity[:, :2], axis=1)
-        threshold = np.where(boxes.class_id == ObjectClass.VEHICLE, sim.moving_speed_vehicle_mps, sim.moving_speed_other_mps)
-        for track, box_speed, limit, class_id in zip(boxes.track_id, speed, threshold, boxes.class_id):
+        threshold = np.where(
+            boxes.class_id == ObjectClass.VEHICLE,
+            sim.moving_speed_vehicle_mps,
+            sim.moving_speed_other_mps,
+        )
+        for track, box_speed, limit, class_id in zip(
+            boxes.track_id, speed, threshold, boxes.class_id
+        ):
             hits = frame.track_id == track
             if not hits.any():
                 continue
-            assert (frame.moving[hits] == (box_speed > limit)).all(), f"track {track} at {box_speed:.2f} m/s"
+            assert (frame.moving[hits] == (box_speed > limit)).all(), (
+                f"track {track} at {box_speed:.2f} m/s"
+            )
             seen_moving |= bool(box_speed > limit)
             seen_stopped_vehicle |= bool(class_id == ObjectClass.VEHICLE and box_speed < 0.01)
-        assert not frame.moving[frame.track_id < 0].any(), "static structures and terrain never move"
+        assert not frame.moving[frame.track_id < 0].any(), (
+            "static structures and terrain never move"
+        )
         assert not (frame.ground & (frame.track_id >= 0)).any()
     assert seen_moving and seen_stopped_vehicle
 
@@ -72,7 +85,9 @@ def test_moving_flags_agree_with_actor_speeds(frames):
 def test_actor_returns_lie_in_their_boxes(frames):
     frame = frames[5]
     hit = frame.track_id >= 0
-    box_of_point = points_in_boxes(frame.points[hit], frame.boxes, enlarge_m=0.4, height_margin_m=0.1)
+    box_of_point = points_in_boxes(
+        frame.points[hit], frame.boxes, enlarge_m=0.4, height_margin_m=0.1
+    )
     tracks = np.where(box_of_point >= 0, frame.boxes.track_id[np.maximum(box_of_point, 0)], -1)
     assert (tracks == frame.track_id[hit]).mean() > 0.97
 
@@ -82,6 +97,10 @@ def test_same_seed_same_sweeps_different_seed_differs(frames):
     for a, b in zip(frames[:3], again):
         np.testing.assert_array_equal(a.points, b.points)
         np.testing.assert_array_equal(a.pose, b.pose)
-    other = next(iter(simulate_segment(_sim_cfg(["data.sim.frames_per_segment=1"]), seed=1, index=0)))
-    assert other.points.shape != frames[0].points.shape or not np.array_equal(other.points, frames[0].points)
+    other = next(
+        iter(simulate_segment(_sim_cfg(["data.sim.frames_per_segment=1"]), seed=1, index=0))
+    )
+    assert other.points.shape != frames[0].points.shape or not np.array_equal(
+        other.points, frames[0].points
+    )
     assert segment_seeds(0, 0) != segment_seeds(0, 1) != segment_seeds(1, 0)

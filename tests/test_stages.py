@@ -65,7 +65,11 @@ def test_preprocess_writes_store_manifest_metrics_and_figures(simulated, workdir
     masses = grids.eogm.astype(np.float64)
     assert masses.min() >= 0 and (masses.sum(axis=1) <= 1).all()
     assert (grids.sgm == Cell.OCCUPIED).any() and (grids.sgm == Cell.FREE).any()
-    assert metrics["frames"] == 6 and metrics["ground_precision"] > 0.9 and metrics["ground_recall"] > 0.9
+    assert (
+        metrics["frames"] == 6
+        and metrics["ground_precision"] > 0.9
+        and metrics["ground_recall"] > 0.9
+    )
     assert set(metrics["ms_per_frame"]) == {"ground", "sgm", "dynamic", "rgm", "eogm"}
     assert any((workdir / "plots/preprocess").glob("*.png"))
 
@@ -82,10 +86,16 @@ SEGMENTER_TINY = [
 
 def test_segmenter_masks_and_ablation_stages(simulated, workdir, tiny_sim_overrides):
     from dynocc.stages import generate_masks, segmenter_ablation, train_segmenter
-    from dynocc.stages.generate_masks import read_masks
+    from dynocc.store.masks import read_masks
 
-    base = [*tiny_sim_overrides, *SEGMENTER_TINY, "data.sim.num_segments=3", "data.sim.frames_per_segment=4",
-            "segmenter_ablation.max_epochs=1", "segmenter_ablation.max_frames_per_split=4"]
+    base = [
+        *tiny_sim_overrides,
+        *SEGMENTER_TINY,
+        "data.sim.num_segments=3",
+        "data.sim.frames_per_segment=4",
+        "segmenter_ablation.max_epochs=1",
+        "segmenter_ablation.max_frames_per_split=4",
+    ]
     cfg = compose_conf(base)
     simulate.run(cfg)
     preprocess.run(cfg)
@@ -99,25 +109,37 @@ def test_segmenter_masks_and_ablation_stages(simulated, workdir, tiny_sim_overri
     masks = generate_masks.run(cfg)
     manifest = store.read_manifest(workdir / "data/grids/manifest.json")
     for entry in manifest["segments"]:
-        predicted, probability = read_masks(workdir / "data/masks/segments" / f"{entry['name']}.npz")
+        predicted, probability = read_masks(
+            workdir / "data/masks/segments" / f"{entry['name']}.npz"
+        )
         grids = store.read_segment_grids(workdir / "data/grids" / entry["file"])
         assert predicted.shape == grids.dynamic_mask.shape == probability.shape
         assert not predicted[grids.sgm != Cell.OCCUPIED].any(), "only occupied cells can be dynamic"
     assert set(masks) <= {"train", "val", "test"} and "iou_dynamic" in next(iter(masks.values()))
 
     for variant, offsets in (("none", "[]"), ("k1", "[1]")):
-        train_segmenter.run(compose_conf([
-            *base, f"segmenter.rgm_offsets={offsets}", f"segmenter.variant={variant}",
-            "segmenter.ablation_group=rgm_offsets", f"segmenter.checkpoint_dir=models/segmenter_ablation/{variant}",
-            f"segmenter.metrics_path=metrics/segmenter_ablation/{variant}.json",
-        ]))
+        train_segmenter.run(
+            compose_conf(
+                [
+                    *base,
+                    f"segmenter.rgm_offsets={offsets}",
+                    f"segmenter.variant={variant}",
+                    "segmenter.ablation_group=rgm_offsets",
+                    f"segmenter.checkpoint_dir=models/segmenter_ablation/{variant}",
+                    f"segmenter.metrics_path=metrics/segmenter_ablation/{variant}.json",
+                ]
+            )
+        )
     table = segmenter_ablation.run(cfg)
     assert list(table) == ["none", "k1"]
     assert (workdir / "plots/segmenter_ablation.png").exists()
     client = MlflowClient(tracking_uri(workdir))
     runs = client.search_runs([client.get_experiment_by_name("dynocc").experiment_id])
-    parents = {r.data.tags.get("mlflow.parentRunId") for r in runs if r.info.run_name != "ablation:rgm_offsets"
-               and r.data.tags.get("dynocc.ablation")}
+    parents = {
+        r.data.tags.get("mlflow.parentRunId")
+        for r in runs
+        if r.info.run_name != "ablation:rgm_offsets" and r.data.tags.get("dynocc.ablation")
+    }
     named = {r.info.run_id: r.info.run_name for r in runs}
     assert len(parents) == 1 and named[parents.pop()] == "ablation:rgm_offsets"
 
@@ -126,7 +148,9 @@ def test_segmenter_masks_and_ablation_stages(simulated, workdir, tiny_sim_overri
     assert 0.0 < saved["decision_threshold"] < 1.0 and set(saved["argmax"]) >= {"iou_dynamic"}
     from dynocc.lit.segmenter import SegmenterModule
 
-    loaded = SegmenterModule.load_from_checkpoint(workdir / "models/segmenter/best.ckpt", weights_only=False)
+    loaded = SegmenterModule.load_from_checkpoint(
+        workdir / "models/segmenter/best.ckpt", weights_only=False
+    )
     assert loaded.hparams.decision_threshold == pytest.approx(saved["decision_threshold"], abs=1e-4)
 
     _check_predictor_stage(workdir, base)
@@ -155,21 +179,35 @@ def _check_predictor_stage(workdir, base):
     from dynocc.stages import train_predictor
 
     results = {}
-    for name, model, mask in (("double_prong_predicted", "double_prong", "predicted"), ("prednet", "prednet", "none")):
-        cfg = compose_conf([*base, *PREDICTOR_TINY, f"predictor.model={model}",
-                            f"predictor.mask_source={mask}", f"predictor.name={name}"])
+    for name, model, mask in (
+        ("double_prong_predicted", "double_prong", "predicted"),
+        ("prednet", "prednet", "none"),
+    ):
+        cfg = compose_conf(
+            [
+                *base,
+                *PREDICTOR_TINY,
+                f"predictor.model={model}",
+                f"predictor.mask_source={mask}",
+                f"predictor.name={name}",
+            ]
+        )
         results[name] = train_predictor.run(cfg)
         folder = workdir / "models/predictor" / name
         mode1 = torch.load(folder / "mode1.ckpt", weights_only=False)
         mode2 = torch.load(folder / "mode2.ckpt", weights_only=False)
         assert (mode1["hyper_parameters"]["mode"], mode2["hyper_parameters"]["mode"]) == (1, 2)
-        assert mode2["hyper_parameters"]["lr"] == pytest.approx(mode1["hyper_parameters"]["lr"] / 10)
+        assert mode2["hyper_parameters"]["lr"] == pytest.approx(
+            mode1["hyper_parameters"]["lr"] / 10
+        )
         # Mode 2 starts from the mode-1 weights: after two Adam steps of lr 1e-4 every weight
         # is within 2e-4 + eps of them (a fresh initialisation is off by O(0.1)).
-        drift = max((mode2["state_dict"][k] - v).abs().max().item() for k, v in mode1["state_dict"].items())
+        drift = max(
+            (mode2["state_dict"][k] - v).abs().max().item() for k, v in mode1["state_dict"].items()
+        )
         assert drift < 5e-4
         saved = json.loads((workdir / "metrics/predictor" / f"{name}.json").read_text())
-        assert saved["parameters"] == mode1["hyper_parameters"]["num_parameters"] > 0
+        assert saved["parameters"] == mode1["parameter_count"] > 0
         for mode in ("mode1", "mode2"):
             assert saved[mode]["test_mse"] >= 0 and saved[mode]["test_dynamic_mse"] >= 0
             assert saved[mode]["val_mse"] >= 0
@@ -181,15 +219,28 @@ def _check_predictor_stage(workdir, base):
     children = [r for r in runs if r.info.run_name.startswith("train_predictor[")]
     assert len(children) == 2
     parents = {r.data.tags.get("mlflow.parentRunId") for r in children}
-    assert len(parents) == 1 and {r.info.run_id: r.info.run_name for r in runs}[parents.pop()] == "predictors"
+    assert (
+        len(parents) == 1
+        and {r.info.run_id: r.info.run_name for r in runs}[parents.pop()] == "predictors"
+    )
     keys = set(children[0].data.metrics)
     assert {"mode1-train/loss_epoch", "mode2-train/loss_epoch", "mode1-val/mse"} <= keys, keys
 
-    _check_evaluate_stage(workdir, [*base, *PREDICTOR_TINY, "evaluate.models=[double_prong_predicted,prednet]"])
+    _check_evaluate_stage(
+        workdir, [*base, *PREDICTOR_TINY, "evaluate.models=[double_prong_predicted,prednet]"]
+    )
 
 
-EVAL_FIELDS = {"params_m", "mse", "mse_se", "dynamic_mse", "dynamic_mse_se", "image_similarity",
-               "image_similarity_se", "latency_ms"}
+EVAL_FIELDS = {
+    "params_m",
+    "mse",
+    "mse_se",
+    "dynamic_mse",
+    "dynamic_mse_se",
+    "image_similarity",
+    "image_similarity_se",
+    "latency_ms",
+}
 
 
 def _check_evaluate_stage(workdir, overrides):
@@ -197,7 +248,12 @@ def _check_evaluate_stage(workdir, overrides):
 
     results = evaluate.run(compose_conf(overrides))
     saved = json.loads((workdir / "metrics/eval.json").read_text())
-    assert list(saved) == ["double_prong_predicted", "prednet", "last_frame", "ego_compensated_last_frame"]
+    assert list(saved) == [
+        "double_prong_predicted",
+        "prednet",
+        "last_frame",
+        "ego_compensated_last_frame",
+    ]
     for name, row in saved.items():
         assert EVAL_FIELDS <= set(row), (name, row)
         assert row["mse"] >= 0 and row["image_similarity"] >= 0 and row["latency_ms"] > 0
@@ -206,21 +262,31 @@ def _check_evaluate_stage(workdir, overrides):
     curves = json.loads((workdir / "plots/eval_by_horizon.json").read_text())
     steps = 2  # window 4, observed 2
     assert len(curves) == 4 * steps
-    assert {tuple(sorted(r)) for r in curves} == {("dynamic_mse", "image_similarity", "model", "mse", "seconds", "step")}
+    assert {tuple(sorted(r)) for r in curves} == {
+        ("dynamic_mse", "image_similarity", "model", "mse", "seconds", "step")
+    }
     assert [r["seconds"] for r in curves[:steps]] == [0.1, 0.2]
     wide = json.loads((workdir / "plots/eval_by_horizon/mse.json").read_text())
     first = next(r for r in curves if r["model"] == "prednet" and r["step"] == 1)
     assert wide[0]["step"] == 1 and wide[0]["prednet"] == first["mse"]
     report = (workdir / "reports/results.md").read_text()
-    for text in ("| model | params (M) |", "PredNet", "last frame (no motion)", "**", "The paper's table",
-                 "qualitative.png", "eval_by_horizon.png", "Static / dynamic segmentation"):
+    for text in (
+        "| model | params (M) |",
+        "PredNet",
+        "last frame (no motion)",
+        "**",
+        "The paper's table",
+        "qualitative.png",
+        "eval_by_horizon.png",
+        "Static / dynamic segmentation",
+    ):
         assert text in report, text
     assert (workdir / "reports/figures/qualitative.png").stat().st_size > 1000
     assert (workdir / "plots/eval_by_horizon.png").stat().st_size > 1000
 
 
 def test_readme_results_block_is_replaced_with_the_report():
-    from dynocc.stages.evaluate import README_BEGIN, README_END, readme_with_results
+    from dynocc.report import README_BEGIN, README_END, readme_with_results
 
     readme = f"# x\n\nintro\n\n## Results\n{README_BEGIN}\nold\n{README_END}\n\n## Next\n"
     report = "# dynocc results\n\ntext\n\n## Occupancy prediction\n\n![curves](../plots/a.png)\n![q](figures/q.png)\n"

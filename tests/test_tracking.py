@@ -46,7 +46,9 @@ def test_failed_stage_is_marked_failed(workdir):
 
 
 def test_parallel_sweep_jobs_share_one_parent(workdir):
-    sweep = tracking.SweepContext(marker=Path(workdir) / "sweep" / "parent", name="sweep:x", tags={})
+    sweep = tracking.SweepContext(
+        marker=Path(workdir) / "sweep" / "parent", name="sweep:x", tags={}
+    )
     run_ids: list[str] = []
 
     def job(i: int) -> None:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 from pathlib import Path
 
 import numpy as np
@@ -27,7 +28,19 @@ from dynocc.data.sources import SourceError, has_dynamic_labels, open_segments
 from dynocc.stages import preprocess
 from dynocc.store import grids as store
 
-REAL_VEHICLE_POSE = Path("/work/shared/data/waymo_v2/vehicle_pose/10023947602400723454_1120_000_1140_000.parquet")
+REAL_SEGMENT = "10023947602400723454_1120_000_1140_000"
+# A released vehicle_pose file (199 rows, transforms stored as float32). It is not part of the
+# repository: by default it is looked up in the ``shared`` folder beside the repository root;
+# the environment variable DYNOCC_WAYMO_VEHICLE_POSE names another copy of the file.
+REAL_VEHICLE_POSE = Path(
+    os.environ.get("DYNOCC_WAYMO_VEHICLE_POSE")
+    or Path(__file__).resolve().parents[2]
+    / "shared"
+    / "data"
+    / "waymo_v2"
+    / "vehicle_pose"
+    / f"{REAL_SEGMENT}.parquet"
+)
 
 
 @pytest.fixture(scope="module")
@@ -46,7 +59,11 @@ def test_round_trip_points_boxes_and_poses(one_segment, sim):
     root, info = one_segment
     frames, lidar = sim
     (segment,) = W.open_segments(root)
-    assert segment.name == "seg_a" and segment.num_frames == len(frames) and has_dynamic_labels(segment)
+    assert (
+        segment.name == "seg_a"
+        and segment.num_frames == len(frames)
+        and has_dynamic_labels(segment)
+    )
     loaded = list(segment)
     worst = 0.0
     for original, frame, pixels, ts in zip(frames, loaded, info["pixel_index"], info["timestamps"]):
@@ -78,7 +95,9 @@ def test_box_velocity_from_displacement_matches_the_simulator(one_segment, sim):
     # Finite differences of centres vs the simulator's instantaneous velocity (ego motion removed).
     assert np.median(np.abs(ours - truth)) < 0.05
     assert np.abs(ours - truth).max() < 1.0
-    check = W.speed_cross_check(ours, np.concatenate([f.boxes.velocity @ f.pose[:3, :3].T for f in frames]))
+    check = W.speed_cross_check(
+        ours, np.concatenate([f.boxes.velocity @ f.pose[:3, :3].T for f in frames])
+    )
     assert check["boxes"] == len(ours) and check["median_abs_diff_mps"] < 0.05
 
 
@@ -96,8 +115,14 @@ def test_both_returns_and_a_second_lidar(one_segment, sim):
     chosen = np.sort(pixels[::7])
     second = both.points[n1:].astype(np.float64) - origin
     first_of = both.points[np.searchsorted(np.sort(pixels), chosen)].astype(np.float64) - origin
-    np.testing.assert_allclose(np.linalg.norm(second, axis=1) - np.linalg.norm(first_of, axis=1), 1.0, atol=1e-3)
-    cosine = np.sum(second * first_of, axis=1) / np.linalg.norm(second, axis=1) / np.linalg.norm(first_of, axis=1)
+    np.testing.assert_allclose(
+        np.linalg.norm(second, axis=1) - np.linalg.norm(first_of, axis=1), 1.0, atol=1e-3
+    )
+    cosine = (
+        np.sum(second * first_of, axis=1)
+        / np.linalg.norm(second, axis=1)
+        / np.linalg.norm(first_of, axis=1)
+    )
     assert cosine.min() > 1 - 1e-9
     # FRONT: an 8 x 32 image at 5 m, inclinations spread uniformly over [min, max].
     with_front = next(iter(W.open_segments(root, lidars=["TOP", "FRONT"])[0]))
@@ -116,7 +141,9 @@ def test_column_azimuths_follow_waymo_and_the_extrinsic_yaw():
     width = 8
     extrinsic = top_extrinsic(type("L", (), {"mount_xyz_m": (1.0, 0.0, 2.0)})(), yaw_deg=148.0)
     vehicle_azimuth = W.column_azimuths(width, extrinsic) + math.radians(148.0)
-    np.testing.assert_allclose(vehicle_azimuth, np.pi - 2 * np.pi * (np.arange(width) + 0.5) / width)
+    np.testing.assert_allclose(
+        vehicle_azimuth, np.pi - 2 * np.pi * (np.arange(width) + 0.5) / width
+    )
     np.testing.assert_allclose(W.beam_inclinations(4, -0.2, 0.2, None), [0.15, 0.05, -0.05, -0.15])
     np.testing.assert_allclose(W.beam_inclinations(3, 0, 0, [-0.3, -0.1, 0.04]), [0.04, -0.1, -0.3])
 
@@ -142,21 +169,26 @@ def test_rolling_shutter_correction_keeps_a_wall_flat():
     pixel_pose[..., 3:] = translation[None, :, :]
     # Ranges: intersect each pixel's ray (in the frame's vehicle frame) with the plane x = 10.
     azimuth = W.column_azimuths(width, extrinsic)
-    direction = np.stack(
-        [
-            np.cos(inclinations)[:, None] * np.cos(azimuth)[None, :],
-            np.cos(inclinations)[:, None] * np.sin(azimuth)[None, :],
-            np.sin(inclinations)[:, None] * np.ones(width)[None, :],
-        ],
-        axis=-1,
-    ) @ extrinsic[:3, :3].T
+    direction = (
+        np.stack(
+            [
+                np.cos(inclinations)[:, None] * np.cos(azimuth)[None, :],
+                np.cos(inclinations)[:, None] * np.sin(azimuth)[None, :],
+                np.sin(inclinations)[:, None] * np.ones(width)[None, :],
+            ],
+            axis=-1,
+        )
+        @ extrinsic[:3, :3].T
+    )
     origin_x = extrinsic[0, 3] + shift[None, :]
     with np.errstate(divide="ignore"):
         ranges = (10.0 - origin_x) / direction[..., 0]
     ahead = (direction[..., 0] > 0.5) & (rng.random((height, width)) > 0.1)
     image = np.zeros((height, width, 4), np.float32)
     image[..., 0] = np.where(ahead, ranges, 0.0)
-    points, _, index = W.range_image_to_points(image, inclinations, extrinsic, pixel_pose.astype(np.float32), frame_pose)
+    points, _, index = W.range_image_to_points(
+        image, inclinations, extrinsic, pixel_pose.astype(np.float32), frame_pose
+    )
     assert points.shape[0] == ahead.sum() > 100
     np.testing.assert_allclose(points[:, 0], 10.0, atol=2e-3)  # float32 range and pose storage
     uncorrected, _, _ = W.range_image_to_points(image, inclinations, extrinsic)
@@ -169,10 +201,16 @@ def test_float32_vehicle_poses_are_cast_to_float64(tmp_path, sim):
     loaded = list(W.open_segments(tmp_path)[0])
     for original, frame in zip(frames, loaded):
         assert frame.pose.dtype == np.float64
-        np.testing.assert_array_equal(frame.pose, original.pose.astype(np.float32).astype(np.float64))
+        np.testing.assert_array_equal(
+            frame.pose, original.pose.astype(np.float32).astype(np.float64)
+        )
 
 
-@pytest.mark.skipif(not REAL_VEHICLE_POSE.exists(), reason="the real vehicle_pose file is not mounted")
+@pytest.mark.skipif(
+    not REAL_VEHICLE_POSE.is_file(),
+    reason=f"the real Waymo v2 vehicle_pose file {REAL_VEHICLE_POSE} is absent "
+    "(set DYNOCC_WAYMO_VEHICLE_POSE to a released vehicle_pose parquet file)",
+)
 def test_real_vehicle_pose_file_loads():
     schema = pq.read_schema(REAL_VEHICLE_POSE)
     assert schema.field(W.VEHICLE_POSE).type.value_type == pa.float32()  # as released
@@ -204,9 +242,22 @@ def test_range_images_stream_with_bounded_memory(tmp_path, sim):
         incl = full.beam_inclinations_rad()[beam]
         az = full.column_azimuths_rad()[column]
         r = rng.uniform(2, 60, beam.size)
-        points = np.stack([r * np.cos(incl) * np.cos(az), r * np.cos(incl) * np.sin(az), r * np.sin(incl)], 1) + full.mount_xyz_m
+        points = (
+            np.stack(
+                [r * np.cos(incl) * np.cos(az), r * np.cos(incl) * np.sin(az), r * np.sin(incl)], 1
+            )
+            + full.mount_xyz_m
+        )
         base = frames[0]
-        synthetic.append(type(base)(timestamp_us=k * 100_000, points=points.astype(np.float32), pose=base.pose, sensor_origin=base.sensor_origin, boxes=base.boxes))
+        synthetic.append(
+            type(base)(
+                timestamp_us=k * 100_000,
+                points=points.astype(np.float32),
+                pose=base.pose,
+                sensor_origin=base.sensor_origin,
+                boxes=base.boxes,
+            )
+        )
     write_waymo_segment(tmp_path, "big", synthetic, full, second_return=True, row_group_size=None)
     frame_bytes = 64 * 2650 * (4 + 4 + 6) * 4  # two returns and the pixel pose, float32
     # Count arrow's allocations in a pool of their own (a singleton: never freed under them).
@@ -220,7 +271,9 @@ def test_range_images_stream_with_bounded_memory(tmp_path, sim):
     assert count == 24
     peak = pool.max_memory()
     assert start < frame_bytes, "the pool must start (nearly) unused"
-    assert peak < 5 * frame_bytes, f"arrow peak {peak / 2**20:.0f} MiB for {24 * frame_bytes / 2**20:.0f} MiB of range images"
+    assert peak < 5 * frame_bytes, (
+        f"arrow peak {peak / 2**20:.0f} MiB for {24 * frame_bytes / 2**20:.0f} MiB of range images"
+    )
 
 
 # --------------------------------------------------------------------------------------
@@ -239,7 +292,9 @@ def _bad_shape(table):
     column = W._ri_column("LiDARComponent", 1, "shape")
     shapes = table.column(column).to_pylist()
     shapes[2] = [shapes[2][0], shapes[2][1] + 1, 4]  # TOP, frame 1 (rows alternate TOP, FRONT)
-    return table.set_column(table.schema.get_field_index(column), column, pa.array(shapes, pa.list_(pa.int32())))
+    return table.set_column(
+        table.schema.get_field_index(column), column, pa.array(shapes, pa.list_(pa.int32()))
+    )
 
 
 def _bad_pose_shape(table):
@@ -249,8 +304,14 @@ def _bad_pose_shape(table):
     values = table.column(values_column).to_pylist()
     shapes[0] = [shapes[0][0] // 2, shapes[0][1], 6]
     values[0] = values[0][: len(values[0]) // 2]
-    table = table.set_column(table.schema.get_field_index(column), column, pa.array(shapes, pa.list_(pa.int32())))
-    return table.set_column(table.schema.get_field_index(values_column), values_column, pa.array(values, pa.list_(pa.float32())))
+    table = table.set_column(
+        table.schema.get_field_index(column), column, pa.array(shapes, pa.list_(pa.int32()))
+    )
+    return table.set_column(
+        table.schema.get_field_index(values_column),
+        values_column,
+        pa.array(values, pa.list_(pa.float32())),
+    )
 
 
 def _drop_row(index):
@@ -263,16 +324,52 @@ def _drop_row(index):
         ("lidar_box", "garbage", r"lidar_box/seg_bad\.parquet: not a readable parquet file"),
         ("lidar", "truncate", r"lidar/seg_bad\.parquet: not a readable parquet file"),
         ("vehicle_pose", "delete", r"vehicle_pose/seg_bad\.parquet: component file is missing"),
-        ("lidar_box", _drop_column(W.BOX_HEADING), r"lidar_box/seg_bad\.parquet: field '\[LiDARBoxComponent\]\.box\.heading' is missing"),
-        ("lidar_calibration", _first_laser_only, r"lidar_calibration/seg_bad\.parquet: field 'key\.laser_name' has no row for laser TOP"),
-        ("lidar", _bad_shape, r"lidar/seg_bad\.parquet: frame \d+, laser TOP: field '\[LiDARComponent\]\.range_image_return1\.values' has \d+ values, its shape \[16, 257, 4\]"),
-        ("lidar_pose", _bad_pose_shape, r"lidar_pose/seg_bad\.parquet: frame \d+, laser TOP: field '\[LiDARPoseComponent\]\.range_image_return1\.shape' is \[8, 256, 6\]"),
-        ("vehicle_pose", _drop_row(2), r"vehicle_pose/seg_bad\.parquet: field '\[VehiclePoseComponent\]\.world_from_vehicle\.transform' has no pose for lidar frame"),
-        ("lidar", _drop_row(2), r"lidar/seg_bad\.parquet: field 'key\.laser_name' has no TOP row at timestamp"),
+        (
+            "lidar_box",
+            _drop_column(W.BOX_HEADING),
+            r"lidar_box/seg_bad\.parquet: field '\[LiDARBoxComponent\]\.box\.heading' is missing",
+        ),
+        (
+            "lidar_calibration",
+            _first_laser_only,
+            r"lidar_calibration/seg_bad\.parquet: field 'key\.laser_name' has no row for laser TOP",
+        ),
+        (
+            "lidar",
+            _bad_shape,
+            r"lidar/seg_bad\.parquet: frame \d+, laser TOP: field '\[LiDARComponent\]\.range_image_return1\.values' has \d+ values, its shape \[16, 257, 4\]",
+        ),
+        (
+            "lidar_pose",
+            _bad_pose_shape,
+            r"lidar_pose/seg_bad\.parquet: frame \d+, laser TOP: field '\[LiDARPoseComponent\]\.range_image_return1\.shape' is \[8, 256, 6\]",
+        ),
+        (
+            "vehicle_pose",
+            _drop_row(2),
+            r"vehicle_pose/seg_bad\.parquet: field '\[VehiclePoseComponent\]\.world_from_vehicle\.transform' has no pose for lidar frame",
+        ),
+        (
+            "lidar",
+            _drop_row(2),
+            r"lidar/seg_bad\.parquet: field 'key\.laser_name' has no TOP row at timestamp",
+        ),
     ],
-    ids=["corrupt", "truncated", "missing_component", "missing_field", "laser_not_calibrated", "shape_vs_values", "pose_shape", "missing_vehicle_pose", "missing_laser_row"],
+    ids=[
+        "corrupt",
+        "truncated",
+        "missing_component",
+        "missing_field",
+        "laser_not_calibrated",
+        "shape_vs_values",
+        "pose_shape",
+        "missing_vehicle_pose",
+        "missing_laser_row",
+    ],
 )
-def test_bad_input_names_file_and_field_and_spares_other_segments(tmp_path, sim, component, damage, message):
+def test_bad_input_names_file_and_field_and_spares_other_segments(
+    tmp_path, sim, component, damage, message
+):
     frames, lidar = sim
     write_waymo_segment(tmp_path, "seg_bad", frames, lidar, front=True)
     write_waymo_segment(tmp_path, "seg_good", frames[:2], lidar)
@@ -307,7 +404,16 @@ def test_open_segments_reads_the_data_config(tmp_path, sim):
     frames, lidar = sim
     write_waymo_segment(tmp_path, "seg_a", frames[:2], lidar, second_return=True)
     write_waymo_segment(tmp_path, "seg_b", frames[:2], lidar)
-    cfg = validate_config(compose_conf(["data=waymo_v2", f"data.root={tmp_path}", "data.waymo_v2.returns=2", "data.waymo_v2.segments=[seg_a]"]))
+    cfg = validate_config(
+        compose_conf(
+            [
+                "data=waymo_v2",
+                f"data.root={tmp_path}",
+                "data.waymo_v2.returns=2",
+                "data.waymo_v2.segments=[seg_a]",
+            ]
+        )
+    )
     (segment,) = open_segments(cfg.data)
     assert segment.name == "seg_a" and next(iter(segment)).num_points > frames[0].num_points
     with pytest.raises(ConfigError, match=r"data\.waymo_v2\.lidars"):
@@ -322,7 +428,15 @@ def test_preprocess_stage_on_waymo_layout_skips_and_reports_a_corrupt_segment(wo
     for name in ("seg_1", "seg_2", "seg_3"):
         write_waymo_segment(root, name, frames, lidar)
     (root / "lidar_box" / "seg_2.parquet").write_bytes(b"not parquet")
-    cfg = compose_conf(["data=waymo_v2", f"data.root={root}", "preprocess.num_workers=1", "preprocess.figure_frame=1", "tracking.enabled=false"])
+    cfg = compose_conf(
+        [
+            "data=waymo_v2",
+            f"data.root={root}",
+            "preprocess.num_workers=1",
+            "preprocess.figure_frame=1",
+            "tracking.enabled=false",
+        ]
+    )
     metrics = preprocess.run(cfg)
     manifest = store.read_manifest(workdir / "data/grids/manifest.json")
     assert manifest["source"] == "waymo_v2"
@@ -333,7 +447,9 @@ def test_preprocess_stage_on_waymo_layout_skips_and_reports_a_corrupt_segment(wo
     assert metrics["segments"] == 2 and metrics["frames"] == 8
     (skipped,) = metrics["skipped_segments"]
     assert skipped["name"] == "seg_2" and "lidar_box/seg_2.parquet" in skipped["error"]
-    assert json.loads((workdir / "metrics/preprocess.json").read_text())["skipped_segments"] == [skipped]
+    assert json.loads((workdir / "metrics/preprocess.json").read_text())["skipped_segments"] == [
+        skipped
+    ]
     assert metrics["dynamic_cell_fraction"] > 0, "moving boxes give dynamic cells"
     # Every segment broken: the stage fails with a clear error.
     for name in ("seg_1", "seg_3"):

@@ -15,8 +15,14 @@ DT = 0.1
 RUN_STEPS = 600  # one simulated minute
 
 SMALL = dict(
-    blocks_x=2, blocks_y=2, block_size_m=70.0, num_moving_vehicles=8, num_parked_vehicles=10,
-    num_pedestrians=12, num_cyclists=2, warmup_s=0.0,
+    blocks_x=2,
+    blocks_y=2,
+    block_size_m=70.0,
+    num_moving_vehicles=8,
+    num_parked_vehicles=10,
+    num_pedestrians=12,
+    num_cyclists=2,
+    warmup_s=0.0,
 )
 
 
@@ -24,15 +30,24 @@ def _box_corners(center_xy: np.ndarray, size_lw: np.ndarray, yaw: np.ndarray) ->
     """``(N, 4, 2)`` corners of oriented rectangles."""
     c, s = np.cos(yaw), np.sin(yaw)
     hl, hw = size_lw[:, 0] / 2, size_lw[:, 1] / 2
-    local = np.stack([np.stack([hl, hw], -1), np.stack([hl, -hw], -1), np.stack([-hl, -hw], -1),
-                      np.stack([-hl, hw], -1)], axis=1)
+    local = np.stack(
+        [
+            np.stack([hl, hw], -1),
+            np.stack([hl, -hw], -1),
+            np.stack([-hl, -hw], -1),
+            np.stack([-hl, hw], -1),
+        ],
+        axis=1,
+    )
     rot = np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], axis=1)  # (N, 2, 2)
     return np.einsum("nij,nkj->nki", rot, local) + center_xy[:, None, :]
 
 
 def _pair_penetration(corners_a: np.ndarray, corners_b: np.ndarray) -> np.ndarray:
     """Separating-axis overlap depth of rectangle pairs (``(P, 4, 2)`` each), metres."""
-    edges = np.concatenate([corners_a[:, 1:3] - corners_a[:, 0:2], corners_b[:, 1:3] - corners_b[:, 0:2]], axis=1)
+    edges = np.concatenate(
+        [corners_a[:, 1:3] - corners_a[:, 0:2], corners_b[:, 1:3] - corners_b[:, 0:2]], axis=1
+    )
     axes = edges / np.linalg.norm(edges, axis=-1, keepdims=True)  # (P, 4, 2)
     pa = np.einsum("pak,pck->pac", axes, corners_a)  # (P, 4 axes, 4 corners)
     pb = np.einsum("pak,pck->pac", axes, corners_b)
@@ -63,8 +78,16 @@ def minute():
         ego_speeds.append(world.ego_speed_mps)
         ego_boxes.append(_ego_box(world))
         ped_states.append([p.state for p in world.pedestrians.people])
-    return dict(world=world, config=config, initial_scene=initial_scene, states=states, poses=poses,
-                ego_speeds=np.array(ego_speeds), ego_boxes=ego_boxes, ped_states=np.array(ped_states))
+    return dict(
+        world=world,
+        config=config,
+        initial_scene=initial_scene,
+        states=states,
+        poses=poses,
+        ego_speeds=np.array(ego_speeds),
+        ego_boxes=ego_boxes,
+        ped_states=np.array(ped_states),
+    )
 
 
 def test_config_validation_names_the_field():
@@ -95,7 +118,9 @@ def test_determinism_and_seeds():
     assert np.array_equal(a.ego_pose(), b.ego_pose())
 
     other_town = World(config, seed=12)
-    assert not np.array_equal(other_town.town.heightfield.heights[:50, :50], a.town.heightfield.heights[:50, :50])
+    assert not np.array_equal(
+        other_town.town.heightfield.heights[:50, :50], a.town.heightfield.heights[:50, :50]
+    )
     # Same town, different traffic.
     c = World(config, seed=11, traffic_seed=99)
     for _ in range(40):
@@ -119,10 +144,15 @@ def test_scene_contract_and_counts():
         assert idx.dtype == np.int32
         assert np.all((idx >= 0) & (idx < n_obj)), name
     assert prims.box_center.shape[1] == 3 and prims.box_size.shape == prims.box_center.shape
-    assert prims.cyl_z.shape == (len(prims.cyl_radius), 2) and np.all(prims.cyl_z[:, 1] > prims.cyl_z[:, 0])
+    assert prims.cyl_z.shape == (len(prims.cyl_radius), 2) and np.all(
+        prims.cyl_z[:, 1] > prims.cyl_z[:, 0]
+    )
     assert np.all(prims.box_size > 0) and np.all(prims.sph_radius > 0)
-    static_count = len(world.town.static_primitives.box_center) + len(world.town.static_primitives.cyl_radius) \
+    static_count = (
+        len(world.town.static_primitives.box_center)
+        + len(world.town.static_primitives.cyl_radius)
         + len(world.town.static_primitives.sph_radius)
+    )
     assert 300 < static_count <= 2000
 
     static = [o for o in scene.objects if not o.labelled]
@@ -131,7 +161,9 @@ def test_scene_contract_and_counts():
     kinds = {o.kind for o in static}
     assert {"building", "tree", "street_light", "hedge", "wall"} <= kinds
     tracks = [o.track_id for o in labelled]
-    assert len(set(tracks)) == len(tracks) and min(tracks) >= 1  # the ego (track 0) is not in the scene
+    assert (
+        len(set(tracks)) == len(tracks) and min(tracks) >= 1
+    )  # the ego (track 0) is not in the scene
     counts = {c: sum(o.class_id == c for o in labelled) for c in ObjectClass}
     assert counts[ObjectClass.VEHICLE] == config.num_moving_vehicles + config.num_parked_vehicles
     assert counts[ObjectClass.CYCLIST] == config.num_cyclists
@@ -141,14 +173,25 @@ def test_scene_contract_and_counts():
     assert np.all(states.speed[states.parked] == 0.0)
     assert np.all(states.boxes.class_id[states.parked] == ObjectClass.VEHICLE)
     # Every actor has a primitive pointing at its object row.
-    used = set(prims.box_object.tolist()) | set(prims.cyl_object.tolist()) | set(prims.sph_object.tolist())
+    used = (
+        set(prims.box_object.tolist())
+        | set(prims.cyl_object.tolist())
+        | set(prims.sph_object.tolist())
+    )
     assert all(i in used for i, o in enumerate(scene.objects) if o.labelled)
     # Realistic sizes.
     size = states.boxes.size
     veh = states.boxes.class_id == ObjectClass.VEHICLE
-    assert np.all((size[veh, 0] >= 4.0) & (size[veh, 0] <= 12.0) & (size[veh, 1] >= 1.7) & (size[veh, 1] <= 2.6))
+    assert np.all(
+        (size[veh, 0] >= 4.0)
+        & (size[veh, 0] <= 12.0)
+        & (size[veh, 1] >= 1.7)
+        & (size[veh, 1] <= 2.6)
+    )
     ped = states.boxes.class_id == ObjectClass.PEDESTRIAN
-    assert np.all((size[ped, :2] >= 0.45) & (size[ped, :2] <= 0.75)) and np.all((size[ped, 2] > 1.45) & (size[ped, 2] < 2.0))
+    assert np.all((size[ped, :2] >= 0.45) & (size[ped, :2] <= 0.75)) and np.all(
+        (size[ped, 2] > 1.45) & (size[ped, 2] < 2.0)
+    )
     cyc = states.boxes.class_id == ObjectClass.CYCLIST
     assert np.all((size[cyc, 0] > 1.6) & (size[cyc, 0] < 2.0))
 
@@ -175,13 +218,23 @@ def test_terrain_curbs_and_memory():
     steps = np.array(steps)
     assert np.all(np.abs(steps - 0.15) < 0.04), steps
     # Not flat: over 40 m the ground rises or falls more than 0.2 m, yet gently (< 8 %).
-    centre = np.array([(town.bounds[0] + town.bounds[2]) / 2, (town.bounds[1] + town.bounds[3]) / 2])
+    centre = np.array(
+        [(town.bounds[0] + town.bounds[2]) / 2, (town.bounds[1] + town.bounds[3]) / 2]
+    )
     xs, ys = np.meshgrid(np.linspace(-20, 20, 41) + centre[0], np.linspace(-20, 20, 41) + centre[1])
     window = town.terrain_shape.height(xs, ys)
     assert np.ptp(window) > 0.2
-    grid = np.stack(np.meshgrid(np.linspace(town.bounds[0], town.bounds[2], 60),
-                                np.linspace(town.bounds[1], town.bounds[3], 60)), -1).reshape(-1, 2)
-    assert np.max(np.linalg.norm(town.terrain_shape.gradient_at(grid[:, 0], grid[:, 1]), axis=1)) < 0.08
+    grid = np.stack(
+        np.meshgrid(
+            np.linspace(town.bounds[0], town.bounds[2], 60),
+            np.linspace(town.bounds[1], town.bounds[3], 60),
+        ),
+        -1,
+    ).reshape(-1, 2)
+    assert (
+        np.max(np.linalg.norm(town.terrain_shape.gradient_at(grid[:, 0], grid[:, 1]), axis=1))
+        < 0.08
+    )
 
 
 def test_boxes_sit_on_terrain(minute):
@@ -200,21 +253,30 @@ def test_vehicles_follow_lanes_with_bounded_speeds(minute):
         lane_agent = ~np.isnan(states.lane_offset) & ~states.merging & ~states.parking
         vehicles = lane_agent & (b.class_id == ObjectClass.VEHICLE)
         cyclists = lane_agent & (b.class_id == ObjectClass.CYCLIST)
-        d = np.min(np.linalg.norm(states.lane_point_xy[lane_agent][:, None] - centreline[None], axis=-1), axis=1)
+        d = np.min(
+            np.linalg.norm(states.lane_point_xy[lane_agent][:, None] - centreline[None], axis=-1),
+            axis=1,
+        )
         d_by_agent = np.full(len(b.kind), np.nan)
         d_by_agent[lane_agent] = d
         assert np.all(d_by_agent[vehicles] < 1.0), d_by_agent[vehicles].max()
         assert np.all(d_by_agent[cyclists] < 1.6)
-        centre_d = np.min(np.linalg.norm(b.center[vehicles][:, None, :2] - centreline[None], axis=-1), axis=1)
+        centre_d = np.min(
+            np.linalg.norm(b.center[vehicles][:, None, :2] - centreline[None], axis=-1), axis=1
+        )
         assert np.all(centre_d < 1.5)
         not_ped = b.class_id != ObjectClass.PEDESTRIAN
         assert np.all((states.speed[not_ped] >= 0) & (states.speed[not_ped] <= 15.0))
         ped = b.class_id == ObjectClass.PEDESTRIAN
         assert np.all(states.speed[ped] <= 1.8 + 1e-6)
         walkers = ped & ~states.standing
-        assert np.all((states.desired_speed[walkers] >= 0.5) & (states.desired_speed[walkers] <= 1.8))
+        assert np.all(
+            (states.desired_speed[walkers] >= 0.5) & (states.desired_speed[walkers] <= 1.8)
+        )
         assert np.all(states.speed[ped & states.standing] == 0.0)
-    assert max(s.speed[s.boxes.class_id == ObjectClass.VEHICLE].max() for s in minute["states"]) > 8.0
+    assert (
+        max(s.speed[s.boxes.class_id == ObjectClass.VEHICLE].max() for s in minute["states"]) > 8.0
+    )
 
 
 def test_vehicles_stop_and_go_and_pedestrians_cross(minute):
@@ -241,7 +303,7 @@ def test_ego_pose_follows_terrain(minute):
     assert np.all((speeds >= 0) & (speeds <= 15.0))
     assert speeds.max() > 5.0
     moved = np.nonzero(speeds > 2.0)[0]
-    assert len(moved) and np.any(speeds[moved[0]:] < 0.01), "the ego never stopped after driving"
+    assert len(moved) and np.any(speeds[moved[0] :] < 0.01), "the ego never stopped after driving"
     pitches = []
     for pose in minute["poses"][::10]:
         check_rigid(pose)

@@ -1,14 +1,14 @@
 # The embedded default data: a procedural town driven through by a spinning LiDAR.
 # Segments are archived by the `simulate` stage under `root` (a DVC output).
 source: sim
-root: data/sim
+root: ${paths.data}/sim
 sim:
   num_segments: 10
   frames_per_segment: 60
   # Per-point moving flag: speed over ground above the paper's dynamic thresholds
-  # (5 km/h vehicles, 3 km/h pedestrians, cyclists and others).
-  moving_speed_vehicle_mps: 1.3888888888888888
-  moving_speed_other_mps: 0.8333333333333334
+  # (5 km/h vehicles, 3 km/h pedestrians, cyclists and others), the same as the masks'.
+  moving_speed_vehicle_mps: ${preprocess.dynamic_vehicle_mps}
+  moving_speed_other_mps: ${preprocess.dynamic_other_mps}
   world:
     blocks_x: 3
     blocks_y: 3

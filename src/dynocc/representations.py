@@ -66,7 +66,9 @@ class SegmentStats:
     seconds: dict = field(default_factory=lambda: {s: 0.0 for s in STEPS})
 
 
-def _frames_with_neighbours(segment: Segment) -> Iterator[tuple[int, Frame | None, Frame, Frame | None]]:
+def _frames_with_neighbours(
+    segment: Segment,
+) -> Iterator[tuple[int, Frame | None, Frame, Frame | None]]:
     """(index, previous, current, next) over a segment, streaming (three frames in memory)."""
     iterator = iter(segment)
     previous, current = None, next(iterator, None)
@@ -99,12 +101,21 @@ def _drop_nonfinite(frame: Frame) -> tuple[Frame, int]:
         if getattr(frame, name) is not None
     }
     return (
-        Frame(frame.timestamp_us, frame.points[finite], frame.pose, frame.sensor_origin, frame.boxes, **per_point),
+        Frame(
+            frame.timestamp_us,
+            frame.points[finite],
+            frame.pose,
+            frame.sensor_origin,
+            frame.boxes,
+            **per_point,
+        ),
         dropped,
     )
 
 
-def segment_representations(segment: Segment, params: RepresentationParams) -> tuple[SegmentGrids, SegmentStats]:
+def segment_representations(
+    segment: Segment, params: RepresentationParams
+) -> tuple[SegmentGrids, SegmentStats]:
     """Every grid of ``segment`` (see :class:`SegmentGrids`) and its statistics.
 
     Raises:
@@ -162,18 +173,29 @@ def segment_representations(segment: Segment, params: RepresentationParams) -> t
     if not sgms:
         raise FrameError(f"segment {segment.name}: no frames")
     if stats.dropped_nonfinite:
-        log.warning("segment %s: dropped %d non-finite points", segment.name, stats.dropped_nonfinite)
+        log.warning(
+            "segment %s: dropped %d non-finite points", segment.name, stats.dropped_nonfinite
+        )
 
     sgm_stack = np.stack(sgms)
     pose_stack = np.stack(poses).astype(np.float64)
     started = time.perf_counter()
     rgms, rgm_valid = residual_grid_maps(
-        sgm_stack, pose_stack, list(params.rgm_offsets), spec, tolerance_cells=params.rgm_tolerance_cells
+        sgm_stack,
+        pose_stack,
+        list(params.rgm_offsets),
+        spec,
+        tolerance_cells=params.rgm_tolerance_cells,
     )
     stats.seconds["rgm"] += time.perf_counter() - started
     started = time.perf_counter()
     eogm = evidential_ogms(
-        sgm_stack, pose_stack, spec, alpha=params.alpha, occupied_mass=params.occupied_mass, free_mass=params.free_mass
+        sgm_stack,
+        pose_stack,
+        spec,
+        alpha=params.alpha,
+        occupied_mass=params.occupied_mass,
+        free_mass=params.free_mass,
     )
     stats.seconds["eogm"] += time.perf_counter() - started
 

@@ -94,7 +94,9 @@ def dvc_sweep_context(root: Path) -> SweepContext | None:
     )
 
 
-def _resolve_parent(client: Any, experiment_id: str, sweep: SweepContext, timeout_s: float = 60.0) -> str:
+def _resolve_parent(
+    client: Any, experiment_id: str, sweep: SweepContext, timeout_s: float = 60.0
+) -> str:
     """Return the sweep's parent run id, creating the parent if this job is the first.
 
     A marker left by an earlier store (``mlflow.db`` deleted since) is replaced.
@@ -278,4 +280,3 @@ def hydra_sweep_context() -> SweepContext | None:
         name=f"sweep:{hydra_cfg.job.name}@{sweep_dir.name}",
         tags={"dynocc.sweep": "hydra-multirun", "hydra.sweep_dir": str(sweep_dir)},
     )
-

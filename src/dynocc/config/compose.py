@@ -1,8 +1,8 @@
 """Compose ``conf/`` the way DVC does, and keep ``params.yaml`` in step with it.
 
-    python -m dynocc.config.compose            # print the composition as YAML
-    python -m dynocc.config.compose --write    # rewrite params.yaml (what `dvc exp run` does)
-    python -m dynocc.config.compose --check    # exit 1 if params.yaml differs from conf/
+python -m dynocc.config.compose            # print the composition as YAML
+python -m dynocc.config.compose --write    # rewrite params.yaml (what `dvc exp run` does)
+python -m dynocc.config.compose --check    # exit 1 if params.yaml differs from conf/
 """
 
 from __future__ import annotations
@@ -42,7 +42,9 @@ def composed_params(overrides: list[str] | None = None) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--write", action="store_true", help="rewrite params.yaml")
     parser.add_argument("--check", action="store_true", help="fail if params.yaml is stale")
     parser.add_argument("--params", type=Path, default=repo_root() / "params.yaml")
@@ -52,7 +54,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.check:
         current = yaml.safe_load(args.params.read_text()) if args.params.exists() else None
         if current != params:
-            print(f"{args.params} is not the composition of conf/: run `make params`", file=sys.stderr)
+            print(
+                f"{args.params} is not the composition of conf/: run `make params`", file=sys.stderr
+            )
             return 1
         return 0
     text = yaml.safe_dump(params, sort_keys=False)

@@ -16,8 +16,16 @@ from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
 from dynocc.data.sim.lidar import LidarConfig
-from dynocc.errors import ConfigError
 from dynocc.data.sim.world import WorldConfig
+from dynocc.errors import ConfigError
+from dynocc.grids import (
+    DYNAMIC_OTHER_MPS,
+    DYNAMIC_VEHICLE_MPS,
+    EGO_FOOTPRINT_X_M,
+    EGO_FOOTPRINT_Y_M,
+)
+from dynocc.metrics.baselines import BASELINE_KINDS
+from dynocc.store.masks import MASK_SOURCES
 
 
 def _require(condition: bool, key: str, value: Any, expectation: str) -> None:
@@ -32,15 +40,20 @@ class GridConfig:
     size_cells: int = 128
     resolution_m: float = 1.0 / 3.0
     max_point_height_m: float = 3.0
-    ego_footprint_x_m: list[float] = field(default_factory=lambda: [-0.8, 4.371])
-    ego_footprint_y_m: list[float] = field(default_factory=lambda: [-1.0, 1.0])
+    ego_footprint_x_m: list[float] = field(default_factory=lambda: list(EGO_FOOTPRINT_X_M))
+    ego_footprint_y_m: list[float] = field(default_factory=lambda: list(EGO_FOOTPRINT_Y_M))
 
     def validate(self) -> None:
         _require(self.size_cells > 0, "grid.size_cells", self.size_cells, "> 0")
         _require(self.resolution_m > 0, "grid.resolution_m", self.resolution_m, "> 0")
         for name in ("ego_footprint_x_m", "ego_footprint_y_m"):
             value = list(getattr(self, name))
-            _require(len(value) == 2 and value[0] < value[1], f"grid.{name}", value, "[min, max] with min < max")
+            _require(
+                len(value) == 2 and value[0] < value[1],
+                f"grid.{name}",
+                value,
+                "[min, max] with min < max",
+            )
 
 
 @dataclass
@@ -51,14 +64,19 @@ class SimConfig:
     frames_per_segment: int = 60
     # The paper's dynamic thresholds (5 km/h vehicles, 3 km/h others) define the per-point
     # moving flag, so simulated labels mean what box-derived labels mean on real data.
-    moving_speed_vehicle_mps: float = 5.0 / 3.6
-    moving_speed_other_mps: float = 3.0 / 3.6
+    moving_speed_vehicle_mps: float = "${preprocess.dynamic_vehicle_mps}"  # type: ignore[assignment]
+    moving_speed_other_mps: float = "${preprocess.dynamic_other_mps}"  # type: ignore[assignment]
     world: WorldConfig = field(default_factory=WorldConfig)
     lidar: LidarConfig = field(default_factory=LidarConfig)
 
     def validate(self) -> None:
         _require(self.num_segments > 0, "data.sim.num_segments", self.num_segments, "> 0")
-        _require(self.frames_per_segment > 0, "data.sim.frames_per_segment", self.frames_per_segment, "> 0")
+        _require(
+            self.frames_per_segment > 0,
+            "data.sim.frames_per_segment",
+            self.frames_per_segment,
+            "> 0",
+        )
         for name in ("moving_speed_vehicle_mps", "moving_speed_other_mps"):
             _require(getattr(self, name) > 0, f"data.sim.{name}", getattr(self, name), "> 0")
         for prefix, sub in (("data.sim.world", self.world), ("data.sim.lidar", self.lidar)):
@@ -82,8 +100,18 @@ class WaymoV2Config:
 
     def validate(self) -> None:
         lidars = list(self.lidars)
-        _require(len(lidars) > 0 and all(name in WAYMO_LASERS for name in lidars), "data.waymo_v2.lidars", lidars, f"a non-empty list of {list(WAYMO_LASERS)}")
-        _require(self.returns in (1, 2), "data.waymo_v2.returns", self.returns, "1 (first return) or 2 (both)")
+        _require(
+            len(lidars) > 0 and all(name in WAYMO_LASERS for name in lidars),
+            "data.waymo_v2.lidars",
+            lidars,
+            f"a non-empty list of {list(WAYMO_LASERS)}",
+        )
+        _require(
+            self.returns in (1, 2),
+            "data.waymo_v2.returns",
+            self.returns,
+            "1 (first return) or 2 (both)",
+        )
 
 
 @dataclass
@@ -105,7 +133,7 @@ class DataConfig:
     source's options live under its own key (``waymo_v2``, ``semantickitti``)."""
 
     source: str = "sim"
-    root: str = "data/sim"
+    root: str = "${paths.data}/sim"
     sim: SimConfig = field(default_factory=SimConfig)
     waymo_v2: WaymoV2Config = field(default_factory=WaymoV2Config)
     semantickitti: SemanticKittiConfig = field(default_factory=SemanticKittiConfig)
@@ -129,7 +157,7 @@ class SimulateStageConfig:
 class PreprocessConfig:
     """The ``preprocess`` stage: ground removal, grids, labels, splits."""
 
-    out_dir: str = "data/grids"
+    out_dir: str = "${paths.grids}"
     num_workers: int = 2
     ground_method: str = "mrf"
     rgm_offsets: list[int] = field(default_factory=lambda: [1, 2, 5])
@@ -138,28 +166,62 @@ class PreprocessConfig:
     occupied_mass: float = 0.95
     free_mass: float = 0.95
     dynamic_source: str = "auto"
-    dynamic_vehicle_mps: float = 5.0 / 3.6
-    dynamic_other_mps: float = 3.0 / 3.6
+    dynamic_vehicle_mps: float = DYNAMIC_VEHICLE_MPS
+    dynamic_other_mps: float = DYNAMIC_OTHER_MPS
     box_enlarge_m: float = 0.4
-    split_ratios: dict[str, float] = field(default_factory=lambda: {"train": 0.6, "val": 0.1, "test": 0.3})
+    split_ratios: dict[str, float] = field(
+        default_factory=lambda: {"train": 0.6, "val": 0.1, "test": 0.3}
+    )
     figure_frame: int = 30
 
     def validate(self) -> None:
         _require(self.num_workers >= 1, "preprocess.num_workers", self.num_workers, ">= 1")
-        _require(self.ground_method in ("mrf", "rings"), "preprocess.ground_method", self.ground_method, "'mrf' or 'rings'")
+        _require(
+            self.ground_method in ("mrf", "rings"),
+            "preprocess.ground_method",
+            self.ground_method,
+            "'mrf' or 'rings'",
+        )
         offsets = list(self.rgm_offsets)
-        _require(len(offsets) > 0 and all(k >= 1 for k in offsets), "preprocess.rgm_offsets", offsets, "a non-empty list of offsets >= 1")
-        _require(0 <= self.rgm_tolerance_cells <= 3, "preprocess.rgm_tolerance_cells", self.rgm_tolerance_cells, "in [0, 3]")
+        _require(
+            len(offsets) > 0 and all(k >= 1 for k in offsets),
+            "preprocess.rgm_offsets",
+            offsets,
+            "a non-empty list of offsets >= 1",
+        )
+        _require(
+            0 <= self.rgm_tolerance_cells <= 3,
+            "preprocess.rgm_tolerance_cells",
+            self.rgm_tolerance_cells,
+            "in [0, 3]",
+        )
         _require(0 < self.alpha <= 1, "preprocess.alpha", self.alpha, "in (0, 1]")
         for name in ("occupied_mass", "free_mass"):
-            _require(0 < getattr(self, name) <= 1, f"preprocess.{name}", getattr(self, name), "in (0, 1]")
-        _require(self.dynamic_source in ("auto", "moving", "boxes"), "preprocess.dynamic_source", self.dynamic_source, "'auto', 'moving' or 'boxes'")
+            _require(
+                0 < getattr(self, name) <= 1, f"preprocess.{name}", getattr(self, name), "in (0, 1]"
+            )
+        _require(
+            self.dynamic_source in ("auto", "moving", "boxes"),
+            "preprocess.dynamic_source",
+            self.dynamic_source,
+            "'auto', 'moving' or 'boxes'",
+        )
         for name in ("dynamic_vehicle_mps", "dynamic_other_mps"):
             _require(getattr(self, name) > 0, f"preprocess.{name}", getattr(self, name), "> 0")
         _require(self.box_enlarge_m >= 0, "preprocess.box_enlarge_m", self.box_enlarge_m, ">= 0")
         ratios = dict(self.split_ratios)
-        _require(set(ratios) == {"train", "val", "test"}, "preprocess.split_ratios", ratios, "keys train, val, test")
-        _require(all(v >= 0 for v in ratios.values()) and sum(ratios.values()) > 0, "preprocess.split_ratios", ratios, "non-negative with a positive sum")
+        _require(
+            set(ratios) == {"train", "val", "test"},
+            "preprocess.split_ratios",
+            ratios,
+            "keys train, val, test",
+        )
+        _require(
+            all(v >= 0 for v in ratios.values()) and sum(ratios.values()) > 0,
+            "preprocess.split_ratios",
+            ratios,
+            "non-negative with a positive sum",
+        )
 
 
 @dataclass
@@ -185,7 +247,7 @@ class TrainerConfig:
 class SegmenterConfig:
     """SalsaNext on SGM + RGM (``train_segmenter``), its threshold baseline and outputs."""
 
-    store_dir: str = "data/grids"
+    store_dir: str = "${paths.grids}"
     rgm_offsets: list[int] = field(default_factory=lambda: [5])
     width: float = 0.25
     dropout: float = 0.2
@@ -201,8 +263,8 @@ class SegmenterConfig:
     threshold_dilation: int = 0
     class_weight_power: float = 0.0
     calibrate_threshold: bool = False
-    checkpoint_dir: str = "models/segmenter"
-    metrics_path: str = "metrics/segmenter.json"
+    checkpoint_dir: str = "${paths.models}/segmenter"
+    metrics_path: str = "${paths.metrics}/segmenter.json"
     variant: str = "main"
     ablation_group: str = ""
     resume: bool = False
@@ -215,7 +277,12 @@ class SegmenterConfig:
         _require(self.batch_size >= 1, "segmenter.batch_size", self.batch_size, ">= 1")
         _require(self.max_epochs >= 1, "segmenter.max_epochs", self.max_epochs, ">= 1")
         _require(self.lr > 0, "segmenter.lr", self.lr, "> 0")
-        _require(self.threshold_dilation >= 0, "segmenter.threshold_dilation", self.threshold_dilation, ">= 0")
+        _require(
+            self.threshold_dilation >= 0,
+            "segmenter.threshold_dilation",
+            self.threshold_dilation,
+            ">= 0",
+        )
 
 
 @dataclass
@@ -233,8 +300,8 @@ class SegmenterAblationConfig:
 class MasksConfig:
     """``generate_masks``: predicted dynamic masks for every frame of every split."""
 
-    out_dir: str = "data/masks"
-    checkpoint: str = "models/segmenter/best.ckpt"
+    out_dir: str = "${paths.masks}"
+    checkpoint: str = "${paths.models}/segmenter/best.ckpt"
     batch_size: int = 16
 
     def validate(self) -> None:
@@ -249,7 +316,12 @@ class PredictorModeConfig:
     lr: float = 1e-4
 
 
-PREDICTOR_MODELS = ("double_prong", "prednet", "predrnnpp", "mim")
+def predictor_families() -> list[str]:
+    """The registered predictor families (``dynocc.lit.forecasters``; imported on first use)."""
+    from dynocc.registry import available
+
+    return available("forecaster")
+
 
 # The CPU demo's network sizes (``predictor.networks``); the paper's are in
 # ``conf/experiment/paper.yaml``.
@@ -259,7 +331,48 @@ DEMO_PREDICTOR_NETWORKS = {
     "predrnnpp": {"num_hidden": [16, 16], "filter_size": 5, "patch_size": 4},
     "mim": {"num_hidden": [16, 16, 16], "filter_size": 5, "patch_size": 4},
 }
-MASK_SOURCES = ("gt", "predicted", "none")
+
+
+@dataclass
+class PredictorEntryConfig:
+    """One trained predictor of the pipeline (an entry of ``predictors``)."""
+
+    model: str = "double_prong"
+    mask_source: str = "none"
+
+    def validate_entry(self, name: str) -> None:
+        families = predictor_families()
+        _require(
+            self.model in families, f"predictors.{name}.model", self.model, f"one of {families}"
+        )
+        _require(
+            self.mask_source in MASK_SOURCES,
+            f"predictors.{name}.mask_source",
+            self.mask_source,
+            f"one of {list(MASK_SOURCES)}",
+        )
+
+
+DEFAULT_PREDICTORS = {
+    "double_prong_predicted": {"model": "double_prong", "mask_source": "predicted"},
+    "double_prong_gt": {"model": "double_prong", "mask_source": "gt"},
+    "double_prong_none": {"model": "double_prong", "mask_source": "none"},
+    "prednet": {"model": "prednet", "mask_source": "none"},
+    "predrnnpp": {"model": "predrnnpp", "mask_source": "none"},
+    "mim": {"model": "mim", "mask_source": "none"},
+}
+
+
+@dataclass
+class PathsConfig:
+    """Where the stages read and write (``conf/paths/``); other paths interpolate these."""
+
+    data: str = "data"
+    grids: str = "${paths.data}/grids"
+    masks: str = "${paths.data}/masks"
+    models: str = "models"
+    metrics: str = "metrics"
+    reports: str = "reports"
 
 
 @dataclass
@@ -267,13 +380,13 @@ class PredictorConfig:
     """``train_predictor``: one occupancy predictor, trained in mode 1 (t+1) then mode 2
     (recursive), on windows of ``window`` frames of which ``observed`` are given."""
 
-    store_dir: str = "data/grids"
-    masks_dir: str = "data/masks"
+    store_dir: str = "${paths.grids}"
+    masks_dir: str = "${paths.masks}"
     model: str = "double_prong"
     mask_source: str = "predicted"
     name: str = "double_prong_predicted"
-    checkpoint_root: str = "models/predictor"
-    metrics_dir: str = "metrics/predictor"
+    checkpoint_root: str = "${paths.models}/predictor"
+    metrics_dir: str = "${paths.metrics}/predictor"
     window: int = 20
     observed: int = 5
     batch_size: int = 8
@@ -288,57 +401,94 @@ class PredictorConfig:
     ss_start: float = 1.0
     ss_steps: int | None = None
     num_workers: int = 0
-    mode1: PredictorModeConfig = field(default_factory=lambda: PredictorModeConfig(max_epochs=2, lr=3e-3))
-    mode2: PredictorModeConfig = field(default_factory=lambda: PredictorModeConfig(max_epochs=1, lr=3e-4))
+    mode1: PredictorModeConfig = field(
+        default_factory=lambda: PredictorModeConfig(max_epochs=2, lr=3e-3)
+    )
+    mode2: PredictorModeConfig = field(
+        default_factory=lambda: PredictorModeConfig(max_epochs=1, lr=3e-4)
+    )
     networks: dict[str, Any] = field(default_factory=lambda: copy.deepcopy(DEMO_PREDICTOR_NETWORKS))
 
     def validate(self) -> None:
-        _require(self.model in PREDICTOR_MODELS, "predictor.model", self.model, f"one of {list(PREDICTOR_MODELS)}")
-        _require(self.mask_source in MASK_SOURCES, "predictor.mask_source", self.mask_source, f"one of {list(MASK_SOURCES)}")
-        _require(bool(self.name) and "/" not in self.name, "predictor.name", self.name, "a non-empty name without '/'")
+        families = predictor_families()
+        _require(self.model in families, "predictor.model", self.model, f"one of {families}")
+        _require(
+            self.mask_source in MASK_SOURCES,
+            "predictor.mask_source",
+            self.mask_source,
+            f"one of {list(MASK_SOURCES)}",
+        )
+        _require(
+            bool(self.name) and "/" not in self.name,
+            "predictor.name",
+            self.name,
+            "a non-empty name without '/'",
+        )
         _require(self.window >= 2, "predictor.window", self.window, ">= 2")
-        _require(1 <= self.observed < self.window, "predictor.observed", self.observed, f"in [1, window={self.window})")
+        _require(
+            1 <= self.observed < self.window,
+            "predictor.observed",
+            self.observed,
+            f"in [1, window={self.window})",
+        )
         _require(self.batch_size >= 1, "predictor.batch_size", self.batch_size, ">= 1")
         _require(self.train_stride >= 1, "predictor.train_stride", self.train_stride, ">= 1")
         for key in ("max_windows", "max_eval_windows", "train_crop_cells", "ss_steps"):
             value = getattr(self, key)
             _require(value is None or value >= 1, f"predictor.{key}", value, "null or >= 1")
-        _require(self.gradient_clip_val >= 0, "predictor.gradient_clip_val", self.gradient_clip_val, ">= 0")
+        _require(
+            self.gradient_clip_val >= 0,
+            "predictor.gradient_clip_val",
+            self.gradient_clip_val,
+            ">= 0",
+        )
         _require(0 <= self.ss_start <= 1, "predictor.ss_start", self.ss_start, "in [0, 1]")
         for mode in ("mode1", "mode2"):
             sub = getattr(self, mode)
             _require(sub.max_epochs >= 0, f"predictor.{mode}.max_epochs", sub.max_epochs, ">= 0")
             _require(sub.lr > 0, f"predictor.{mode}.lr", sub.lr, "> 0")
-        _require(self.mode1.max_epochs >= 1, "predictor.mode1.max_epochs", self.mode1.max_epochs, ">= 1")
-        unknown = sorted(set(self.networks) - set(PREDICTOR_MODELS))
-        _require(not unknown, "predictor.networks", unknown, f"keys among {list(PREDICTOR_MODELS)}")
+        _require(
+            self.mode1.max_epochs >= 1, "predictor.mode1.max_epochs", self.mode1.max_epochs, ">= 1"
+        )
+        unknown = sorted(set(self.networks) - set(families))
+        _require(not unknown, "predictor.networks", unknown, f"keys among {families}")
 
 
 @dataclass
 class EvaluateConfig:
     """``evaluate``: the trained predictors and trivial baselines on the test windows."""
 
-    models: list[str] = field(default_factory=lambda: [
-        "double_prong_predicted", "double_prong_gt", "double_prong_none", "prednet", "predrnnpp", "mim",
-    ])
-    baselines: list[str] = field(default_factory=lambda: ["last_frame", "ego_compensated_last_frame"])
-    checkpoint_root: str = "models/predictor"
-    store_dir: str = "data/grids"
-    masks_dir: str = "data/masks"
+    models: list[str] = "${oc.dict.keys:predictors}"  # type: ignore[assignment]
+    baselines: list[str] = field(
+        default_factory=lambda: ["last_frame", "ego_compensated_last_frame"]
+    )
+    checkpoint_root: str = "${predictor.checkpoint_root}"
+    store_dir: str = "${paths.grids}"
+    masks_dir: str = "${paths.masks}"
     batch_size: int = 4
     max_test_windows: int | None = None
     latency_repeats: int = 5
-    report_path: str = "reports/results.md"
+    report_path: str = "${paths.reports}/results.md"
 
     def validate(self) -> None:
-        known = ("last_frame", "ego_compensated_last_frame")
-        bad = [b for b in self.baselines if b not in known]
-        _require(not bad, "evaluate.baselines", bad, f"among {list(known)}")
-        _require(len(set(self.models)) == len(self.models), "evaluate.models", list(self.models), "unique names")
+        bad = [b for b in self.baselines if b not in BASELINE_KINDS]
+        _require(not bad, "evaluate.baselines", bad, f"among {list(BASELINE_KINDS)}")
+        _require(
+            len(set(self.models)) == len(self.models),
+            "evaluate.models",
+            list(self.models),
+            "unique names",
+        )
         _require(self.batch_size >= 1, "evaluate.batch_size", self.batch_size, ">= 1")
-        _require(self.latency_repeats >= 1, "evaluate.latency_repeats", self.latency_repeats, ">= 1")
-        _require(self.max_test_windows is None or self.max_test_windows >= 1, "evaluate.max_test_windows",
-                 self.max_test_windows, "null or >= 1")
+        _require(
+            self.latency_repeats >= 1, "evaluate.latency_repeats", self.latency_repeats, ">= 1"
+        )
+        _require(
+            self.max_test_windows is None or self.max_test_windows >= 1,
+            "evaluate.max_test_windows",
+            self.max_test_windows,
+            "null or >= 1",
+        )
 
 
 @dataclass
@@ -353,6 +503,7 @@ class TrackingConfig:
 @dataclass
 class RootConfig:
     seed: int = 0
+    paths: PathsConfig = field(default_factory=PathsConfig)
     data: DataConfig = field(default_factory=DataConfig)
     grid: GridConfig = field(default_factory=GridConfig)
     simulate: SimulateStageConfig = field(default_factory=SimulateStageConfig)
@@ -361,9 +512,19 @@ class RootConfig:
     segmenter: SegmenterConfig = field(default_factory=SegmenterConfig)
     masks: MasksConfig = field(default_factory=MasksConfig)
     segmenter_ablation: SegmenterAblationConfig = field(default_factory=SegmenterAblationConfig)
+    predictors: dict[str, PredictorEntryConfig] = field(
+        default_factory=lambda: {
+            k: PredictorEntryConfig(**v) for k, v in DEFAULT_PREDICTORS.items()
+        }
+    )
     predictor: PredictorConfig = field(default_factory=PredictorConfig)
     evaluate: EvaluateConfig = field(default_factory=EvaluateConfig)
     tracking: TrackingConfig = field(default_factory=TrackingConfig)
+
+    def validate(self) -> None:
+        for name, entry in self.predictors.items():
+            _require(bool(name) and "/" not in name, "predictors", name, "names without '/'")
+            entry.validate_entry(name)
 
 
 def _validate_tree(node: Any) -> None:

@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from dynocc.data.frame import Boxes, Frame, Segment
-from dynocc.errors import ArchiveError, FrameError
+from dynocc.errors import ArchiveError
 from dynocc.io import save_npz
 
 POINT_QUANTUM_M = 0.005
@@ -74,7 +74,11 @@ def write_segment(segment: Segment, path: Path | str, attrs: dict | None = None)
         values = [getattr(f, field) for f in frames]
         if all(v is not None for v in values):
             arrays[field] = np.concatenate(values)
-    if "track_id" in arrays and arrays["track_id"].size and np.abs(arrays["track_id"]).max() < 2**31:
+    if (
+        "track_id" in arrays
+        and arrays["track_id"].size
+        and np.abs(arrays["track_id"]).max() < 2**31
+    ):
         arrays["track_id"] = arrays["track_id"].astype(np.int32)
     for key, attr in _BOX_FIELDS.items():
         arrays[key] = np.concatenate([getattr(f.boxes, attr) for f in frames])
@@ -132,9 +136,7 @@ def _decode_frames(archive, path: Path) -> Iterator[Frame]:
         p0, p1 = point_offsets[index], point_offsets[index + 1]
         b0, b1 = box_offsets[index], box_offsets[index + 1]
         boxes = Boxes(**{attr: data[key][b0:b1] for key, attr in _BOX_FIELDS.items()})
-        extras = {
-            field: data[field][p0:p1] for field in _OPTIONAL_POINT_FIELDS if field in data
-        }
+        extras = {field: data[field][p0:p1] for field in _OPTIONAL_POINT_FIELDS if field in data}
         if "track_id" in extras:
             extras["track_id"] = extras["track_id"].astype(np.int64)
         yield Frame(

@@ -1,6 +1,6 @@
 """SemanticKITTI-layout sequences (KITTI odometry + SemanticKITTI labels) as frame records.
 
-Layout (``/work/shared/reference/formats.md``)::
+Layout (``docs/formats.md``, "SemanticKITTI")::
 
     <root>/sequences/NN/velodyne/NNNNNN.bin    float32 (N, 4): x, y, z, remission
     <root>/sequences/NN/labels/NNNNNN.label    uint32 (N,): semantic = l & 0xFFFF, instance = l >> 16
@@ -66,7 +66,9 @@ def read_matrix_lines(path: Path, what: str) -> np.ndarray:
         except ValueError:
             raise SourceError(f"{path}: line {number} ({what}) is not 12 numbers") from None
         if values.shape != (12,):
-            raise SourceError(f"{path}: line {number} ({what}) has {values.size} values, expected 12")
+            raise SourceError(
+                f"{path}: line {number} ({what}) has {values.size} values, expected 12"
+            )
         rows.append(values)
     if not rows:
         raise SourceError(f"{path}: no {what}")
@@ -136,10 +138,14 @@ def open_segments(
         raise SourceError(f"{folder}: no sequence folders")
     if sequences:
         # Hydra reads an unquoted 08 as the number 8: match numbers to zero-padded names.
-        wanted = [s if s in found or not s.isdigit() else f"{int(s):02d}" for s in map(str, sequences)]
+        wanted = [
+            s if s in found or not s.isdigit() else f"{int(s):02d}" for s in map(str, sequences)
+        ]
         unknown = [s for s in wanted if s not in found]
         if unknown:
-            raise SourceError(f"{folder}: sequence {unknown[0]!r} (data.semantickitti.sequences) not found")
+            raise SourceError(
+                f"{folder}: sequence {unknown[0]!r} (data.semantickitti.sequences) not found"
+            )
         found = [s for s in found if s in wanted]
     sensor = np.asarray(sensor_xyz_m, np.float64)
     if sensor.shape != (3,) or not np.all(np.isfinite(sensor)):
@@ -151,7 +157,9 @@ def open_segments(
             result.append(_open_sequence(folder / sequence, name, use_labels, sensor))
         except SourceError as error:
             log.error("semantickitti: sequence %s cannot be read: %s", sequence, error)
-            result.append(Segment(name=name, source=SOURCE, num_frames=0, frames=_Unreadable(str(error))))
+            result.append(
+                Segment(name=name, source=SOURCE, num_frames=0, frames=_Unreadable(str(error)))
+            )
     return result
 
 
@@ -190,7 +198,9 @@ def _open_sequence(folder: Path, name: str, use_labels: bool, sensor: np.ndarray
     poses_path = folder / "poses.txt"
     camera_poses = read_matrix_lines(poses_path, "poses")
     if camera_poses.shape[0] != len(scans):
-        raise SourceError(f"{poses_path}: {camera_poses.shape[0]} poses for {len(scans)} scans in {velodyne}")
+        raise SourceError(
+            f"{poses_path}: {camera_poses.shape[0]} poses for {len(scans)} scans in {velodyne}"
+        )
     times_path = folder / "times.txt"
     if not times_path.exists():
         raise SourceError(f"{times_path}: times file is missing")
@@ -199,7 +209,9 @@ def _open_sequence(folder: Path, name: str, use_labels: bool, sensor: np.ndarray
     except ValueError:
         raise SourceError(f"{times_path}: not one number a line") from None
     if times.shape[0] != len(scans):
-        raise SourceError(f"{times_path}: {times.shape[0]} times for {len(scans)} scans in {velodyne}")
+        raise SourceError(
+            f"{times_path}: {times.shape[0]} times for {len(scans)} scans in {velodyne}"
+        )
     mount = np.eye(4)
     mount[:3, 3] = sensor
     poses = mount @ velodyne_from_camera_poses(camera_poses, tr) @ np.linalg.inv(mount)
@@ -214,7 +226,9 @@ def _open_sequence(folder: Path, name: str, use_labels: bool, sensor: np.ndarray
         labels = [labels_dir / f"{scan.stem}.label" for scan in scans]
         missing = [p for p in labels if not p.exists()]
         if missing:
-            raise SourceError(f"{missing[0]}: label file is missing ({len(missing)} of {len(scans)} scans)")
+            raise SourceError(
+                f"{missing[0]}: label file is missing ({len(missing)} of {len(scans)} scans)"
+            )
     frames = _KittiFrames(
         scans=scans,
         labels=labels,

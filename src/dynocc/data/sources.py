@@ -27,7 +27,9 @@ def open_segments(data_cfg: Any) -> list[Segment]:
     if data_cfg.source == "sim":
         manifest_path = root / "manifest.json"
         if not manifest_path.exists():
-            raise SourceError(f"{manifest_path} does not exist: run the simulate stage first (dvc repro simulate)")
+            raise SourceError(
+                f"{manifest_path} does not exist: run the simulate stage first (dvc repro simulate)"
+            )
         manifest = json.loads(manifest_path.read_text())
         return [archive.read_segment(root / entry["file"]) for entry in manifest["segments"]]
     if data_cfg.source == "waymo_v2":
@@ -35,7 +37,10 @@ def open_segments(data_cfg: Any) -> list[Segment]:
 
         options = data_cfg.waymo_v2
         return waymo_v2.open_segments(
-            root, lidars=list(options.lidars), returns=int(options.returns), segments=list(options.segments)
+            root,
+            lidars=list(options.lidars),
+            returns=int(options.returns),
+            segments=list(options.segments),
         )
     if data_cfg.source == "semantickitti":
         from dynocc.data import semantickitti

@@ -21,6 +21,16 @@ from enum import IntEnum
 
 import numpy as np
 
+# The ego vehicle's footprint in its own frame (metres): x from the rear bumper to the front
+# bumper, y across. The predecessors' grids and the simulated ego both use it.
+EGO_FOOTPRINT_X_M = (-0.8, 4.371)
+EGO_FOOTPRINT_Y_M = (-1.0, 1.0)
+
+# The paper's dynamic thresholds: a vehicle moving faster than 5 km/h, anything else faster
+# than 3 km/h, is dynamic (metres per second).
+DYNAMIC_VEHICLE_MPS = 5.0 / 3.6
+DYNAMIC_OTHER_MPS = 3.0 / 3.6
+
 
 class Cell(IntEnum):
     """Sensor grid map (SGM) classes, stored as uint8."""
@@ -61,4 +71,11 @@ class GridSpec:
         return np.meshgrid(offsets, offsets, indexing="ij")
 
 
-__all__ = ["Cell", "GridSpec"]
+__all__ = [
+    "DYNAMIC_OTHER_MPS",
+    "DYNAMIC_VEHICLE_MPS",
+    "EGO_FOOTPRINT_X_M",
+    "EGO_FOOTPRINT_Y_M",
+    "Cell",
+    "GridSpec",
+]

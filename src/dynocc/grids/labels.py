@@ -4,7 +4,7 @@ Frames (see :mod:`dynocc.data.frame`): boxes and points of a frame are in its ve
 (x forward, y left, z up, metres); ``pose`` maps that frame to the segment's world frame.
 Grids follow :mod:`dynocc.grids` (``GridSpec``, ``Cell``).
 
-Method (``method.md``, "Dynamic ground truth"):
+Method (``docs/method.md``, "Dynamic masks"):
 
 * A box is dynamic when its centre moved, in the world frame (so ego motion is removed),
   faster than its class threshold between consecutive frames: vehicles 5 km/h, everything

@@ -61,16 +61,13 @@ from functools import lru_cache
 import numpy as np
 from numba import njit
 
-from dynocc.grids import Cell, GridSpec
-
-DEFAULT_EGO_X_RANGE_M = (-0.8, 4.371)
-DEFAULT_EGO_Y_RANGE_M = (-1.0, 1.0)
+from dynocc.grids import EGO_FOOTPRINT_X_M, EGO_FOOTPRINT_Y_M, Cell, GridSpec
 
 
 def ego_footprint_mask(
     spec: GridSpec,
-    x_range_m: tuple[float, float] = DEFAULT_EGO_X_RANGE_M,
-    y_range_m: tuple[float, float] = DEFAULT_EGO_Y_RANGE_M,
+    x_range_m: tuple[float, float] = EGO_FOOTPRINT_X_M,
+    y_range_m: tuple[float, float] = EGO_FOOTPRINT_Y_M,
 ) -> np.ndarray:
     """``(H, W)`` bool: cells whose centre lies in the ego footprint (closed box).
 

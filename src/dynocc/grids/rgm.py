@@ -38,7 +38,9 @@ def _near(mask: np.ndarray, radius: int) -> np.ndarray:
     return maximum_filter(mask, size=2 * radius + 1, mode="constant", cval=False)
 
 
-def residual_grid_map(current: np.ndarray, past_warped: np.ndarray, tolerance_cells: int = 0) -> np.ndarray:
+def residual_grid_map(
+    current: np.ndarray, past_warped: np.ndarray, tolerance_cells: int = 0
+) -> np.ndarray:
     """``(H, W)`` uint8: 1 where both SGMs are FREE or OCCUPIED and differ, else 0; with
     ``tolerance_cells = r``, 1 only where the current class is absent from the past within
     ``r`` cells (see the module doc).

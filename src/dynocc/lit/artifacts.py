@@ -7,6 +7,20 @@ from typing import Any
 
 import lightning as L
 import torch
+from lightning.pytorch.loggers import MLFlowLogger
+
+
+class StageMLFlowLogger(MLFlowLogger):
+    """Lightning's MLFlowLogger that prefixes hyper-parameter names too (``<prefix>-<key>``):
+    several Lightning fits share one stage's MLflow run, and MLflow refuses to change a logged
+    parameter."""
+
+    def log_hyperparams(self, params) -> None:
+        if self._prefix:
+            params = {
+                f"{self._prefix}{self.LOGGER_JOIN_CHAR}{k}": v for k, v in dict(params).items()
+            }
+        super().log_hyperparams(params)
 
 
 def update_hyperparameters(checkpoint: Path | str, **values: Any) -> None:

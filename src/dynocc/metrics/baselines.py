@@ -20,6 +20,9 @@ import numpy as np
 from dynocc.grids import GridSpec
 from dynocc.grids.warp import relative_se2, warp_masses
 
+# The trivial baselines every table compares against.
+BASELINE_KINDS = ("last_frame", "ego_compensated_last_frame")
+
 
 def _is_torch(x) -> bool:
     return type(x).__module__.startswith("torch")

@@ -1,6 +1,6 @@
 """Occupancy prediction metrics: MSE, dynamic MSE, Image Similarity, standard errors.
 
-Definitions (``shared/reference/method.md``, "Metrics"), all over the predicted frames
+Definitions (``docs/method.md``, "Metrics"), all over the predicted frames
 (15 of the non-overlapping 20-frame test windows):
 
 * ``p = 0.5 m_O + 0.5 (1 - m_F)``, the occupancy probability of eOGM masses
@@ -49,15 +49,12 @@ def occupancy_probability(masses):
     """``p = 0.5 m_O + 0.5 (1 - m_F)`` of masses ``(..., 2, H, W)`` -> ``(..., H, W)``.
 
     numpy input goes to :func:`dynocc.grids.evidential.occupancy_probability` (channel axis
-    ``-3``), a torch tensor to :func:`dynocc.lit.predictor.occupancy_probability` (same
-    device and dtype; imported lazily so that ``dynocc.lit`` may import this package).
+    ``-3``); a torch tensor keeps its device and dtype (the same formula, differentiable).
     """
     if _is_torch(masses):
-        from dynocc.lit.predictor import occupancy_probability as torch_probability
-
         if masses.ndim < 3 or masses.shape[-3] != 2:
             raise ValueError(f"masses must be (..., 2, H, W), got {tuple(masses.shape)}")
-        return torch_probability(masses)
+        return 0.5 * masses[..., 0, :, :] + 0.5 * (1.0 - masses[..., 1, :, :])
     return _occupancy_probability_numpy(np.asarray(masses), axis=-3)
 
 

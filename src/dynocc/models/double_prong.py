@@ -1,5 +1,6 @@
 """Double-prong PredNet (Toyungyernsub et al. 2021/2022): a static and a dynamic PredNet
-whose predicted eOGMs are fused by Dempster's rule.
+whose predicted eOGMs are fused by Dempster's rule (``docs/method.md``, "Double-prong
+prediction").
 
 The static prong sees ``masses * (1 - M)``, the dynamic prong ``masses * M`` (``M`` the
 binary dynamic mask per cell and frame); each predicts its own next frames, and

@@ -1,5 +1,5 @@
 """MIM, Memory In Memory (Wang et al. 2019), next-frame predictor for evidential grids, written
-after the public MIM structure (see ``shared/reference/baselines.md``).
+after the public MIM structure (see ``docs/baselines.md``, "MIM").
 
 Same frame loop, patching, API and ``[0, 1]`` outputs as PredRNN++ (``dynocc.models.predrnnpp``
 module docstring): ``forward(frames (B, T, C, H, W), observed, teacher_forcing_mask

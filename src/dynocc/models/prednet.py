@@ -1,5 +1,8 @@
 """PredNet (Lotter, Kreiman & Cox, ICLR 2017) for evidential grids ``(m_O, m_F)``.
 
+Cell structure: ``docs/method.md``, "Double-prong prediction"; sizes: ``docs/baselines.md``,
+"PredNet".
+
 Recurrence, per time step ``t`` and layer ``l = 0 .. L-1`` (``s_l = stack_sizes[l]``,
 ``r_l = r_stack_sizes[l]``; spatial size ``H / 2**l``)::
 

@@ -1,5 +1,5 @@
 """PredRNN++ (Wang et al. 2018) next-frame predictor for evidential grids, written after the
-public PredRNN++ structure (see ``shared/reference/baselines.md``), plus the frame loop shared
+public PredRNN++ structure (see ``docs/baselines.md``, "PredRNN++"), plus the frame loop shared
 with MIM (``dynocc.models.mim``).
 
 Frame loop (both predictors)::
@@ -50,7 +50,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from dynocc.models import register
+from dynocc.models import count_parameters, register
 
 FORGET_BIAS = 1.0
 
@@ -65,11 +65,6 @@ def zeros_state(x: torch.Tensor, channels: int) -> torch.Tensor:
     channels_last = not x.is_contiguous() and x.is_contiguous(memory_format=torch.channels_last)
     layout = torch.channels_last if channels_last else torch.contiguous_format
     return x.new_zeros(batch, channels, height, width).contiguous(memory_format=layout)
-
-
-def count_parameters(module: nn.Module) -> int:
-    """Number of trainable parameters."""
-    return sum(p.numel() for p in module.parameters() if p.requires_grad)
 
 
 def scheduled_sampling_mask(

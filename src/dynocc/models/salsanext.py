@@ -1,5 +1,5 @@
 """SalsaNext (Cortinhal et al. 2020) for bird's-eye-view grids, written after the public
-SalsaNext / LiDAR-MOS structure (see ``shared/reference/baselines.md``).
+SalsaNext / LiDAR-MOS structure (see ``docs/baselines.md``, "SalsaNext").
 
 Layout at ``width=1`` (channels; ``H x W`` the input size, divisible by 16)::
 
@@ -25,7 +25,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from dynocc.models import register
+from dynocc.models import count_parameters, register
 
 
 def scaled_channels(channels: int, width: float, multiple: int = 4) -> int:
@@ -178,11 +178,6 @@ class SalsaNext(nn.Module):
         x = self.up3(x, skip2)
         x = self.up4(x, skip1)
         return self.head(x)
-
-
-def count_parameters(module: nn.Module) -> int:
-    """Number of trainable parameters."""
-    return sum(p.numel() for p in module.parameters() if p.requires_grad)
 
 
 __all__ = ["SalsaNext", "count_parameters", "scaled_channels"]

@@ -34,7 +34,36 @@ def tracked_run(cfg: DictConfig, stage: str, sweep=None, params: dict | None = N
     )
 
 
-def make_trainer(cfg: DictConfig, max_epochs: int, logger, callbacks, **overrides) -> lightning.Trainer:
+def variant_parent(
+    cfg: DictConfig,
+    section: str,
+    variant_keys: tuple[str, ...],
+    marker: str,
+    name: str,
+    tags: dict[str, str],
+):
+    """The MLflow parent run shared by every variant of one pipeline run (a ``foreach``
+    stage's entries): keyed by the configuration the variants share, i.e. the composed
+    config less ``<section>.<key>`` for each of ``variant_keys``, so one ``dvc repro`` gives one
+    parent. ``marker``: the file name prefix under ``.dvc/tmp`` that hands the parent's id
+    to the other variants."""
+    from omegaconf import OmegaConf
+
+    from dynocc import io
+    from dynocc.tracking import SweepContext, repo_root
+
+    shared = OmegaConf.to_container(cfg, resolve=True)
+    for key in variant_keys:
+        shared[section].pop(key, None)
+    digest = io.fingerprint(shared)[:12]
+    return SweepContext(
+        marker=repo_root() / ".dvc" / "tmp" / f"{marker}_{digest}", name=name, tags=tags
+    )
+
+
+def make_trainer(
+    cfg: DictConfig, max_epochs: int, logger, callbacks, **overrides
+) -> lightning.Trainer:
     """A Lightning Trainer from the ``trainer`` config section."""
     import lightning as L
     import torch
@@ -59,19 +88,10 @@ def make_trainer(cfg: DictConfig, max_epochs: int, logger, callbacks, **override
 
 def mlflow_logger(tracker, cfg: DictConfig, prefix: str = ""):
     """Lightning's MLFlowLogger attached to the stage's own run (same tags, same parent);
-    ``prefix`` is prepended to every metric key (``<prefix>-<key>``)."""
+    ``prefix`` is prepended to every metric and hyper-parameter key (``<prefix>-<key>``)."""
     if tracker.client is None:
         return False
-    from lightning.pytorch.loggers import MLFlowLogger
-
-    class StageMLFlowLogger(MLFlowLogger):
-        """Prefixes hyper-parameter names too: several Lightning fits share one MLflow run,
-        and MLflow refuses to change a logged parameter."""
-
-        def log_hyperparams(self, params) -> None:
-            if prefix:
-                params = {f"{prefix}{self.LOGGER_JOIN_CHAR}{k}": v for k, v in dict(params).items()}
-            super().log_hyperparams(params)
+    from dynocc.lit.artifacts import StageMLFlowLogger
 
     return StageMLFlowLogger(
         experiment_name=cfg.tracking.experiment,

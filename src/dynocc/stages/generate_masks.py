@@ -1,11 +1,8 @@
 """The ``generate_masks`` stage: predicted dynamic masks for every frame of every split.
 
 Runs the trained segmenter (``masks.checkpoint``) through ``Trainer.predict`` over each
-segment of the grid store, batched, and writes beside the store (its own DVC output):
-    data/masks/segments/<name>.npz   predicted_mask (T, H, W) bool (bit-packed),
-                                     probability (T, H, W) float16
-    data/masks/manifest.json         segments and splits (as the grid store's)
-and ``metrics/masks.json``: IoU of the predicted masks against the ground truth per split.
+segment of the grid store, batched, and writes beside the store (its own DVC output) the
+predicted masks in the format of :mod:`dynocc.store.masks`, and ``metrics/masks.json``: IoU of the predicted masks against the ground truth per split.
 Frames without a valid RGM (the first k of a segment) get the stored all-zero RGM.
 """
 
@@ -24,14 +21,12 @@ from dynocc import io
 from dynocc.config import validate_config
 from dynocc.errors import ConfigError
 from dynocc.grids import Cell
-from dynocc.lit.segmenter import (
-    SegmenterModule,
-    confusion_counts,
-    metrics_from_counts,
-    segment_inputs,
-)
+from dynocc.lit.segmenter import SegmenterModule
+from dynocc.lit.segmenter_data import segment_inputs, segmenter_in_channels
+from dynocc.metrics.segmentation import confusion_counts, merge_scopes, metrics_from_counts
 from dynocc.stages import make_trainer, tracked_run
 from dynocc.store import grids as store
+from dynocc.store.masks import MANIFEST, write_masks
 from dynocc.tracking import SweepContext
 
 log = logging.getLogger(__name__)
@@ -50,59 +45,64 @@ class _Inputs(Dataset):
         return {"input": self.inputs[index]}
 
 
-def write_masks(path: Path, predicted: np.ndarray, probability: np.ndarray) -> None:
-    io.save_npz(path, predicted_mask=np.packbits(predicted, axis=-1), probability=probability.astype(np.float16),
-                width=np.array(predicted.shape[-1]))
-
-
-def read_masks(path: Path | str) -> tuple[np.ndarray, np.ndarray]:
-    """``(predicted_mask (T, H, W) bool, probability (T, H, W) float32)`` of one segment."""
-    with np.load(path) as data:
-        width = int(data["width"])
-        mask = np.unpackbits(data["predicted_mask"], axis=-1, count=width).astype(bool)
-        return mask, data["probability"].astype(np.float32)
-
-
-def run(cfg: DictConfig | dict, sweep: SweepContext | None = None, output_dir: Path = Path(".")) -> dict:
+def run(
+    cfg: DictConfig | dict, sweep: SweepContext | None = None, output_dir: Path = Path(".")
+) -> dict:
     cfg = validate_config(cfg)
     offsets = [int(k) for k in cfg.segmenter.rgm_offsets]
     checkpoint = Path(cfg.masks.checkpoint)
     if not checkpoint.exists():
-        raise ConfigError(f"masks.checkpoint {checkpoint} does not exist: run train_segmenter first")
-    module = SegmenterModule.load_from_checkpoint(checkpoint, map_location="cpu", weights_only=False)
-    if module.hparams.in_channels != 4 + len(offsets):
         raise ConfigError(
-            f"segmenter.rgm_offsets {offsets} give {4 + len(offsets)} input channels but "
+            f"masks.checkpoint {checkpoint} does not exist: run train_segmenter first"
+        )
+    module = SegmenterModule.load_from_checkpoint(
+        checkpoint, map_location="cpu", weights_only=False
+    )
+    if module.hparams.in_channels != segmenter_in_channels(offsets):
+        raise ConfigError(
+            f"segmenter.rgm_offsets {offsets} give {segmenter_in_channels(offsets)} input channels but "
             f"{checkpoint} was trained with {module.hparams.in_channels}"
         )
     store_dir = Path(cfg.segmenter.store_dir)
     manifest = store.read_manifest(store_dir / "manifest.json")
     out_dir = output_dir / cfg.masks.out_dir
-    counts = {split: {"occupied": np.zeros(4, np.int64), "all": np.zeros(4, np.int64)} for split in store.SPLITS}
+    counts = {
+        split: {"occupied": np.zeros(4, np.int64), "all": np.zeros(4, np.int64)}
+        for split in store.SPLITS
+    }
 
     with tracked_run(cfg, "generate_masks", sweep=sweep) as tracker:
         trainer = make_trainer(cfg, 1, logger=False, callbacks=[], enable_progress_bar=False)
-        for entry in tqdm(manifest["segments"], desc="generate_masks", unit="segment", dynamic_ncols=True):
+        for entry in tqdm(
+            manifest["segments"], desc="generate_masks", unit="segment", dynamic_ncols=True
+        ):
             grids = store.read_segment_grids(store_dir / entry["file"])
-            loader = DataLoader(_Inputs(segment_inputs(grids, offsets)), batch_size=cfg.masks.batch_size)
+            loader = DataLoader(
+                _Inputs(segment_inputs(grids, offsets)), batch_size=cfg.masks.batch_size
+            )
             batches = trainer.predict(module, loader)
             predicted = torch.cat([b["mask"] for b in batches]).numpy()
             probability = torch.cat([b["probability"] for b in batches]).numpy()
             write_masks(out_dir / "segments" / f"{entry['name']}.npz", predicted, probability)
             occupied = grids.sgm == Cell.OCCUPIED
-            counts[entry["split"]]["occupied"] += confusion_counts(predicted, grids.dynamic_mask, occupied)
+            counts[entry["split"]]["occupied"] += confusion_counts(
+                predicted, grids.dynamic_mask, occupied
+            )
             counts[entry["split"]]["all"] += confusion_counts(predicted, grids.dynamic_mask)
-        store.write_manifest(out_dir / "manifest.json", manifest["segments"], extra={"checkpoint": str(checkpoint)})
+        store.write_manifest(
+            out_dir / MANIFEST, manifest["segments"], extra={"checkpoint": str(checkpoint)}
+        )
         metrics = {
-            split: {
-                **metrics_from_counts(c["occupied"]),
-                **{f"{k}_all_cells": v for k, v in metrics_from_counts(c["all"]).items()},
-            }
+            split: merge_scopes(metrics_from_counts(c["occupied"]), metrics_from_counts(c["all"]))
             for split, c in counts.items()
             if c["all"].sum()
         }
-        metrics = {split: {k: round(float(v), 5) for k, v in m.items()} for split, m in metrics.items()}
+        metrics = {
+            split: {k: round(float(v), 5) for k, v in m.items()} for split, m in metrics.items()
+        }
         io.write_json(output_dir / METRICS_PATH, metrics)
-        tracker.log_metrics({f"{split}.{k}": v for split, m in metrics.items() for k, v in m.items()})
+        tracker.log_metrics(
+            {f"{split}.{k}": v for split, m in metrics.items() for k, v in m.items()}
+        )
         tracker.log_artifact(output_dir / METRICS_PATH)
     return metrics

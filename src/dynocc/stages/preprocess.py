@@ -19,13 +19,11 @@ from __future__ import annotations
 
 import logging
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
 from omegaconf import DictConfig, OmegaConf
-from tqdm.auto import tqdm
 
 from dynocc import io
 from dynocc.config import validate_config
@@ -39,6 +37,7 @@ from dynocc.representations import (
     segment_representations,
 )
 from dynocc.stages import tracked_run
+from dynocc.stages.pool import run_segments
 from dynocc.store import grids as store
 from dynocc.tracking import SweepContext
 
@@ -68,7 +67,9 @@ def representation_params(cfg: DictConfig) -> RepresentationParams:
     )
 
 
-def _process_one(segment: Segment, params: RepresentationParams, path: str, fingerprint: str) -> dict:
+def _process_one(
+    segment: Segment, params: RepresentationParams, path: str, fingerprint: str
+) -> dict:
     """Worker: grids of one segment, written atomically; returns stats or the error."""
     import numba
 
@@ -84,7 +85,9 @@ def _process_one(segment: Segment, params: RepresentationParams, path: str, fing
     return {"name": segment.name, "stats": stats_dict}
 
 
-def run(cfg: DictConfig | dict, sweep: SweepContext | None = None, output_dir: Path = Path(".")) -> dict:
+def run(
+    cfg: DictConfig | dict, sweep: SweepContext | None = None, output_dir: Path = Path(".")
+) -> dict:
     """Preprocess every segment of ``cfg.data`` not yet in the store; return the metrics.
 
     Reads ``cfg.data`` relative to the working directory; writes under ``output_dir`` (the
@@ -99,7 +102,9 @@ def run(cfg: DictConfig | dict, sweep: SweepContext | None = None, output_dir: P
         raise FrameError(f"data source {cfg.data.source} at {cfg.data.root} has no segments")
     fingerprint_inputs = {"params": asdict(params), "source": cfg.data.source}
     if cfg.data.source != "sim":  # the reader's options (lidars, returns, ...) shape the frames
-        fingerprint_inputs["reader"] = OmegaConf.to_container(cfg.data[cfg.data.source], resolve=True)
+        fingerprint_inputs["reader"] = OmegaConf.to_container(
+            cfg.data[cfg.data.source], resolve=True
+        )
     fingerprint = io.fingerprint(fingerprint_inputs)
     paths = {s.name: out_dir / "segments" / f"{s.name}.npz" for s in segments}
     todo = [s for s in segments if not store.is_complete(paths[s.name], fingerprint)]
@@ -107,7 +112,13 @@ def run(cfg: DictConfig | dict, sweep: SweepContext | None = None, output_dir: P
 
     with tracked_run(cfg, "preprocess", sweep=sweep) as tracker:
         started = time.perf_counter()
-        results = _run_pool(todo, params, paths, fingerprint, cfg.preprocess.num_workers)
+        results = run_segments(
+            _process_one,
+            [(segment, params, str(paths[segment.name]), fingerprint) for segment in todo],
+            [segment.num_frames for segment in todo],
+            cfg.preprocess.num_workers,
+            "preprocess",
+        )
         wall_s = time.perf_counter() - started
         failed = {r["name"]: r["error"] for r in results if "error" in r}
         for name, error in failed.items():
@@ -119,7 +130,9 @@ def run(cfg: DictConfig | dict, sweep: SweepContext | None = None, output_dir: P
                 f"({len(failed)}), first: {next(iter(failed.values()), 'no output')}"
             )
 
-        splits = store.assign_splits([s.name for s in good], dict(cfg.preprocess.split_ratios), cfg.seed)
+        splits = store.assign_splits(
+            [s.name for s in good], dict(cfg.preprocess.split_ratios), cfg.seed
+        )
         entries = [
             {
                 "name": s.name,
@@ -149,30 +162,16 @@ def run(cfg: DictConfig | dict, sweep: SweepContext | None = None, output_dir: P
             if not names:
                 continue
             figure_path = figure_dir / f"{split}.png"
-            _write_split_figure(paths[names[0]], split, cfg.preprocess.figure_frame, figure_path, params)
+            _write_split_figure(
+                paths[names[0]], split, cfg.preprocess.figure_frame, figure_path, params
+            )
             tracker.log_artifact(figure_path, "figures")
     return metrics
 
 
-def _run_pool(todo, params, paths, fingerprint, num_workers) -> list[dict]:
-    results: list[dict] = []
-    with tqdm(total=sum(s.num_frames for s in todo), desc="preprocess", unit="frame", dynamic_ncols=True) as bar:
-        if num_workers == 1 or len(todo) <= 1:
-            for segment in todo:
-                results.append(_process_one(segment, params, str(paths[segment.name]), fingerprint))
-                bar.update(segment.num_frames)
-            return results
-        with ProcessPoolExecutor(max_workers=num_workers) as pool:
-            futures = {
-                pool.submit(_process_one, s, params, str(paths[s.name]), fingerprint): s for s in todo
-            }
-            for future in as_completed(futures):
-                results.append(future.result())
-                bar.update(futures[future].num_frames)
-    return results
-
-
-def summarise(all_stats: list[dict], wall_s: float, processed_now: int, failed: dict[str, str]) -> dict:
+def summarise(
+    all_stats: list[dict], wall_s: float, processed_now: int, failed: dict[str, str]
+) -> dict:
     """``metrics/preprocess.json``: counts, per-step timings, ground quality, cell fractions."""
     frames = sum(s["frames"] for s in all_stats)
     tp = sum(s["ground_tp"] for s in all_stats)
@@ -180,7 +179,9 @@ def summarise(all_stats: list[dict], wall_s: float, processed_now: int, failed: 
     fn = sum(s["ground_fn"] for s in all_stats)
     cells = {name: sum(s["cells"][name] for s in all_stats) for name in all_stats[0]["cells"]}
     total_cells = max(sum(cells.values()), 1)
-    step_ms = {step: 1000 * sum(s["seconds"][step] for s in all_stats) / max(frames, 1) for step in STEPS}
+    step_ms = {
+        step: 1000 * sum(s["seconds"][step] for s in all_stats) / max(frames, 1) for step in STEPS
+    }
     metrics = {
         "segments": len(all_stats),
         "segments_processed_now": processed_now,
@@ -195,7 +196,9 @@ def summarise(all_stats: list[dict], wall_s: float, processed_now: int, failed: 
         "cell_fraction": {name: round(count / total_cells, 5) for name, count in cells.items()},
         "dynamic_cell_fraction": round(sum(s["dynamic_cells"] for s in all_stats) / total_cells, 6),
         "failed_segments": failed,
-        "skipped_segments": [{"name": name, "error": error} for name, error in sorted(failed.items())],
+        "skipped_segments": [
+            {"name": name, "error": error} for name, error in sorted(failed.items())
+        ],
     }
     return metrics
 
@@ -210,19 +213,27 @@ def _flat_numbers(metrics: dict, prefix: str = "") -> dict[str, float]:
     return flat
 
 
-def _write_split_figure(path: Path, split: str, frame: int, out: Path, params: RepresentationParams) -> None:
+def _write_split_figure(
+    path: Path, split: str, frame: int, out: Path, params: RepresentationParams
+) -> None:
     from dynocc.viz.grids import eogm_rgb, grid_panels, mask_rgb, rgm_rgb, sgm_rgb
 
     grids = store.read_segment_grids(path)
     t = int(np.clip(frame, 0, grids.num_frames - 1))
-    k = int(np.argmax(grids.rgm_offsets)) if 5 not in grids.rgm_offsets else list(grids.rgm_offsets).index(5)
+    k = (
+        int(np.argmax(grids.rgm_offsets))
+        if 5 not in grids.rgm_offsets
+        else list(grids.rgm_offsets).index(5)
+    )
     panels = [
         ("SGM", sgm_rgb(grids.sgm[t])),
         (f"RGM (t-{int(grids.rgm_offsets[k])})", rgm_rgb(grids.rgm[t, k])),
         ("eOGM", eogm_rgb(grids.eogm[t])),
         ("dynamic mask (ground truth)", mask_rgb(grids.dynamic_mask[t])),
     ]
-    figure = grid_panels(panels, title=f"{split}: {grids.name}, frame {t}", extent_m=params.spec.half_extent_m)
+    figure = grid_panels(
+        panels, title=f"{split}: {grids.name}, frame {t}", extent_m=params.spec.half_extent_m
+    )
     io.save_figure(out, figure)
     import matplotlib.pyplot as plt
 

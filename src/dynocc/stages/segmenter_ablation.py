@@ -27,11 +27,15 @@ PLOT_PATH = Path("plots/segmenter_ablation.png")
 COLUMNS = ("iou_dynamic", "iou_static", "iou_mean", "precision_dynamic", "recall_dynamic")
 
 
-def run(cfg: DictConfig | dict, sweep: SweepContext | None = None, output_dir: Path = Path(".")) -> dict:
+def run(
+    cfg: DictConfig | dict, sweep: SweepContext | None = None, output_dir: Path = Path(".")
+) -> dict:
     cfg = validate_config(cfg)
     files = sorted((output_dir / VARIANT_DIR).glob("*.json"))
     if not files:
-        raise ConfigError(f"no ablation results in {output_dir / VARIANT_DIR}: run train_segmenter_ablation first")
+        raise ConfigError(
+            f"no ablation results in {output_dir / VARIANT_DIR}: run train_segmenter_ablation first"
+        )
     table = {}
     for path in files:
         result = json.loads(path.read_text())
@@ -43,7 +47,10 @@ def run(cfg: DictConfig | dict, sweep: SweepContext | None = None, output_dir: P
     order = sorted(table, key=lambda v: (len(table[v]["rgm_offsets"]), table[v]["rgm_offsets"]))
     table = {v: table[v] for v in order}
     io.write_json(output_dir / TABLE_PATH, table)
-    io.write_json(output_dir / PLOT_DATA_PATH, [{"variant": v, "iou_dynamic": m["iou_dynamic"]} for v, m in table.items()])
+    io.write_json(
+        output_dir / PLOT_DATA_PATH,
+        [{"variant": v, "iou_dynamic": m["iou_dynamic"]} for v, m in table.items()],
+    )
 
     import matplotlib
 
@@ -63,7 +70,12 @@ def run(cfg: DictConfig | dict, sweep: SweepContext | None = None, output_dir: P
     plt.close(figure)
 
     group_cfg = OmegaConf.merge(cfg, {"segmenter": {"ablation_group": "rgm_offsets"}})
-    with tracked_run(cfg, "segmenter_ablation", sweep=sweep or ablation_sweep(group_cfg), params={"variants": list(table)}) as tracker:
+    with tracked_run(
+        cfg,
+        "segmenter_ablation",
+        sweep=sweep or ablation_sweep(group_cfg),
+        params={"variants": list(table)},
+    ) as tracker:
         tracker.log_metrics({f"{v}.iou_dynamic": m["iou_dynamic"] for v, m in table.items()})
         tracker.log_artifact(output_dir / TABLE_PATH)
         tracker.log_artifact(output_dir / PLOT_PATH, "figures")

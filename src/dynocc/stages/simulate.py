@@ -14,20 +14,19 @@ from __future__ import annotations
 
 import logging
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from omegaconf import DictConfig, OmegaConf
-from tqdm.auto import tqdm
 
 from dynocc import io
 from dynocc.config import validate_config
 from dynocc.data import archive
 from dynocc.data.sim.source import object_is_moving, segment_name, simulate_segment
 from dynocc.stages import tracked_run
+from dynocc.stages.pool import run_segments
 from dynocc.tracking import SweepContext
 
 log = logging.getLogger(__name__)
@@ -48,7 +47,14 @@ def _simulate_one(sim_cfg: Any, seed: int, index: int, path: str) -> dict[str, f
     numba.set_num_threads(1)
     started = time.perf_counter()
     segment = simulate_segment(sim_cfg, seed, index)
-    stats = {"frames": 0, "points": 0, "ground_points": 0, "moving_points": 0, "boxes": 0, "moving_boxes": 0}
+    stats = {
+        "frames": 0,
+        "points": 0,
+        "ground_points": 0,
+        "moving_points": 0,
+        "boxes": 0,
+        "moving_boxes": 0,
+    }
     frames = []
     for frame in segment:
         frames.append(frame)
@@ -61,11 +67,15 @@ def _simulate_one(sim_cfg: Any, seed: int, index: int, path: str) -> dict[str, f
         stats["moving_boxes"] += int(object_is_moving(frame.boxes.class_id, speed, sim_cfg).sum())
     cached = type(segment)(segment.name, segment.source, len(frames), lambda: iter(frames))
     stats["seconds"] = time.perf_counter() - started
-    archive.write_segment(cached, path, attrs={"fingerprint": fingerprint(sim_cfg, seed), "stats": stats})
+    archive.write_segment(
+        cached, path, attrs={"fingerprint": fingerprint(sim_cfg, seed), "stats": stats}
+    )
     return stats
 
 
-def run(cfg: DictConfig | dict, sweep: SweepContext | None = None, output_dir: Path = Path(".")) -> dict[str, float]:
+def run(
+    cfg: DictConfig | dict, sweep: SweepContext | None = None, output_dir: Path = Path(".")
+) -> dict[str, float]:
     """Simulate every configured segment that is not archived yet; return the metrics.
 
     Outputs go under ``output_dir`` (the checkout, or a multirun job's folder).
@@ -74,21 +84,35 @@ def run(cfg: DictConfig | dict, sweep: SweepContext | None = None, output_dir: P
     sim_cfg = OmegaConf.to_object(cfg.data.sim)
     root = output_dir / cfg.data.root
     metrics_path, figure_path = output_dir / METRICS_PATH, output_dir / FIGURE_PATH
-    paths = [root / "segments" / f"{segment_name(cfg.seed, i)}.npz" for i in range(sim_cfg.num_segments)]
+    paths = [
+        root / "segments" / f"{segment_name(cfg.seed, i)}.npz" for i in range(sim_cfg.num_segments)
+    ]
     expected = fingerprint(sim_cfg, cfg.seed)
     todo = [i for i, path in enumerate(paths) if not archive.is_complete(path, expected)]
     log.info("simulate: %d segments configured, %d to simulate", len(paths), len(todo))
 
     with tracked_run(cfg, "simulate", sweep=sweep) as tracker:
         started = time.perf_counter()
-        _run_pool(sim_cfg, cfg.seed, todo, paths, cfg.simulate.num_workers)
+        run_segments(
+            _simulate_one,
+            [(sim_cfg, cfg.seed, i, str(paths[i])) for i in todo],
+            [sim_cfg.frames_per_segment] * len(todo),
+            cfg.simulate.num_workers,
+            "simulate",
+        )
         wall_s = time.perf_counter() - started
         per_segment = [archive.read_attrs(path)["stats"] for path in paths]
 
         manifest = {"source": "sim", "seed": cfg.seed, "segments": []}
         for path in paths:
             segment = archive.read_segment(path)
-            manifest["segments"].append({"name": segment.name, "file": str(path.relative_to(root)), "frames": segment.num_frames})
+            manifest["segments"].append(
+                {
+                    "name": segment.name,
+                    "file": str(path.relative_to(root)),
+                    "frames": segment.num_frames,
+                }
+            )
         io.write_json(root / "manifest.json", manifest)
 
         metrics = _summarise(per_segment, wall_s, len(todo))
@@ -100,27 +124,13 @@ def run(cfg: DictConfig | dict, sweep: SweepContext | None = None, output_dir: P
 
         figure_index = min(cfg.simulate.figure_segment, len(paths) - 1)
         frame = archive.read_segment(paths[figure_index]).frame(cfg.simulate.figure_frame)
-        figure = render_sweep_figure(frame, title=f"{segment_name(cfg.seed, figure_index)}, frame {cfg.simulate.figure_frame}")
+        figure = render_sweep_figure(
+            frame,
+            title=f"{segment_name(cfg.seed, figure_index)}, frame {cfg.simulate.figure_frame}",
+        )
         io.save_figure(figure_path, figure)
         tracker.log_artifact(figure_path, "figures")
     return metrics
-
-
-def _run_pool(sim_cfg, seed: int, todo: list[int], paths: list[Path], num_workers: int) -> list[dict]:
-    results: list[dict] = []
-    total_frames = len(todo) * sim_cfg.frames_per_segment
-    with tqdm(total=total_frames, desc="simulate", unit="frame", dynamic_ncols=True) as bar:
-        if num_workers == 1 or len(todo) <= 1:
-            for i in todo:
-                results.append(_simulate_one(sim_cfg, seed, i, str(paths[i])))
-                bar.update(results[-1]["frames"])
-            return results
-        with ProcessPoolExecutor(max_workers=num_workers) as pool:
-            futures = [pool.submit(_simulate_one, sim_cfg, seed, i, str(paths[i])) for i in todo]
-            for future in as_completed(futures):
-                results.append(future.result())
-                bar.update(results[-1]["frames"])
-    return results
 
 
 def _summarise(per_segment: list[dict], wall_s: float, segments_simulated: int) -> dict[str, float]:
@@ -134,8 +144,12 @@ def _summarise(per_segment: list[dict], wall_s: float, segments_simulated: int) 
         "wall_seconds": round(wall_s, 3),
         "seconds_per_frame_per_worker": round(sum(s["seconds"] for s in per_segment) / frames, 4),
         "points_per_sweep": round(points / frames, 1),
-        "ground_point_fraction": round(sum(s["ground_points"] for s in per_segment) / max(points, 1), 4),
-        "moving_point_fraction": round(sum(s["moving_points"] for s in per_segment) / max(points, 1), 5),
+        "ground_point_fraction": round(
+            sum(s["ground_points"] for s in per_segment) / max(points, 1), 4
+        ),
+        "moving_point_fraction": round(
+            sum(s["moving_points"] for s in per_segment) / max(points, 1), 5
+        ),
         "boxes_per_frame": round(sum(s["boxes"] for s in per_segment) / frames, 2),
         "moving_boxes_per_frame": round(sum(s["moving_boxes"] for s in per_segment) / frames, 2),
     }

@@ -1,9 +1,10 @@
 """The ``train_predictor`` stage: one occupancy predictor, trained in two modes.
 
-``predictor.model`` picks the network (``double_prong``, ``prednet``, ``predrnnpp``,
-``mim``; sizes under ``predictor.networks.<model>``), ``predictor.mask_source`` the mask that
-splits the double-prong inputs (``gt``, ``predicted`` = the ``generate_masks`` output,
-``none``); the baselines read no mask. ``predictor.name`` names the outputs:
+``predictor.model`` picks the family (:mod:`dynocc.lit.forecasters`: ``double_prong``,
+``prednet``, ``predrnnpp``, ``mim`` or a plug-in; network sizes under
+``predictor.networks.<model>``), ``predictor.mask_source`` the mask that splits the inputs of
+a family that reads masks (``gt``, ``predicted`` = the ``generate_masks`` output, ``none``);
+for the others it does not apply (recorded as null). ``predictor.name`` names the outputs:
 
     <checkpoint_root>/<name>/mode1.ckpt   best mode-1 (t+1, teacher forcing) weights
     <checkpoint_root>/<name>/mode2.ckpt   best mode-2 (recursive) weights, from mode 1
@@ -35,9 +36,12 @@ from dynocc import io
 from dynocc.config import validate_config
 from dynocc.errors import ConfigError
 from dynocc.lit.artifacts import update_hyperparameters
-from dynocc.lit.predictor import PredictorDataModule, PredictorModule
-from dynocc.stages import make_trainer, mlflow_logger, tracked_run
-from dynocc.tracking import SweepContext, repo_root
+from dynocc.lit.forecasters import family_names, reads_masks
+from dynocc.lit.predictor import PredictorModule
+from dynocc.lit.predictor_data import PredictorDataModule
+from dynocc.stages import make_trainer, mlflow_logger, tracked_run, variant_parent
+from dynocc.store.masks import MANIFEST as MASKS_MANIFEST
+from dynocc.tracking import SweepContext
 
 log = logging.getLogger(__name__)
 
@@ -47,12 +51,11 @@ VARIANT_KEYS = ("model", "mask_source", "name")
 
 def predictor_sweep(cfg: DictConfig) -> SweepContext:
     """The MLflow parent run shared by every model trained under the same configuration."""
-    shared = OmegaConf.to_container(cfg, resolve=True)
-    for key in VARIANT_KEYS:
-        shared["predictor"].pop(key, None)
-    digest = io.fingerprint(shared)[:12]
-    return SweepContext(
-        marker=repo_root() / ".dvc" / "tmp" / f"mlflow_parent_predictor_{digest}",
+    return variant_parent(
+        cfg,
+        "predictor",
+        VARIANT_KEYS,
+        marker="mlflow_parent_predictor",
         name="predictors",
         tags={"dynocc.sweep": "predictors"},
     )
@@ -64,10 +67,18 @@ def network_kwargs(cfg: DictConfig) -> dict:
     return dict(networks.get(cfg.predictor.model) or {})
 
 
+def mask_source(cfg: DictConfig) -> str | None:
+    """The mask source the configured family reads; None when it reads no mask."""
+    pred = cfg.predictor
+    if pred.model not in family_names():
+        raise ConfigError(f"predictor.model must be one of {family_names()}, got {pred.model!r}")
+    return pred.mask_source if reads_masks(pred.model) else None
+
+
 def build_datamodule(cfg: DictConfig) -> PredictorDataModule:
     pred = cfg.predictor
-    mask_source = pred.mask_source if pred.model == "double_prong" else "gt"
-    if mask_source == "predicted" and not (Path(pred.masks_dir) / "manifest.json").exists():
+    source = mask_source(cfg)
+    if source == "predicted" and not (Path(pred.masks_dir) / MASKS_MANIFEST).exists():
         raise ConfigError(
             f"predictor.mask_source=predicted needs the generate_masks output in "
             f"predictor.masks_dir={pred.masks_dir}: run `dvc repro generate_masks` first"
@@ -76,7 +87,7 @@ def build_datamodule(cfg: DictConfig) -> PredictorDataModule:
         pred.store_dir,
         window=pred.window,
         batch_size=pred.batch_size,
-        mask_source=mask_source,
+        mask_source=source,
         masks_dir=pred.masks_dir,
         require_dynamic=pred.require_dynamic,
         train_stride=pred.train_stride,
@@ -102,12 +113,17 @@ def build_module(cfg: DictConfig, mode: int) -> PredictorModule:
         ss_start=pred.ss_start,
         ss_steps=pred.ss_steps,
         seed=cfg.seed,
-        mask_source=pred.mask_source if pred.model == "double_prong" else None,
+        mask_source=mask_source(cfg),
     )
 
 
 def _train_mode(
-    cfg: DictConfig, mode: int, datamodule: PredictorDataModule, checkpoint_dir: Path, logger, init: Path | None
+    cfg: DictConfig,
+    mode: int,
+    datamodule: PredictorDataModule,
+    checkpoint_dir: Path,
+    logger,
+    init: Path | None,
 ) -> tuple[Path, dict, float]:
     """Fit one mode; return (best checkpoint, its validation metrics, seconds)."""
     from lightning.pytorch.callbacks import LearningRateMonitor, ModelCheckpoint
@@ -118,14 +134,22 @@ def _train_mode(
     if init is not None:
         module.load_model_weights(init)
     best = ModelCheckpoint(
-        dirpath=checkpoint_dir, filename=f"mode{mode}", monitor="val/mse", mode="min",
-        save_last=True, enable_version_counter=False,
+        dirpath=checkpoint_dir,
+        filename=f"mode{mode}",
+        monitor="val/mse",
+        mode="min",
+        save_last=True,
+        enable_version_counter=False,
     )
     callbacks = [best]
     if logger:
         callbacks.append(LearningRateMonitor(logging_interval="epoch"))
     trainer = make_trainer(
-        cfg, settings.max_epochs, logger, callbacks, gradient_clip_val=pred.gradient_clip_val or None,
+        cfg,
+        settings.max_epochs,
+        logger,
+        callbacks,
+        gradient_clip_val=pred.gradient_clip_val or None,
     )
     started = time.perf_counter()
     trainer.fit(module, datamodule=datamodule)
@@ -140,7 +164,9 @@ def _train_mode(
 
 def _evaluate(cfg: DictConfig, checkpoint: Path, datamodule: PredictorDataModule) -> dict:
     """Test-split loss, MSE and dynamic MSE of a checkpoint (free-running after ``observed``)."""
-    module = PredictorModule.load_from_checkpoint(checkpoint, map_location="cpu", weights_only=False)
+    module = PredictorModule.load_from_checkpoint(
+        checkpoint, map_location="cpu", weights_only=False
+    )
     trainer = make_trainer(cfg, 1, False, [], enable_progress_bar=False)
     (tested,) = trainer.test(module, datamodule=datamodule, verbose=False)
     return {f"test_{k.removeprefix('test/')}": round(float(v), 6) for k, v in tested.items()}
@@ -152,7 +178,9 @@ def _copy_as_mode2(mode1: Path, mode2: Path) -> None:
     update_hyperparameters(mode2, mode=2)
 
 
-def run(cfg: DictConfig | dict, sweep: SweepContext | None = None, output_dir: Path = Path(".")) -> dict:
+def run(
+    cfg: DictConfig | dict, sweep: SweepContext | None = None, output_dir: Path = Path(".")
+) -> dict:
     """Train ``predictor.model`` in mode 1 then mode 2; write checkpoints and metrics."""
     cfg = validate_config(cfg)
     pred = cfg.predictor
@@ -166,11 +194,15 @@ def run(cfg: DictConfig | dict, sweep: SweepContext | None = None, output_dir: P
             f"(predictor.require_dynamic={pred.require_dynamic}): segments are too short or static"
         )
 
-    with tracked_run(cfg, f"train_predictor[{pred.name}]", sweep=sweep or predictor_sweep(cfg)) as tracker:
+    with tracked_run(
+        cfg, f"train_predictor[{pred.name}]", sweep=sweep or predictor_sweep(cfg)
+    ) as tracker:
         tracker.set_tag("dynocc.variant", pred.name)
         tracker.set_tag("dynocc.model", pred.model)
-        tracker.set_tag("dynocc.mask_source", pred.mask_source if pred.model == "double_prong" else "n/a")
-        parameters = sum(p.numel() for p in build_module(cfg, 1).model.parameters())
+        source = mask_source(cfg)
+        if source is not None:
+            tracker.set_tag("dynocc.mask_source", source)
+        parameters = build_module(cfg, 1).parameter_count
         tracker.log_params({"model.parameters": parameters})
         mode1, val1, seconds1 = _train_mode(
             cfg, 1, datamodule, checkpoint_dir, mlflow_logger(tracker, cfg, "mode1"), init=None
@@ -188,18 +220,32 @@ def run(cfg: DictConfig | dict, sweep: SweepContext | None = None, output_dir: P
         result = {
             "name": pred.name,
             "model": pred.model,
-            "mask_source": pred.mask_source if pred.model == "double_prong" else None,
+            "mask_source": source,
             "parameters": parameters,
             "params_m": round(parameters / 1e6, 4),
             "train_windows": len(datamodule.dataset("train")),
-            "mode1": {**{k: round(v, 6) for k, v in val1.items()}, **test1, "epochs": pred.mode1.max_epochs,
-                      "seconds": round(seconds1, 1)},
-            "mode2": {**{k: round(v, 6) for k, v in val2.items()}, **test2, "epochs": pred.mode2.max_epochs,
-                      "seconds": round(seconds2, 1)},
+            "mode1": {
+                **{k: round(v, 6) for k, v in val1.items()},
+                **test1,
+                "epochs": pred.mode1.max_epochs,
+                "seconds": round(seconds1, 1),
+            },
+            "mode2": {
+                **{k: round(v, 6) for k, v in val2.items()},
+                **test2,
+                "epochs": pred.mode2.max_epochs,
+                "seconds": round(seconds2, 1),
+            },
         }
         io.write_json(metrics_path, result)
-        tracker.log_metrics({f"{mode}.{k}": v for mode in ("mode1", "mode2") for k, v in result[mode].items()
-                             if isinstance(v, (int, float))})
+        tracker.log_metrics(
+            {
+                f"{mode}.{k}": v
+                for mode in ("mode1", "mode2")
+                for k, v in result[mode].items()
+                if isinstance(v, (int, float))
+            }
+        )
         tracker.log_artifact(metrics_path)
         tracker.log_artifact(mode1, "checkpoints")
         tracker.log_artifact(mode2, "checkpoints")

@@ -9,8 +9,9 @@ the non-learned baseline. Everything is logged to one MLflow run through Lightni
 
 The RGM time-offset ablation runs this stage once per variant (``dvc.yaml`` foreach stage
 ``train_segmenter_ablation``, or a Hydra multirun); variants with the same
-``segmenter.ablation_group`` share one MLflow parent run and train under the equal budget
-of ``segmenter_ablation`` (epochs, frames per split).
+``segmenter.ablation_group`` share one MLflow parent run. Each variant trains under the equal
+budget of ``segmenter_ablation`` (epochs, frames per split), which ``dvc.yaml`` passes
+explicitly as ``segmenter.max_epochs`` and ``segmenter.max_frames_per_split``.
 """
 
 from __future__ import annotations
@@ -20,20 +21,17 @@ from pathlib import Path
 
 import lightning as L
 import torch
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 
 from dynocc import io
 from dynocc.config import validate_config
 from dynocc.lit.artifacts import update_hyperparameters
-from dynocc.lit.segmenter import (
-    METRIC_NAMES,
-    SegmenterDataModule,
-    SegmenterModule,
-    calibrate_threshold,
-    threshold_baseline_metrics,
-)
-from dynocc.stages import make_trainer, mlflow_logger, tracked_run
-from dynocc.tracking import SweepContext, repo_root
+from dynocc.lit.segmenter import SegmenterModule, calibrate_threshold
+from dynocc.lit.segmenter_data import SegmenterDataModule
+from dynocc.metrics.segmentation import ALL_CELLS_SUFFIX, METRIC_NAMES, threshold_baseline_metrics
+from dynocc.models import count_parameters
+from dynocc.stages import make_trainer, mlflow_logger, tracked_run, variant_parent
+from dynocc.tracking import SweepContext
 
 log = logging.getLogger(__name__)
 
@@ -47,12 +45,11 @@ def ablation_sweep(cfg: DictConfig) -> SweepContext | None:
     group = cfg.segmenter.ablation_group
     if not group:
         return None
-    shared = OmegaConf.to_container(cfg, resolve=True)
-    for key in ("rgm_offsets", "variant", "checkpoint_dir", "metrics_path"):
-        shared["segmenter"].pop(key, None)
-    digest = io.fingerprint(shared)[:12]
-    return SweepContext(
-        marker=repo_root() / ".dvc" / "tmp" / f"mlflow_parent_{group}_{digest}",
+    return variant_parent(
+        cfg,
+        "segmenter",
+        ("rgm_offsets", "variant", "checkpoint_dir", "metrics_path"),
+        marker=f"mlflow_parent_{group}",
         name=f"ablation:{group}",
         tags={"dynocc.sweep": "ablation", "dynocc.ablation": group},
     )
@@ -62,21 +59,24 @@ def _test(trainer: L.Trainer, module: SegmenterModule, datamodule: SegmenterData
     """Test-split metrics of ``module`` (rounded), occupied cells and ``*_all_cells``."""
     (tested,) = trainer.test(module, datamodule=datamodule, verbose=False)
     metrics = {name: round(float(tested[f"test/{name}"]), 5) for name in METRIC_NAMES}
-    metrics.update({f"{name}_all_cells": round(float(tested[f"test/{name}_all_cells"]), 5) for name in METRIC_NAMES})
+    metrics.update(
+        {
+            f"{name}{ALL_CELLS_SUFFIX}": round(float(tested[f"test/{name}{ALL_CELLS_SUFFIX}"]), 5)
+            for name in METRIC_NAMES
+        }
+    )
     return metrics
 
 
-def run(cfg: DictConfig | dict, sweep: SweepContext | None = None, output_dir: Path = Path(".")) -> dict:
+def run(
+    cfg: DictConfig | dict, sweep: SweepContext | None = None, output_dir: Path = Path(".")
+) -> dict:
     """Train, select on validation dynamic IoU, test; return the metrics written."""
     from lightning.pytorch.callbacks import ModelCheckpoint
 
     cfg = validate_config(cfg)
     seg = cfg.segmenter
     max_epochs, max_frames = seg.max_epochs, seg.max_frames_per_split
-    if seg.ablation_group:
-        # Every ablation variant trains under the same, smaller budget.
-        max_epochs = cfg.segmenter_ablation.max_epochs
-        max_frames = cfg.segmenter_ablation.max_frames_per_split
     L.seed_everything(cfg.seed, workers=True)
     checkpoint_dir = output_dir / seg.checkpoint_dir
     metrics_path = output_dir / seg.metrics_path
@@ -101,11 +101,17 @@ def run(cfg: DictConfig | dict, sweep: SweepContext | None = None, output_dir: P
         warmup_epochs=seg.warmup_epochs,
         decay_per_epoch=seg.decay_per_epoch,
     )
-    with tracked_run(cfg, f"train_segmenter[{seg.variant}]", sweep=sweep or ablation_sweep(cfg)) as tracker:
+    with tracked_run(
+        cfg, f"train_segmenter[{seg.variant}]", sweep=sweep or ablation_sweep(cfg)
+    ) as tracker:
         tracker.set_tag("dynocc.variant", seg.variant)
-        tracker.log_params({"model.parameters": sum(p.numel() for p in module.parameters())})
+        tracker.log_params({"model.parameters": count_parameters(module)})
         best = ModelCheckpoint(
-            dirpath=checkpoint_dir, filename="best", monitor="val/iou_dynamic", mode="max", save_last=True,
+            dirpath=checkpoint_dir,
+            filename="best",
+            monitor="val/iou_dynamic",
+            mode="max",
+            save_last=True,
             enable_version_counter=False,
         )
         trainer = make_trainer(cfg, max_epochs, mlflow_logger(tracker, cfg), [best])
@@ -113,7 +119,9 @@ def run(cfg: DictConfig | dict, sweep: SweepContext | None = None, output_dir: P
         resuming = seg.resume and resume.exists()
         trainer.fit(module, datamodule=datamodule, ckpt_path=str(resume) if resuming else None)
         best_path = Path(best.best_model_path or resume)
-        module = SegmenterModule.load_from_checkpoint(best_path, map_location="cpu", weights_only=False)
+        module = SegmenterModule.load_from_checkpoint(
+            best_path, map_location="cpu", weights_only=False
+        )
         argmax_metrics = _test(trainer, module, datamodule)
         threshold, val_iou = 0.5, None
         if seg.calibrate_threshold:
@@ -123,10 +131,18 @@ def run(cfg: DictConfig | dict, sweep: SweepContext | None = None, output_dir: P
         metrics = _test(trainer, module, datamodule) if threshold != 0.5 else argmax_metrics
         # recorded in the checkpoint, so generate_masks applies the same threshold
         update_hyperparameters(best_path, decision_threshold=float(threshold))
-        baseline = threshold_baseline_metrics(
-            seg.store_dir, "test", offsets or [5], dilation=seg.threshold_dilation,
-            max_frames=max_frames, seed=cfg.seed,
-        ) if offsets else {}
+        baseline = (
+            threshold_baseline_metrics(
+                seg.store_dir,
+                "test",
+                offsets,
+                dilation=seg.threshold_dilation,
+                max_frames=max_frames,
+                seed=cfg.seed,
+            )
+            if offsets
+            else {}
+        )
         result = {
             **metrics,
             "variant": seg.variant,
@@ -134,16 +150,28 @@ def run(cfg: DictConfig | dict, sweep: SweepContext | None = None, output_dir: P
             "decision_threshold": round(threshold, 4),
             "val_iou_dynamic_calibrated": None if val_iou is None else round(val_iou, 5),
             "argmax": argmax_metrics,
-            "best_epoch": int(torch.load(best_path, map_location="cpu", weights_only=False)["epoch"]),
-            "parameters": sum(p.numel() for p in module.parameters()),
+            "best_epoch": int(
+                torch.load(best_path, map_location="cpu", weights_only=False)["epoch"]
+            ),
+            "parameters": count_parameters(module),
             "rgm_threshold": {k: round(float(v), 5) for k, v in baseline.items()},
         }
         io.write_json(metrics_path, result)
         tracker.log_metrics({f"rgm_threshold.{k}": v for k, v in result["rgm_threshold"].items()})
-        tracker.log_metrics({"decision_threshold": threshold, **{f"argmax.{k}": v for k, v in argmax_metrics.items()}})
+        tracker.log_metrics(
+            {
+                "decision_threshold": threshold,
+                **{f"argmax.{k}": v for k, v in argmax_metrics.items()},
+            }
+        )
         tracker.log_artifact(metrics_path)
         tracker.log_artifact(best_path, "checkpoints")
         if best_path.name != "best.ckpt":
             io.atomic_copy(best_path, checkpoint_dir / "best.ckpt")
-    log.info("segmenter %s: test %s; threshold baseline %s", seg.variant, metrics, result["rgm_threshold"])
+    log.info(
+        "segmenter %s: test %s; threshold baseline %s",
+        seg.variant,
+        metrics,
+        result["rgm_threshold"],
+    )
     return result

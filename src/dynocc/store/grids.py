@@ -94,7 +94,9 @@ def read_segment_grids(path: Path | str) -> SegmentGrids:
         except (KeyError, OSError, ValueError, zipfile.BadZipFile, EOFError) as error:
             raise StoreError(f"store file {path} is incomplete or corrupt: {error}") from error
     width = values["sgm"].shape[-1]
-    values["dynamic_mask"] = np.unpackbits(values["dynamic_mask"], axis=-1, count=width).astype(bool)
+    values["dynamic_mask"] = np.unpackbits(values["dynamic_mask"], axis=-1, count=width).astype(
+        bool
+    )
     values["name"] = str(values["name"])
     values["resolution_m"] = float(values["resolution_m"])
     return SegmentGrids(**values)

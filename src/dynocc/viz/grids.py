@@ -48,7 +48,9 @@ def mask_rgb(mask: np.ndarray) -> np.ndarray:
     return np.where(mask[..., None], np.array(MASK_DYNAMIC), np.array(MASK_STATIC))
 
 
-def grid_panels(panels: list[tuple[str, np.ndarray]], title: str = "", extent_m: float | None = None):
+def grid_panels(
+    panels: list[tuple[str, np.ndarray]], title: str = "", extent_m: float | None = None
+):
     """One row of RGB grid images with titles; axes in metres when ``extent_m`` is given."""
     figure, axes = plt.subplots(1, len(panels), figsize=(3.2 * len(panels), 3.6), squeeze=False)
     for axis, (name, image) in zip(axes[0], panels):

@@ -50,7 +50,9 @@ def box_corners_xy(center: np.ndarray, size: np.ndarray, heading: float) -> np.n
     return local @ np.array([[c, s], [-s, c]]) + center[:2]
 
 
-def render_sweep_figure(frame: Frame, title: str = "", top_view_half_extent_m: float = 40.0, max_points: int = 60000):
+def render_sweep_figure(
+    frame: Frame, title: str = "", top_view_half_extent_m: float = 40.0, max_points: int = 60000
+):
     """Two panels: a perspective view of the sweep and a top view with the labelled boxes.
 
     Top view axes: horizontal = -y (left of the vehicle is left), vertical = x (ahead is up).
@@ -66,7 +68,9 @@ def render_sweep_figure(frame: Frame, title: str = "", top_view_half_extent_m: f
     grid = figure.add_gridspec(1, 2, width_ratios=(1.25, 1.0))
     view = figure.add_subplot(grid[0, 0], projection="3d")
     near = np.linalg.norm(points[:, :2], axis=1) < 30.0
-    view.scatter(-points[near, 1], points[near, 0], points[near, 2], c=colours[near], s=0.5, linewidths=0)
+    view.scatter(
+        -points[near, 1], points[near, 0], points[near, 2], c=colours[near], s=0.5, linewidths=0
+    )
     view.set_xlim(-30, 30)
     view.set_ylim(-30, 30)
     view.set_zlim(-2, 6)
@@ -78,7 +82,11 @@ def render_sweep_figure(frame: Frame, title: str = "", top_view_half_extent_m: f
     top = figure.add_subplot(grid[0, 1])
     top.scatter(-points[:, 1], points[:, 0], c=colours, s=0.4, linewidths=0)
     for center, size, heading, class_id, velocity in zip(
-        frame.boxes.center, frame.boxes.size, frame.boxes.heading, frame.boxes.class_id, frame.boxes.velocity
+        frame.boxes.center,
+        frame.boxes.size,
+        frame.boxes.heading,
+        frame.boxes.class_id,
+        frame.boxes.velocity,
     ):
         corners = box_corners_xy(center, size, heading)
         moving = np.linalg.norm(velocity[:2]) > 0.5
@@ -107,9 +115,13 @@ def render_sweep_figure(frame: Frame, title: str = "", top_view_half_extent_m: f
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--out", type=Path, required=True, help="PNG to write")
-    parser.add_argument("--archive", type=Path, help="frame archive to read; default: simulate from conf/")
+    parser.add_argument(
+        "--archive", type=Path, help="frame archive to read; default: simulate from conf/"
+    )
     parser.add_argument("--segment", type=int, default=0, help="segment index when simulating")
     parser.add_argument("--frame", type=int, default=10)
     parser.add_argument("overrides", nargs="*", help="Hydra overrides of conf/ when simulating")
@@ -133,7 +145,9 @@ def main(argv: list[str] | None = None) -> None:
         sim_cfg.frames_per_segment = args.frame + 1
         segment = simulate_segment(sim_cfg, cfg.seed, args.segment)
     frame = segment.frame(args.frame)
-    figure = render_sweep_figure(frame, title=f"{segment.name}, frame {min(args.frame, segment.num_frames - 1)}")
+    figure = render_sweep_figure(
+        frame, title=f"{segment.name}, frame {min(args.frame, segment.num_frames - 1)}"
+    )
     io.save_figure(args.out, figure)
     print(f"wrote {args.out} ({frame.num_points} points, {len(frame.boxes)} boxes)")
 

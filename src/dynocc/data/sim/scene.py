@@ -1,7 +1,7 @@
 """The geometric description of the simulated world at one instant, in world coordinates.
 
 This is the contract between the world model (``world.py``: town, actors, ego) and the
-ray-casting LiDAR (``lidar.py``). Everything is flat numpy arrays so the ray caster can be
+ray-casting LiDAR (``lidar``). Everything is flat numpy arrays so the ray caster can be
 compiled with numba. All lengths in metres, angles in radians, world frame (x east,
 y north, z up).
 

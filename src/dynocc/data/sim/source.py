@@ -60,12 +60,16 @@ def simulate_segment(sim_cfg, seed: int, index: int) -> Segment:
 def object_is_moving(class_id: np.ndarray, speed_mps: np.ndarray, sim_cfg) -> np.ndarray:
     """Moving flag by class threshold (vehicles vs everything else), elementwise."""
     threshold = np.where(
-        class_id == ObjectClass.VEHICLE, sim_cfg.moving_speed_vehicle_mps, sim_cfg.moving_speed_other_mps
+        class_id == ObjectClass.VEHICLE,
+        sim_cfg.moving_speed_vehicle_mps,
+        sim_cfg.moving_speed_other_mps,
     )
     return speed_mps > threshold
 
 
-def sweep_frame(world: World, lidar: LidarConfig, rng: np.random.Generator, timestamp_us: int, sim_cfg) -> Frame:
+def sweep_frame(
+    world: World, lidar: LidarConfig, rng: np.random.Generator, timestamp_us: int, sim_cfg
+) -> Frame:
     """One frame record of the world's current instant, in the ego's vehicle frame."""
     scene: Scene = world.scene()
     pose = world.ego_pose()

@@ -32,9 +32,7 @@ from dynocc.data.sim.actors import (
 )
 from dynocc.data.sim.scene import Primitives, Scene, SceneObject
 from dynocc.data.sim.town import Town, TownParams, build_town
-
-EGO_FOOTPRINT_X_M = (-0.8, 4.371)
-EGO_FOOTPRINT_Y_M = (-1.0, 1.0)
+from dynocc.grids import EGO_FOOTPRINT_X_M, EGO_FOOTPRINT_Y_M  # noqa: F401 (re-exported)
 
 
 @dataclass
@@ -90,16 +88,27 @@ class WorldConfig:
 
     def validate(self) -> None:
         """Raise ``ValueError`` naming the first bad field and its value."""
-        ints = ("blocks_x", "blocks_y", "num_moving_vehicles", "num_parked_vehicles", "num_pedestrians",
-                "num_cyclists", "lanes_per_direction", "num_dead_ends")
+        ints = (
+            "blocks_x",
+            "blocks_y",
+            "num_moving_vehicles",
+            "num_parked_vehicles",
+            "num_pedestrians",
+            "num_cyclists",
+            "lanes_per_direction",
+            "num_dead_ends",
+        )
         for name in ints:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
                 raise ValueError(f"WorldConfig.{name}={value!r} must be an integer")
         for f in dataclasses.fields(self):
             value = getattr(self, f.name)
-            if f.name not in ints and (isinstance(value, bool) or not isinstance(value, (int, float, np.number))
-                                       or not math.isfinite(float(value))):
+            if f.name not in ints and (
+                isinstance(value, bool)
+                or not isinstance(value, (int, float, np.number))
+                or not math.isfinite(float(value))
+            ):
                 raise ValueError(f"WorldConfig.{f.name}={value!r} must be a finite number")
         ranges = {
             "num_moving_vehicles": (0, 200),
@@ -156,7 +165,9 @@ class World:
     Everything is deterministic given ``(config, seed, traffic_seed)``.
     """
 
-    def __init__(self, config: WorldConfig | None = None, seed: int = 0, traffic_seed: int | None = None):
+    def __init__(
+        self, config: WorldConfig | None = None, seed: int = 0, traffic_seed: int | None = None
+    ):
         self.config = config if config is not None else WorldConfig()
         self.config.validate()
         self.town_seed = int(seed)
@@ -164,7 +175,11 @@ class World:
         self.town: Town = build_town(self.config.town_params(), self.town_seed)
         traffic_ss, ego_ss, ped_ss = np.random.SeedSequence([self.traffic_seed, 0x5EED]).spawn(3)
         self.traffic = Traffic(
-            self.town, self.config, np.random.default_rng(traffic_ss), np.random.default_rng(ego_ss), 1
+            self.town,
+            self.config,
+            np.random.default_rng(traffic_ss),
+            np.random.default_rng(ego_ss),
+            1,
         )
         self.pedestrians = Pedestrians(
             self.town, self.config, np.random.default_rng(ped_ss), self.traffic._next_track_id
@@ -225,9 +240,13 @@ class World:
         half_track = 0.5 * EGO_TRACK_M
         wx = np.array([0.0, 0.0, EGO_WHEELBASE_M, EGO_WHEELBASE_M])
         wy = np.array([half_track, -half_track, half_track, -half_track])
-        h = self.town.heightfield.height_at(e.x + c * wx - s * wy, e.y + s * wx + c * wy).astype(np.float64)
+        h = self.town.heightfield.height_at(e.x + c * wx - s * wy, e.y + s * wx + c * wy).astype(
+            np.float64
+        )
         rear_left, rear_right, front_left, front_right = h
-        pitch = -math.atan2(0.5 * (front_left + front_right - rear_left - rear_right), EGO_WHEELBASE_M)
+        pitch = -math.atan2(
+            0.5 * (front_left + front_right - rear_left - rear_right), EGO_WHEELBASE_M
+        )
         roll = math.atan2(0.5 * (rear_left + front_left - rear_right - front_right), EGO_TRACK_M)
         cp, sp = math.cos(pitch), math.sin(pitch)
         cr, sr = math.cos(roll), math.sin(roll)
@@ -258,23 +277,40 @@ class World:
         kinds = [a.kind for a in agents] + [p.kind for p in parked] + ["pedestrian"] * len(people)
         n = len(kinds)
         class_id = np.array(
-            [a.class_id for a in agents] + [int(ObjectClass.VEHICLE)] * len(parked)
+            [a.class_id for a in agents]
+            + [int(ObjectClass.VEHICLE)] * len(parked)
             + [int(ObjectClass.PEDESTRIAN)] * len(people),
             dtype=np.int64,
         )
-        track_id = np.array([a.track_id for a in agents] + [p.track_id for p in parked]
-                            + [p.track_id for p in people], dtype=np.int64)
-        size = np.array([(a.length, a.width, a.height) for a in agents] + [(p.length, p.width, p.height) for p in parked]
-                        + [(p.length, p.width, p.height) for p in people], dtype=np.float64).reshape(n, 3)
-        ro = np.array([a.rear_overhang for a in agents] + [p.rear_overhang for p in parked] + [0.0] * len(people))
-        wb = np.array([a.wheelbase for a in agents] + [p.wheelbase for p in parked] + [0.0] * len(people))
+        track_id = np.array(
+            [a.track_id for a in agents]
+            + [p.track_id for p in parked]
+            + [p.track_id for p in people],
+            dtype=np.int64,
+        )
+        size = np.array(
+            [(a.length, a.width, a.height) for a in agents]
+            + [(p.length, p.width, p.height) for p in parked]
+            + [(p.length, p.width, p.height) for p in people],
+            dtype=np.float64,
+        ).reshape(n, 3)
+        ro = np.array(
+            [a.rear_overhang for a in agents]
+            + [p.rear_overhang for p in parked]
+            + [0.0] * len(people)
+        )
+        wb = np.array(
+            [a.wheelbase for a in agents] + [p.wheelbase for p in parked] + [0.0] * len(people)
+        )
         axle_x = np.array([a.x for a in agents] + [p.x for p in parked] + [p.x for p in people])
         axle_y = np.array([a.y for a in agents] + [p.y for p in parked] + [p.y for p in people])
-        heading = np.array([a.yaw for a in agents] + [p.yaw for p in parked] + [p.heading for p in people])
+        heading = np.array(
+            [a.yaw for a in agents] + [p.yaw for p in parked] + [p.heading for p in people]
+        )
         speed = np.array([a.v for a in agents] + [0.0] * len(parked) + [0.0] * len(people))
         yaw_rate = np.array([a.yaw_rate for a in agents] + [0.0] * (len(parked) + len(people)))
         forward = 0.5 * size[:, 0] - ro
-        forward[len(agents) + len(parked):] = 0.0
+        forward[len(agents) + len(parked) :] = 0.0
         cos, sin = np.cos(heading), np.sin(heading)
         cx = axle_x + forward * cos
         cy = axle_y + forward * sin
@@ -311,25 +347,43 @@ class World:
         n = len(boxes.kind)
         flag = np.zeros(n, dtype=bool)
         parked_flag = flag.copy()
-        parked_flag[n_a:n_a + n_p] = True
+        parked_flag[n_a : n_a + n_p] = True
         merging = flag.copy()
         merging[:n_a] = [a.merge_offset > 0.0 for a in agents]
         parking = flag.copy()
         parking[:n_a] = [a.park_lane >= 0 for a in agents]
         standing = flag.copy()
-        standing[n_a + n_p:] = [p.state == PED_STANDING for p in people]
-        rear_axle = np.array([(a.x, a.y) for a in agents] + [(p.x, p.y) for p in parked]
-                             + [(p.x, p.y) for p in people]).reshape(n, 2)
+        standing[n_a + n_p :] = [p.state == PED_STANDING for p in people]
+        rear_axle = np.array(
+            [(a.x, a.y) for a in agents]
+            + [(p.x, p.y) for p in parked]
+            + [(p.x, p.y) for p in people]
+        ).reshape(n, 2)
         lane_offset = np.full(n, np.nan)
         lane_offset[:n_a] = [a.lateral for a in agents]
         lane_point = np.full((n, 2), np.nan)
         if n_a:
             ahead = TRACKING_POINT * np.array([a.wheelbase for a in agents])
             yaw = np.array([a.yaw for a in agents])
-            lane_point[:n_a] = rear_axle[:n_a] + ahead[:, None] * np.stack([np.cos(yaw), np.sin(yaw)], axis=1)
-        desired = np.array([a.desired_speed for a in agents] + [0.0] * n_p + [p.v_des for p in people])
+            lane_point[:n_a] = rear_axle[:n_a] + ahead[:, None] * np.stack(
+                [np.cos(yaw), np.sin(yaw)], axis=1
+            )
+        desired = np.array(
+            [a.desired_speed for a in agents] + [0.0] * n_p + [p.v_des for p in people]
+        )
         speed = np.linalg.norm(boxes.velocity[:, :2], axis=1)
-        return ActorStates(boxes, speed, parked_flag, merging, parking, standing, rear_axle, lane_offset, lane_point, desired)
+        return ActorStates(
+            boxes,
+            speed,
+            parked_flag,
+            merging,
+            parking,
+            standing,
+            rear_axle,
+            lane_offset,
+            lane_point,
+            desired,
+        )
 
     # ---- scene ------------------------------------------------------------------------
 

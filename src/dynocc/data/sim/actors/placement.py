@@ -1,0 +1,139 @@
+"""Traffic setup: parked vehicles in the parking strips, the ego and the moving agents.
+
+Part of :class:`~dynocc.data.sim.actors.traffic.Traffic` (a mixin); the order of random
+draws is that of the construction in ``Traffic.__init__``.
+"""
+
+from __future__ import annotations
+
+import math
+
+from dynocc.data.frame import ObjectClass
+from dynocc.data.sim.actors.constants import (
+    CYCLIST_OFFSET_M,
+    EGO_HEIGHT_M,
+    EGO_LENGTH_M,
+    EGO_REAR_OVERHANG_M,
+    EGO_WHEELBASE_M,
+    EGO_WIDTH_M,
+    HARD_SPEED_LIMIT_MPS,
+)
+from dynocc.data.sim.actors.lane_agent import LaneAgent
+from dynocc.data.sim.actors.parking import ParkedVehicle
+from dynocc.data.sim.actors.vehicle_types import (
+    MOVING_MIX,
+    PARKED_MIX,
+    VEHICLE_TYPES,
+    VehicleType,
+    _pick,
+    _sample_vehicle_dims,
+)
+
+
+class PlacementMixin:
+    """Places the parked vehicles and the lane agents (ego first) at construction."""
+
+    def _new_id(self) -> int:
+        tid = self._next_track_id
+        self._next_track_id += 1
+        return tid
+
+    def _place_parked(self, count: int):
+        rng = self.rng
+        spots = []
+        for seg in self.segments:
+            for a, b in seg.parking:
+                pos = a + float(rng.uniform(0.0, 3.0))
+                while True:
+                    kind = _pick(rng, PARKED_MIX)
+                    dims = _sample_vehicle_dims(rng, kind)
+                    if pos + dims[0] > b:
+                        break
+                    spots.append((seg.index, pos + dims[0] / 2, kind, dims))
+                    pos += dims[0] + float(rng.uniform(1.2, 6.0))
+        if count > len(spots):
+            raise ValueError(
+                f"WorldConfig.num_parked_vehicles={count} exceeds the {len(spots)} parking spots"
+            )
+        chosen = sorted(rng.choice(len(spots), size=count, replace=False).tolist())
+        offset = self.town.params.parking_offset_m
+        for k in chosen:
+            lane, s_center, kind, (length, width, height, ro, wb) = spots[k]
+            line = self.segments[lane].centreline
+            px, py, dx, dy = line.pose_at(s_center)
+            yaw = math.atan2(dy, dx)
+            back = 0.5 * length - ro
+            x = px + offset * dy - back * dx
+            y = py - offset * dx - back * dy
+            self.parked.append(
+                ParkedVehicle(
+                    self._new_id(), kind, lane, s_center, x, y, yaw, length, width, height, ro, wb
+                )
+            )
+
+    def _init_agent(self, agent: LaneAgent, dims, vt: VehicleType | None):
+        rng = self.rng
+        agent.set_dims(*dims)
+        if vt is not None:
+            agent.class_id = int(vt.class_id)
+            agent.max_steer = vt.max_steer
+            agent.a_max = float(rng.uniform(*vt.accel))
+            agent.desired_speed = float(min(rng.uniform(*vt.desired_speed), HARD_SPEED_LIMIT_MPS))
+        agent.b_comf = 2.5 if agent.kind != "cyclist" else 2.0
+        agent.headway_s = float(rng.uniform(1.1, 1.6))
+        agent.min_gap_m = 2.0 if agent.kind != "cyclist" else 1.5
+
+    def _place_moving(self, config, ego_rng):
+        rng = self.rng
+        lanes = [s for s in self.segments if s.kind == "lane" and s.length > 25.0]
+        taken: dict[int, list[tuple[float, float]]] = {}
+
+        def try_place(agent: LaneAgent, tries: int = 400) -> bool:
+            for _ in range(tries):
+                seg = lanes[int(rng.integers(len(lanes)))]
+                lo = agent.rear_overhang + 2.0
+                hi = seg.length - agent.front_ext - 16.0
+                if hi <= lo:
+                    continue
+                s = float(rng.uniform(lo, hi))
+                body = (s - agent.rear_overhang - 4.0, s + agent.front_ext + 4.0)
+                if any(body[0] < b and a < body[1] for a, b in taken.get(seg.index, [])):
+                    continue
+                taken.setdefault(seg.index, []).append(body)
+                agent.route = [seg.index]
+                agent.s = s
+                px, py, dx, dy = seg.centreline.pose_at(s)
+                agent.x = px + agent.lateral * dy
+                agent.y = py - agent.lateral * dx
+                agent.yaw = math.atan2(dy, dx)
+                self._extend_route(agent)
+                return True
+            return False
+
+        ego = LaneAgent(0, "ego", ego_rng)
+        ego.set_dims(EGO_LENGTH_M, EGO_WIDTH_M, EGO_HEIGHT_M, EGO_REAR_OVERHANG_M, EGO_WHEELBASE_M)
+        ego.class_id = int(ObjectClass.VEHICLE)
+        ego.max_steer = 0.6
+        ego.a_max = 1.8
+        ego.b_comf = 2.5
+        ego.headway_s = 1.4
+        ego.min_gap_m = 2.5
+        ego.desired_speed = float(config.ego_max_speed_mps)
+        if not try_place(ego, 2000):
+            raise ValueError("could not place the ego vehicle")
+        self.agents.append(ego)
+        specs = [_pick(rng, MOVING_MIX) for _ in range(config.num_moving_vehicles)]
+        specs += ["cyclist"] * config.num_cyclists
+        for kind in specs:
+            agent = LaneAgent(self._new_id(), kind, rng)
+            if kind == "cyclist":
+                agent.lateral = CYCLIST_OFFSET_M
+            self._init_agent(agent, _sample_vehicle_dims(rng, kind), VEHICLE_TYPES[kind])
+            if not try_place(agent):
+                field_name = "num_cyclists" if kind == "cyclist" else "num_moving_vehicles"
+                value = getattr(config, field_name)
+                raise ValueError(
+                    f"WorldConfig.{field_name}={value} does not fit on the town's lanes"
+                )
+            agent.v = float(rng.uniform(0.0, 0.6)) * min(agent.desired_speed, 8.0)
+            self.agents.append(agent)

@@ -1,0 +1,224 @@
+"""Town-builder step: where the static structures go.
+
+Building lines are filled with lots (buildings, walls, hedges, trees, standing spots for
+idle pedestrians) on a coarse occupancy grid so nothing overlaps; street lights and trees
+line the curb side of the sidewalks; signs and traffic lights stand at the junction
+approaches. World frame, metres.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from dynocc.data.sim.scene import SceneObject
+from dynocc.data.sim.town.polyline import _rot90
+from dynocc.data.sim.town.records import CONTROL_SIGNAL
+
+
+class StaticLayoutMixin:
+    """Places every static structure (see the module docstring); sets
+    ``static_primitives``, ``static_objects``, ``standing`` and ``furniture``."""
+
+    def _init_occupancy(self):
+        """Coarse (0.5 m) grid of cells already taken: roads, sidewalks, placed structures."""
+        res = 0.5
+        xmin, ymin, xmax, ymax = self.bounds
+        nx = int((xmax - xmin) / res)
+        ny = int((ymax - ymin) / res)
+        fine_res = self.p.heightfield_resolution_m
+        ci = np.clip(
+            ((xmin + res * (np.arange(nx) + 0.5)) - xmin) / fine_res, 0, self.road_dist.shape[0] - 1
+        )
+        cj = np.clip(
+            ((ymin + res * (np.arange(ny) + 0.5)) - ymin) / fine_res, 0, self.road_dist.shape[1] - 1
+        )
+        sampled = self.road_dist[
+            np.round(ci).astype(int)[:, None], np.round(cj).astype(int)[None, :]
+        ]
+        limit = self.p.half_road_width_m + self.p.sidewalk_width_m - 0.3
+        self.occupied = sampled < limit
+        self.occ_res = res
+        self.occ_origin = np.array([xmin, ymin])
+        del self.road_dist
+
+    def _footprint_cells(self, centre, yaw, length, width):
+        step = 0.35
+        u = np.arange(-length / 2 + 0.05, length / 2, step)
+        v = np.arange(-width / 2 + 0.05, width / 2, step)
+        if len(u) == 0:
+            u = np.array([0.0])
+        if len(v) == 0:
+            v = np.array([0.0])
+        uu, vv = np.meshgrid(
+            np.append(u, length / 2 - 0.05), np.append(v, width / 2 - 0.05), indexing="ij"
+        )
+        c, s = math.cos(yaw), math.sin(yaw)
+        x = centre[0] + c * uu - s * vv
+        y = centre[1] + s * uu + c * vv
+        i = np.floor((x - self.occ_origin[0]) / self.occ_res).astype(int).ravel()
+        j = np.floor((y - self.occ_origin[1]) / self.occ_res).astype(int).ravel()
+        return i, j
+
+    def _try_occupy(self, centre, yaw, length, width) -> bool:
+        i, j = self._footprint_cells(centre, yaw, length, width)
+        nx, ny = self.occupied.shape
+        if i.min() < 0 or j.min() < 0 or i.max() >= nx or j.max() >= ny:
+            return False
+        if self.occupied[i, j].any():
+            return False
+        self.occupied[i, j] = True
+        return True
+
+    def _frontage(self, origin, along, outward, length):
+        """Fill one road side's building line (from ``origin`` along ``along``) with lots."""
+        rng = self.rng
+        yaw = math.atan2(along[1], along[0])
+        pos = float(rng.uniform(0.0, 3.0))
+        while pos < length - 4.0:
+            r = rng.random()
+            width = float(rng.uniform(7.0, 20.0))
+            width = min(width, length - pos)
+            if width < 4.0:
+                break
+            front = origin + (pos + width / 2) * along
+            if r < 0.7:
+                depth = float(rng.uniform(8.0, 18.0))
+                h = rng.random()
+                height = float(
+                    rng.uniform(4.0, 9.0)
+                    if h < 0.5
+                    else rng.uniform(9.0, 16.0)
+                    if h < 0.85
+                    else rng.uniform(16.0, 30.0)
+                )
+                setback = 0.0 if rng.random() < 0.8 else float(rng.uniform(2.5, 5.0))
+                placed = False
+                for d in (depth, depth * 0.6):
+                    centre = front + (setback + d / 2) * outward
+                    if self._try_occupy(centre, yaw, width, d):
+                        self._box("building", centre, yaw, width, d, height)
+                        placed = True
+                        break
+                if not placed:
+                    pos += 3.0  # blocked (usually by a corner building): slide along and retry
+                    continue
+                if setback > 0:
+                    hedge_c = front + 0.6 * outward
+                    if self._try_occupy(hedge_c, yaw, width * 0.9, 0.9):
+                        self._box(
+                            "hedge", hedge_c, yaw, width * 0.9, 0.9, float(rng.uniform(0.8, 1.4))
+                        )
+            elif r < 0.8:
+                centre = front + 0.2 * outward
+                if self._try_occupy(centre, yaw, width, 0.3):
+                    self._box("wall", centre, yaw, width, 0.3, float(rng.uniform(1.4, 2.6)))
+                    tree_xy = front + float(rng.uniform(3.0, 6.0)) * outward
+                    if rng.random() < 0.6 and self._try_occupy(tree_xy, 0.0, 0.8, 0.8):
+                        self._tree(tree_xy)
+            elif r < 0.91:
+                hedge_w = float(rng.uniform(0.7, 1.2))
+                centre = front + (0.2 + hedge_w / 2) * outward
+                if self._try_occupy(centre, yaw, width, hedge_w):
+                    self._box("hedge", centre, yaw, width, hedge_w, float(rng.uniform(0.7, 1.5)))
+            else:
+                tree_xy = front + float(rng.uniform(2.0, 5.0)) * outward
+                if self._try_occupy(tree_xy, 0.0, 0.8, 0.8):
+                    self._tree(tree_xy)
+            pos += width
+            if rng.random() < 0.55:
+                gap = float(rng.uniform(2.5, 8.0))
+                spot = origin + (pos + gap / 2) * along + 1.2 * outward
+                if gap >= 3.0 and self._try_occupy(spot, yaw, 1.0, 1.0):
+                    self.standing.append(
+                        (spot[0], spot[1], yaw + math.pi / 2 * (1 if rng.random() < 0.5 else -1))
+                    )
+                pos += gap
+
+    def _build_static(self):
+        p = self.p
+        rng = self.rng
+        self.static_objects: list[SceneObject] = []
+        self.boxes = []
+        self.cylinders = []
+        self.spheres = []
+        self.standing = []
+        self.furniture = []
+        self._init_occupancy()
+        hw = p.half_road_width_m
+        building_line = hw + p.sidewalk_width_m
+        corner_clear = hw + p.sidewalk_width_m + 2.0
+
+        for road in self.roads:
+            line = road.centreline
+            ends_at_junction = road.end_junction >= 0
+            for side in (+1, -1):
+                # Straight pieces of this side, away from junction corners.
+                q = line.points
+                s = line.s
+                for i in range(len(q) - 1):
+                    piece_len = s[i + 1] - s[i]
+                    if piece_len < 10.0:
+                        continue
+                    a0 = s[i] + (building_line if i == 0 else 0.0)
+                    a1 = s[i + 1] - (
+                        building_line if (i == len(q) - 2 and ends_at_junction) else 0.0
+                    )
+                    if i == len(q) - 2 and not ends_at_junction:
+                        a1 = s[i + 1] - p.dead_end_disc_radius_m - p.sidewalk_width_m
+                    if a1 - a0 < 6.0:
+                        continue
+                    d = line.directions[i]
+                    normal = _rot90(d) * side
+                    origin = q[i] + (a0 - s[i]) * d + building_line * normal
+                    if side > 0:
+                        self._frontage(origin, d, normal, a1 - a0)
+                    else:
+                        # Walk the right side in the opposite direction so "outward" is left of travel.
+                        end = q[i] + (a1 - s[i]) * d + building_line * normal
+                        self._frontage(end, -d, normal, a1 - a0)
+
+                # Street furniture on the curb side of the sidewalk.
+                lights = rng.random() < 0.7 and (side > 0) == (road.index % 2 == 0)
+                trees = rng.random() < 0.55
+                if not (lights or trees):
+                    continue
+                far_clear = corner_clear if ends_at_junction else p.dead_end_disc_radius_m + 2.0
+                usable = line.length - corner_clear - far_clear
+                if usable < 5.0:
+                    continue
+                side_line = line.offset(side * p.furniture_offset_m)
+                scale = side_line.length / line.length
+                if lights:
+                    a = corner_clear + float(rng.uniform(2, 10))
+                    while a < line.length - far_clear:
+                        xy = side_line.points_at(np.array([a * scale]))[0]
+                        tangent = side_line.tangents_at(np.array([a * scale]))[0]
+                        self._street_light(xy, -side * _rot90(tangent))
+                        self.furniture.append(xy)
+                        a += float(rng.uniform(26, 36))
+                if trees:
+                    a = corner_clear + float(rng.uniform(2, 8))
+                    while a < line.length - far_clear:
+                        xy = side_line.points_at(np.array([a * scale]))[0]
+                        if all(np.linalg.norm(xy - f) > 2.5 for f in self.furniture[-40:]):
+                            self._tree(xy)
+                            self.furniture.append(xy)
+                        a += float(rng.uniform(9, 15))
+
+        # Signs and traffic lights at the junction approaches (right side of incoming traffic).
+        for junction in self.junctions:
+            for arm in junction.arms:
+                u = arm.direction
+                left = _rot90(u)
+                xy = junction.position + (p.stop_setback_m + 0.5) * u + p.furniture_offset_m * left
+                if junction.control == CONTROL_SIGNAL:
+                    reach = hw - 0.5 * p.lane_width_m + 0.3
+                    self._traffic_light(xy, u, -left, reach)
+                    self.furniture.append(xy)
+                elif arm.stop_sign:
+                    self._stop_sign(xy, u)
+                    self.furniture.append(xy)
+
+        self.static_primitives = self._primitives()

@@ -1,0 +1,156 @@
+"""The town's ground: the smooth terrain shape and the heightfield with curbs.
+
+Heights in metres, world frame (x east, y north, z up). :class:`TerrainMixin` is the
+terrain step of the town builder (see :mod:`dynocc.data.sim.town.builder`).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from dynocc.data.sim.scene import Heightfield
+
+
+class TerrainShape:
+    """The smooth ground ``z = slope . (x, y) + sum of cosine bumps`` (no curbs), metres."""
+
+    def __init__(
+        self,
+        gradient: np.ndarray,
+        wave_vectors: np.ndarray,
+        phases: np.ndarray,
+        amplitudes: np.ndarray,
+        z_offset: float,
+    ):
+        self.gradient = gradient  # (2,)
+        self.wave_vectors = wave_vectors  # (C, 2) rad/m
+        self.phases = phases  # (C,)
+        self.amplitudes = amplitudes  # (C,)
+        self.z_offset = z_offset
+
+    def height(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        x = np.asarray(x, dtype=np.float64)
+        y = np.asarray(y, dtype=np.float64)
+        arg = (
+            x[..., None] * self.wave_vectors[:, 0]
+            + y[..., None] * self.wave_vectors[:, 1]
+            + self.phases
+        )
+        return (
+            self.gradient[0] * x
+            + self.gradient[1] * y
+            + np.sum(self.amplitudes * np.cos(arg), axis=-1)
+            + self.z_offset
+        )
+
+    def gradient_at(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """``(..., 2)`` terrain gradient ``(dz/dx, dz/dy)``."""
+        x = np.asarray(x, dtype=np.float64)
+        y = np.asarray(y, dtype=np.float64)
+        arg = (
+            x[..., None] * self.wave_vectors[:, 0]
+            + y[..., None] * self.wave_vectors[:, 1]
+            + self.phases
+        )
+        s = -self.amplitudes * np.sin(arg)
+        return np.stack(
+            [
+                self.gradient[0] + s @ self.wave_vectors[:, 0],
+                self.gradient[1] + s @ self.wave_vectors[:, 1],
+            ],
+            axis=-1,
+        )
+
+    def grid(self, xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
+        """``(len(xs), len(ys))`` float32 heights on a grid, via a separable product."""
+        kx = self.wave_vectors[:, 0]
+        ky = self.wave_vectors[:, 1]
+        ax = xs[:, None] * kx + self.phases
+        ay = ys[:, None] * ky
+        left = np.concatenate([self.amplitudes * np.cos(ax), -self.amplitudes * np.sin(ax)], axis=1)
+        right = np.concatenate([np.cos(ay), np.sin(ay)], axis=1).T
+        h = left.astype(np.float32) @ right.astype(np.float32)  # float32 keeps memory low
+        h += (self.gradient[0] * xs + self.z_offset).astype(np.float32)[:, None]
+        h += (self.gradient[1] * ys).astype(np.float32)[None, :]
+        return h
+
+
+class TerrainMixin:
+    """Town-builder step: samples the terrain over the road network's extent.
+
+    Sets ``heightfield`` (curbs included: sidewalks and lots are raised by
+    ``curb_height_m``), ``terrain_shape``, ``bounds``, ``road_dist`` (distance of every
+    sample to the nearest road centreline, used to place structures) and ``grid_axes``.
+    """
+
+    def _terrain(self):
+        p = self.p
+        res = p.heightfield_resolution_m
+        hw = p.half_road_width_m
+        cut = hw + p.sidewalk_width_m + 1.0
+        all_pts = [r.centreline.points for r in self.roads]
+        pts = np.concatenate(all_pts)
+        margin = hw + p.sidewalk_width_m + 26.0
+        xmin, ymin = pts.min(axis=0) - margin
+        xmax, ymax = pts.max(axis=0) + margin
+        xmin = math.floor(xmin / res) * res
+        ymin = math.floor(ymin / res) * res
+        nx = int(math.ceil((xmax - xmin) / res)) + 1
+        ny = int(math.ceil((ymax - ymin) / res)) + 1
+        xs = xmin + res * np.arange(nx)
+        ys = ymin + res * np.arange(ny)
+
+        # Distance from every sample to the nearest road centreline (capped), and discs.
+        road_dist = np.full((nx, ny), np.inf, dtype=np.float32)
+        pieces = []
+        for road in self.roads:
+            q = road.centreline.points
+            for a, b in zip(q[:-1], q[1:]):
+                pieces.append((a, b, 0.0))
+            if road.dead_end_centre is not None:
+                c = road.dead_end_centre
+                pieces.append((c, c, p.dead_end_disc_radius_m - hw))
+        for a, b, extra in pieces:
+            lo = np.minimum(a, b) - cut - extra
+            hi = np.maximum(a, b) + cut + extra
+            i0 = max(0, int((lo[0] - xmin) / res))
+            i1 = min(nx, int((hi[0] - xmin) / res) + 2)
+            j0 = max(0, int((lo[1] - ymin) / res))
+            j1 = min(ny, int((hi[1] - ymin) / res) + 2)
+            if i0 >= i1 or j0 >= j1:
+                continue
+            gx = xs[i0:i1, None] - a[0]
+            gy = ys[None, j0:j1] - a[1]
+            ab = b - a
+            denom = float(ab @ ab)
+            if denom > 0:
+                t = np.clip((gx * ab[0] + gy * ab[1]) / denom, 0.0, 1.0)
+            else:
+                t = 0.0
+            d = np.sqrt((gx - t * ab[0]) ** 2 + (gy - t * ab[1]) ** 2) - extra
+            np.minimum(road_dist[i0:i1, j0:j1], d.astype(np.float32), out=road_dist[i0:i1, j0:j1])
+
+        # Smooth ground: a plane of random direction plus a few long cosine bumps.
+        slope_dir = self.rng.uniform(0, 2 * math.pi)
+        slope = p.terrain_slope * self.rng.uniform(0.6, 1.2)
+        gradient = slope * np.array([math.cos(slope_dir), math.sin(slope_dir)])
+        n_waves = 6
+        wavelengths = p.terrain_bump_wavelength_m * self.rng.uniform(0.8, 1.6, n_waves)
+        angles = self.rng.uniform(0, 2 * math.pi, n_waves)
+        wave_vectors = (2 * math.pi / wavelengths)[:, None] * np.stack(
+            [np.cos(angles), np.sin(angles)], axis=1
+        )
+        phases = self.rng.uniform(0, 2 * math.pi, n_waves)
+        amplitudes = np.full(n_waves, p.terrain_bump_amplitude_m * math.sqrt(2.0 / n_waves) * 0.7)
+        centre = np.array([0.5 * (xmin + xmax), 0.5 * (ymin + ymax)])
+        shape = TerrainShape(gradient, wave_vectors, phases, amplitudes, 0.0)
+        shape.z_offset = -float(shape.height(centre[0], centre[1]))
+        heights = shape.grid(xs, ys)
+        heights[road_dist > hw] += np.float32(p.curb_height_m)  # sidewalks and lots are raised
+        self.heightfield = Heightfield(np.array([xmin, ymin]), res, heights)
+        self.terrain_shape = shape
+        self.bounds = (float(xmin), float(ymin), float(xs[-1]), float(ys[-1]))
+        self.road_dist = road_dist
+        self.grid_axes = (xs, ys)

@@ -1,0 +1,71 @@
+"""The contract of a predictor family: what :class:`dynocc.lit.predictor.PredictorModule`
+delegates to. One file per family in this package registers its class with
+``@register("forecaster", "<name>")``; the name is what ``predictor.model`` selects."""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar
+
+import torch
+from torch import nn
+
+from dynocc.models import build, count_parameters
+
+Batch = dict[str, Any]
+LossParts = dict[str, torch.Tensor]
+
+
+class ForecasterFamily:
+    """Base class of a predictor family (see ``docs/method.md``, "Double-prong prediction",
+    for the two training modes).
+
+    Class attributes:
+        network: name of the ``nn.Module`` in the ``"predictor"`` registry
+            (:mod:`dynocc.models`); its keyword arguments are ``predictor.networks.<family>``.
+        reads_masks: whether the family reads the ``mask`` of a batch (the dynamic mask that
+            splits its inputs). A family that does not is trained and evaluated with mask
+            source None (the data then carry an all-static mask that it never reads).
+
+    An instance lives inside one module and sees its ``hparams`` (``observed``, ``mode``,
+    loss weights, ``seed`` ...). Every method gets the module, so that it may read the
+    network (``module.model``), the optimiser step (``module.global_step``) or the trainer.
+    Batches are :class:`dynocc.lit.predictor_data.SequenceDataset` dicts: ``masses (B, T, 2,
+    H, W)``, ``mask`` / ``true_mask (B, T, 1, H, W)``, ``poses (B, T, 4, 4)``.
+    """
+
+    network: ClassVar[str]
+    reads_masks: ClassVar[bool] = False
+
+    def __init__(self, hparams: Any) -> None:
+        self.hparams = hparams
+
+    def build_network(self, **kwargs: Any) -> nn.Module:
+        """The family's network, ``build("predictor", network, **kwargs)``."""
+        return build("predictor", self.network, **kwargs)
+
+    def parameter_count(self, model: nn.Module) -> int:
+        """Trainable parameters of the family's network."""
+        return count_parameters(model)
+
+    def predict_future(self, module: Any, batch: Batch) -> torch.Tensor:
+        """``(B, T - observed, 2, H, W)`` masses of frames ``observed .. T-1``, free-running
+        after ``observed`` frames (frames ``>= observed`` of the batch are never read)."""
+        raise NotImplementedError
+
+    def mode1_loss(self, module: Any, batch: Batch) -> tuple[torch.Tensor, LossParts]:
+        """``(loss, parts)`` of mode 1 (t+1, teacher forcing over all frames)."""
+        raise NotImplementedError
+
+    def mode2_loss(
+        self, module: Any, batch: Batch, training: bool
+    ) -> tuple[torch.Tensor, LossParts]:
+        """``(loss, parts)`` of mode 2 (recursive after ``observed``); ``training`` is True in
+        ``training_step`` (a family may then use scheduled sampling)."""
+        raise NotImplementedError
+
+    def training_logs(self, module: Any) -> dict[str, float]:
+        """Extra per-step values to log in training (e.g. a scheduled-sampling probability)."""
+        return {}
+
+
+__all__ = ["Batch", "ForecasterFamily", "LossParts"]

@@ -1,0 +1,50 @@
+"""The paper's double-prong PredNet: a static and a dynamic prong split by the dynamic mask,
+fused by Dempster's rule (:mod:`dynocc.models.double_prong`). See ``docs/method.md``,
+"Double-prong prediction".
+
+Mode 1: ``loss = sum_t w_t E0_static(t) + dynamic_weight * sum_t w_t E0_dynamic(t)`` (batch
+mean; Lotter's time weights, :func:`dynocc.lit.forecasters.prednet.weighted_layer0_loss`).
+Mode 2: ``loss = full_weight * full + 1 * dynamic``; ``full`` the MAE of the fused masses
+against the target masses over frames ``1 .. T-1``, ``dynamic`` the MAE of the dynamic
+prong's output against ``masses * true_mask`` over the same frames.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from dynocc.lit.forecasters._family import Batch, ForecasterFamily, LossParts
+from dynocc.lit.forecasters.prednet import weighted_layer0_loss
+from dynocc.registry import register
+
+
+@register("forecaster", "double_prong")
+class DoubleProngFamily(ForecasterFamily):
+    """Reads the dynamic mask of each frame (``batch["mask"]``, from the configured source)."""
+
+    network = "double_prong"
+    reads_masks = True
+
+    def predict_future(self, module, batch: Batch) -> torch.Tensor:
+        k = int(self.hparams.observed)
+        return module.model(batch["masses"], batch["mask"], observed=k)["fused"][:, k:]
+
+    def mode1_loss(self, module, batch: Batch) -> tuple[torch.Tensor, LossParts]:
+        out = module.model(batch["masses"], batch["mask"], observed=None)
+        parts = {
+            "static": weighted_layer0_loss(out["errors_static"]),
+            "dynamic": weighted_layer0_loss(out["errors_dynamic"]),
+        }
+        return parts["static"] + self.hparams.dynamic_weight * parts["dynamic"], parts
+
+    def mode2_loss(self, module, batch: Batch, training: bool) -> tuple[torch.Tensor, LossParts]:
+        masses, k = batch["masses"], int(self.hparams.observed)
+        target = masses[:, 1:]
+        out = module.model(masses, batch["mask"], observed=k)
+        parts = {"full": (out["fused"][:, 1:] - target).abs().mean()}
+        dynamic_target = target * batch["true_mask"][:, 1:]
+        parts["dynamic"] = (out["dynamic"][:, 1:] - dynamic_target).abs().mean()
+        return self.hparams.full_weight * parts["full"] + parts["dynamic"], parts
+
+
+__all__ = ["DoubleProngFamily"]

@@ -1,0 +1,121 @@
+"""Evaluation shared by every occupancy forecaster, and the trivial baselines as modules.
+
+Evaluation (``val`` / ``test``) runs free after ``observed`` frames and logs
+``{stage}/mse`` (MSE of the occupancy probability ``p = 0.5 m_O + 0.5 (1 - m_F)`` over the
+predicted frames, every cell) and ``{stage}/dynamic_mse`` (the same with the ground-truth mask
+applied to both sides); see ``docs/method.md``, "Metrics".
+"""
+
+from __future__ import annotations
+
+import lightning as L
+import numpy as np
+import torch
+
+from dynocc.grids import EGO_FOOTPRINT_X_M, EGO_FOOTPRINT_Y_M
+from dynocc.metrics import OccupancyPredictionMetrics, ego_compensated_last_frame, last_frame
+from dynocc.metrics.baselines import BASELINE_KINDS
+from dynocc.metrics.occupancy import occupancy_probability
+
+
+class OccupancyForecaster(L.LightningModule):
+    """Evaluation shared by the learned predictors and the trivial baselines.
+
+    Subclasses implement :meth:`predict_future` and set ``hparams.observed``. ``test_step``
+    feeds :class:`dynocc.metrics.OccupancyPredictionMetrics` (MSE, dynamic MSE, Image
+    Similarity per window and step); after ``Trainer.test``, :attr:`test_summary` holds its
+    ``compute()`` as numpy arrays and :attr:`test_per_sequence` the ``(N, S)`` values.
+    """
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.test_metrics = OccupancyPredictionMetrics()
+        self.test_summary: dict[str, np.ndarray] | None = None
+        self.test_per_sequence: dict[str, np.ndarray] | None = None
+
+    def predict_future(self, batch: dict) -> torch.Tensor:
+        """``(B, T - observed, 2, H, W)`` predicted masses of frames ``observed .. T-1``."""
+        raise NotImplementedError
+
+    def _forecast_metrics(
+        self, batch: dict, future: torch.Tensor, stage: str, extra: dict | None = None
+    ) -> dict:
+        k = int(self.hparams.observed)
+        predicted = occupancy_probability(future)
+        truth = occupancy_probability(batch["masses"][:, k:])
+        true_mask = batch["true_mask"][:, k:, 0]
+        values = {
+            **(extra or {}),
+            "mse": (predicted - truth).pow(2).mean(),
+            "dynamic_mse": ((predicted - truth) * true_mask).pow(2).mean(),
+        }
+        if stage == "test":
+            self.test_metrics.update(future, batch["masses"][:, k:], true_mask)
+        size = batch["masses"].shape[0]
+        for key, value in values.items():
+            self.log(
+                f"{stage}/{key}", value, batch_size=size, sync_dist=True, prog_bar=key == "mse"
+            )
+        return values
+
+    def test_step(self, batch: dict, batch_idx: int) -> dict[str, torch.Tensor]:
+        return self._forecast_metrics(batch, self.predict_future(batch), "test")
+
+    def on_test_epoch_start(self) -> None:
+        self.test_metrics.reset()
+
+    def on_test_epoch_end(self) -> None:
+        self.test_summary = {
+            k: v.detach().cpu().numpy() for k, v in self.test_metrics.compute().items()
+        }
+        self.test_per_sequence = {
+            k: v.detach().cpu().numpy() for k, v in self.test_metrics.per_sequence().items()
+        }
+        self.log(
+            "test/image_similarity", float(self.test_summary["image_similarity"]), sync_dist=False
+        )
+
+
+class TrivialForecaster(OccupancyForecaster):
+    """The trivial baselines of every table (:mod:`dynocc.metrics.baselines`), as modules
+    that ``Trainer.test`` runs like a trained predictor.
+
+    Args:
+        kind: ``"last_frame"`` (the last observed eOGM repeated) or
+            ``"ego_compensated_last_frame"`` (moved by the known future ego motion).
+        observed: observed frames.
+        resolution_m: grid resolution, metres.
+        ego_x_m, ego_y_m: the ego footprint (vehicle frame, metres) kept in place by the
+            ego-compensated baseline.
+    """
+
+    KINDS = BASELINE_KINDS
+
+    def __init__(
+        self,
+        kind: str,
+        observed: int = 5,
+        resolution_m: float = 1.0 / 3.0,
+        ego_x_m: tuple[float, float] = EGO_FOOTPRINT_X_M,
+        ego_y_m: tuple[float, float] = EGO_FOOTPRINT_Y_M,
+    ):
+        super().__init__()
+        if kind not in self.KINDS:
+            raise ValueError(f"kind must be one of {self.KINDS}, got {kind!r}")
+        self.save_hyperparameters()
+
+    def predict_future(self, batch: dict) -> torch.Tensor:
+        masses, k = batch["masses"], int(self.hparams.observed)
+        if self.hparams.kind == "last_frame":
+            return last_frame(masses, k)
+        from dynocc.grids import GridSpec
+        from dynocc.grids.raytrace import ego_footprint_mask
+
+        spec = GridSpec(size=masses.shape[-1], resolution_m=self.hparams.resolution_m)
+        ego = ego_footprint_mask(spec, tuple(self.hparams.ego_x_m), tuple(self.hparams.ego_y_m))
+        return ego_compensated_last_frame(
+            masses, batch["poses"], k, self.hparams.resolution_m, ego_mask=ego
+        )
+
+
+__all__ = ["OccupancyForecaster", "TrivialForecaster"]

@@ -1,0 +1,195 @@
+"""Predictor data: windows of consecutive eOGM frames of the grid store.
+
+Items (one item = one window of ``T`` consecutive frames of one segment)
+    * ``masses (T, 2, H, W)`` float32: the stored eOGM ``(m_O, m_F)``.
+    * ``mask (T, 1, H, W)`` float32: the mask that splits static / dynamic inputs of the
+      double-prong model: the ground-truth ``dynamic_mask`` (``mask_source="gt"``), the
+      segmenter's predicted masks (``"predicted"``, read from ``masks_dir`` in the format of
+      :mod:`dynocc.store.masks`), or zeros (``"none"``: everything static).
+    * ``true_mask (T, 1, H, W)`` float32: always the ground-truth dynamic mask (dynamic loss
+      of mode 2, dynamic metrics).
+    * ``poses (T, 4, 4)`` float64: world-from-vehicle poses of the frames (the ego-motion
+      compensated baseline uses them).
+    * ``segment`` (str, the segment name) and ``start`` (int, first frame of the window).
+
+Windows start every ``stride`` frames (default 1 for ``train``, ``window`` for ``val`` /
+``test``: non-overlapping evaluation windows, as the paper's metrics).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch.utils.data import Dataset
+
+from dynocc.lit.data import SplitDataModule
+from dynocc.store.datasets import SegmentCache, frames_with_dynamic, seeded_subset, split_segments
+from dynocc.store.grids import read_segment_grids
+from dynocc.store.masks import MASK_SOURCES, read_segment_masks
+
+
+class SequenceDataset(Dataset):
+    """Windows of ``window`` frames of the segments of one split (see the module doc).
+
+    Args:
+        store_dir: folder holding ``manifest.json`` and the segment files.
+        split: ``"train"``, ``"val"`` or ``"test"``.
+        window: frames per item ``T``.
+        stride: frames between window starts; None: 1 for ``train``, ``window`` otherwise.
+        mask_source: ``"gt"``, ``"predicted"`` or ``"none"``.
+        masks_dir: the ``generate_masks`` output folder (needed for ``"predicted"``).
+        require_dynamic: keep only windows with at least one ground-truth dynamic cell (the
+            predecessors' training data).
+        max_windows: keep at most this many windows, a seeded random subset (kept in order).
+        seed: seed of that subset.
+        cache_size: segments kept in memory (least recently used evicted).
+        crop_cells: return a random ``crop_cells x crop_cells`` crop of each window (the same
+            crop for every frame and channel; drawn from torch's global generator, so seeded
+            runs repeat). None: the whole grid. The networks are convolutional, so a model
+            trained on crops runs on the whole grid.
+    """
+
+    def __init__(
+        self,
+        store_dir: Path | str,
+        split: str,
+        window: int = 20,
+        stride: int | None = None,
+        mask_source: str = "gt",
+        masks_dir: Path | str | None = None,
+        require_dynamic: bool = False,
+        max_windows: int | None = None,
+        seed: int = 0,
+        cache_size: int = 4,
+        crop_cells: int | None = None,
+    ):
+        mask_source = mask_source or "none"  # None: the model reads no mask
+        if mask_source not in MASK_SOURCES:
+            raise ValueError(f"mask_source must be one of {MASK_SOURCES}, got {mask_source!r}")
+        if mask_source == "predicted" and masks_dir is None:
+            raise ValueError("mask_source='predicted' needs masks_dir")
+        if window < 2:
+            raise ValueError(f"window must be >= 2, got {window}")
+        self.store_dir = Path(store_dir)
+        self.split = split
+        self.window = int(window)
+        self.stride = (
+            int(stride) if stride is not None else (1 if split == "train" else self.window)
+        )
+        if self.stride < 1:
+            raise ValueError(f"stride must be >= 1, got {self.stride}")
+        self.mask_source = mask_source
+        self.masks_dir = None if masks_dir is None else Path(masks_dir)
+        self.crop_cells = None if crop_cells is None else int(crop_cells)
+        entries, self.files, self.names = split_segments(self.store_dir, split)
+        index: list[tuple[int, int]] = []
+        for segment, (entry, path) in enumerate(zip(entries, self.files)):
+            frames = int(entry["frames"])
+            starts = range(0, frames - self.window + 1, self.stride)
+            if require_dynamic:
+                dynamic = np.concatenate([[0], np.cumsum(frames_with_dynamic(path))])
+                starts = [s for s in starts if dynamic[s + self.window] > dynamic[s]]
+            index.extend((segment, int(s)) for s in starts)
+        self.index = seeded_subset(index, max_windows, seed)
+        self._segments = SegmentCache(self._load_segment, capacity=cache_size)
+
+    def __len__(self) -> int:
+        return len(self.index)
+
+    def _load_segment(self, segment: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``(eogm (T, 2, H, W) float16, true mask (T, H, W) bool, input mask (T, H, W),
+        poses (T, 4, 4))``."""
+        grids = read_segment_grids(self.files[segment])
+        true_mask = grids.dynamic_mask
+        if self.mask_source == "gt":
+            mask = true_mask
+        elif self.mask_source == "none":
+            mask = np.zeros_like(true_mask)
+        else:
+            mask = read_segment_masks(self.masks_dir, self.names[segment], true_mask.shape)
+        return grids.eogm, true_mask, mask, grids.poses
+
+    def __getitem__(self, index: int) -> dict[str, Any]:
+        segment, start = self.index[index]
+        eogm, true_mask, mask, poses = self._segments[segment]
+        frames = slice(start, start + self.window)
+        rows = cols = slice(None)
+        if self.crop_cells is not None:
+            height, width = eogm.shape[-2:]
+            if self.crop_cells > min(height, width):
+                raise ValueError(
+                    f"crop_cells {self.crop_cells} exceeds the {height} x {width} grid"
+                )
+            top = int(torch.randint(0, height - self.crop_cells + 1, ()))
+            left = int(torch.randint(0, width - self.crop_cells + 1, ()))
+            rows, cols = slice(top, top + self.crop_cells), slice(left, left + self.crop_cells)
+        return {
+            "masses": torch.from_numpy(eogm[frames, :, rows, cols].astype(np.float32)),
+            "mask": torch.from_numpy(mask[frames, None, rows, cols].astype(np.float32)),
+            "true_mask": torch.from_numpy(true_mask[frames, None, rows, cols].astype(np.float32)),
+            "poses": torch.from_numpy(np.ascontiguousarray(poses[frames], dtype=np.float64)),
+            "segment": self.names[segment],
+            "start": start,
+        }
+
+
+class PredictorDataModule(SplitDataModule):
+    """Train / val / test :class:`SequenceDataset` s of one store (``predict``: test).
+
+    ``require_dynamic``, ``max_windows`` and ``train_crop_cells`` apply to the training split
+    only (evaluation uses whole grids of every non-overlapping window, or a seeded subset of
+    ``max_eval_windows``); ``train_stride`` None gives 1 for train.
+    """
+
+    def __init__(
+        self,
+        store_dir: Path | str,
+        window: int = 20,
+        batch_size: int = 16,
+        mask_source: str = "gt",
+        masks_dir: Path | str | None = None,
+        require_dynamic: bool = True,
+        train_stride: int | None = None,
+        max_windows: int | None = None,
+        max_eval_windows: int | None = None,
+        train_crop_cells: int | None = None,
+        num_workers: int = 0,
+        seed: int = 0,
+    ):
+        super().__init__()
+        self.train_crop_cells = train_crop_cells
+        self.store_dir = Path(store_dir)
+        self.window = window
+        self.batch_size = batch_size
+        self.mask_source = mask_source
+        self.masks_dir = masks_dir
+        self.require_dynamic = require_dynamic
+        self.train_stride = train_stride
+        self.max_windows = max_windows
+        self.max_eval_windows = max_eval_windows
+        self.num_workers = num_workers
+        self.seed = seed
+        self.datasets: dict[str, SequenceDataset] = {}
+
+    def dataset(self, split: str) -> SequenceDataset:
+        if split not in self.datasets:
+            train = split == "train"
+            self.datasets[split] = SequenceDataset(
+                self.store_dir,
+                split,
+                window=self.window,
+                stride=self.train_stride if train else None,
+                mask_source=self.mask_source,
+                masks_dir=self.masks_dir,
+                require_dynamic=self.require_dynamic and train,
+                max_windows=self.max_windows if train else self.max_eval_windows,
+                seed=self.seed,
+                crop_cells=self.train_crop_cells if train else None,
+            )
+        return self.datasets[split]
+
+
+__all__ = ["MASK_SOURCES", "PredictorDataModule", "SequenceDataset"]

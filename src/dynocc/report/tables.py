@@ -1,0 +1,128 @@
+"""The Markdown tables of ``reports/results.md``: the models' table, the paper's, segmentation.
+
+:data:`LABELS` names each model of ``evaluate.models`` / ``evaluate.baselines`` in the
+tables; :data:`PAPER` is the paper's table, shown beside the measured one.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+LABELS = {
+    "double_prong_predicted": "double prong + predicted masks (the paper's method)",
+    "double_prong_gt": "double prong + ground-truth masks (upper bound)",
+    "double_prong_none": "double prong, no masks (all static)",
+    "prednet": "PredNet",
+    "predrnnpp": "PredRNN++",
+    "mim": "MIM",
+    "last_frame": "last frame (no motion)",
+    "ego_compensated_last_frame": "last frame moved by the ego motion",
+}
+
+# The paper's Table (Waymo, averaged over the 15-step horizon): params (M), MSE x1e-2,
+# dynamic MSE x1e-3, Image Similarity; see ``docs/method.md``, "Metrics".
+PAPER = {
+    "mim": (6.8, 3.41, 2.23, 6.86),
+    "predrnnpp": (1.8, 3.45, 2.38, 7.08),
+    "prednet": (1.2, 3.50, 2.53, 7.58),
+    "double_prong_predicted": ("6.7 + 1.8", 3.19, 2.24, 5.97),
+    "double_prong_gt": (1.8, 3.17, 2.03, 5.86),
+}
+
+
+def _cell(value: float | None, se: float | None, scale: float, digits: int, best: bool) -> str:
+    if value is None:
+        return "n/a"
+    text = f"{value * scale:.{digits}f}"
+    if se is not None:
+        text += f" ± {se * scale:.{digits}f}"
+    return f"**{text}**" if best else text
+
+
+def _read_json(path: Path) -> dict | None:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+
+
+def prediction_table(results: dict) -> str:
+    """The paper-style Markdown table: models as rows, the best of each column in bold."""
+    columns = (("mse", 1e2, 3), ("dynamic_mse", 1e3, 3), ("image_similarity", 1.0, 2))
+    best = {
+        m: min((r[m] for r in results.values() if r[m] is not None), default=None)
+        for m, _, _ in columns
+    }
+    lines = [
+        "| model | params (M) | MSE ×1e-2 | dynamic MSE ×1e-3 | IS (cells) | latency (ms) |",
+        "|---|---|---|---|---|---|",
+    ]
+    for name, r in results.items():
+        cells = [
+            _cell(r[m], r[f"{m}_se"], s, d, r[m] is not None and r[m] == best[m])
+            for m, s, d in columns
+        ]
+        params = f"{r['params_m']:.3f}" if r["params_m"] else "0"
+        lines.append(
+            f"| {LABELS.get(name, name)} | {params} | {' | '.join(cells)} | {r['latency_ms']:.1f} |"
+        )
+    return "\n".join(lines)
+
+
+def paper_table() -> str:
+    lines = ["| model | params (M) | MSE ×1e-2 | dynamic MSE ×1e-3 | IS |", "|---|---|---|---|---|"]
+    for name, (params, mse, dyn, image_similarity) in PAPER.items():
+        lines.append(
+            f"| {LABELS[name]} | {params} | {mse:.2f} | {dyn:.2f} | {image_similarity:.2f} |"
+        )
+    return "\n".join(lines)
+
+
+def segmentation_section(root: Path) -> str:
+    seg = _read_json(root / "metrics/segmenter.json")
+    masks = _read_json(root / "metrics/masks.json")
+    ablation = _read_json(root / "metrics/segmenter_ablation.json")
+    out = []
+    if seg:
+        keys = ("iou_dynamic", "iou_static", "iou_mean", "precision_dynamic", "recall_dynamic")
+        out += [
+            "| segmenter (test split, occupied cells) | " + " | ".join(keys) + " |",
+            "|---|" + "---|" * len(keys),
+        ]
+        threshold = seg.get("decision_threshold", 0.5)
+        out.append(
+            f"| SalsaNext{'' if threshold == 0.5 else f' (threshold {threshold})'} | "
+            + " | ".join(f"{seg[k]:.3f}" for k in keys)
+            + " |"
+        )
+        if seg.get("argmax") and threshold != 0.5:
+            out.append(
+                "| SalsaNext, argmax | "
+                + " | ".join(f"{seg['argmax'][k]:.3f}" for k in keys)
+                + " |"
+            )
+        if seg.get("rgm_threshold"):
+            out.append(
+                "| RGM threshold (no learning) | "
+                + " | ".join(f"{seg['rgm_threshold'][k]:.3f}" for k in keys)
+                + " |"
+            )
+        out.append("\nThe paper (Waymo): dynamic IoU 0.545, static 0.995, mean 0.770.\n")
+    if masks:
+        out += [
+            "| predicted masks (every frame) | dynamic IoU | precision | recall |",
+            "|---|---|---|---|",
+        ]
+        out += [
+            f"| {split} | {m['iou_dynamic']:.3f} | {m['precision_dynamic']:.3f} | {m['recall_dynamic']:.3f} |"
+            for split, m in masks.items()
+        ]
+        out.append("")
+    if ablation:
+        out += ["| RGM offsets (equal, smaller budget) | dynamic IoU | mean IoU |", "|---|---|---|"]
+        out += [
+            f"| {v} {m['rgm_offsets']} | {m['iou_dynamic']:.3f} | {m['iou_mean']:.3f} |"
+            for v, m in ablation.items()
+        ]
+    return "\n".join(out) if out else "(no segmentation metrics found)"

@@ -1,0 +1,94 @@
+"""Dataset logic shared by every reader of the grid store (segmenter and predictor data).
+
+* :func:`split_segments`: the manifest entries of one split, with their files.
+* :func:`seeded_subset`: a seeded random subset of an item index, kept in order.
+* :func:`read_arrays`: only some arrays of a store file (no decompression of the rest).
+* :func:`frames_with_dynamic`: which frames of a store file hold a ground-truth dynamic cell.
+* :class:`SegmentCache`: segments kept in memory per process, never pickled to workers.
+"""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any, Generic, TypeVar
+
+import numpy as np
+
+from dynocc.errors import StoreError
+from dynocc.store.grids import read_manifest
+
+Item = TypeVar("Item")
+Value = TypeVar("Value")
+
+
+def split_segments(store_dir: Path | str, split: str) -> tuple[list[dict], list[Path], list[str]]:
+    """``(entries, files, names)`` of the segments of ``split`` in the store's manifest, in
+    manifest order."""
+    store_dir = Path(store_dir)
+    manifest = read_manifest(store_dir / "manifest.json")
+    entries = [e for e in manifest["segments"] if e["split"] == split]
+    return entries, [store_dir / e["file"] for e in entries], [e["name"] for e in entries]
+
+
+def seeded_subset(index: Sequence[Item], max_items: int | None, seed: int) -> list[Item]:
+    """At most ``max_items`` of ``index``, drawn without replacement with ``seed`` (numpy
+    ``default_rng``) and kept in their original order; all of them when None or enough."""
+    if max_items is None or max_items >= len(index):
+        return list(index)
+    keep = np.sort(np.random.default_rng(seed).choice(len(index), max_items, replace=False))
+    return [index[i] for i in keep]
+
+
+def read_arrays(path: Path, keys: tuple[str, ...]) -> dict[str, np.ndarray]:
+    """Read only ``keys`` from a segment file (the store keeps one array per
+    ``SegmentGrids`` field), without decompressing the large grids."""
+    if not path.exists():
+        raise StoreError(f"store file {path} does not exist")
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            return {key: data[key] for key in keys}
+    except (OSError, ValueError, KeyError, EOFError) as error:
+        raise StoreError(f"store file {path} is incomplete or corrupt: {error}") from error
+
+
+def frames_with_dynamic(path: Path) -> np.ndarray:
+    """``(T,)`` bool: frames of a store file with at least one ground-truth dynamic cell
+    (reads only the bit-packed mask)."""
+    packed = read_arrays(path, ("dynamic_mask",))["dynamic_mask"]
+    return packed.reshape(packed.shape[0], -1).any(axis=1)
+
+
+class SegmentCache(Generic[Value]):
+    """Segments loaded on first use and kept per process, least recently used evicted.
+
+    ``load(segment) -> value``; ``capacity`` None keeps every segment. Pickling (a
+    DataLoader worker's copy of the dataset) drops the contents, so each worker reads its own.
+    """
+
+    def __init__(self, load: Callable[[int], Value], capacity: int | None = None):
+        self.load = load
+        self.capacity = None if capacity is None else max(1, int(capacity))
+        self._values: OrderedDict[int, Value] = OrderedDict()
+
+    def __getitem__(self, segment: int) -> Value:
+        if segment in self._values:
+            self._values.move_to_end(segment)
+            return self._values[segment]
+        value = self.load(segment)
+        self._values[segment] = value
+        while self.capacity is not None and len(self._values) > self.capacity:
+            self._values.popitem(last=False)
+        return value
+
+    def __len__(self) -> int:
+        return len(self._values)
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = self.__dict__.copy()
+        state["_values"] = OrderedDict()
+        return state
+
+
+__all__ = ["SegmentCache", "frames_with_dynamic", "read_arrays", "seeded_subset", "split_segments"]
