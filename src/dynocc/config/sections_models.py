@@ -1,0 +1,277 @@
+"""Typed schemas of the training and evaluation sections of ``conf/``: trainer, segmenter,
+its ablation, masks, the predictors table, predictor, evaluate and tracking. Each dataclass's
+``validate`` names the offending key and value."""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass, field
+from typing import Any
+
+from dynocc.config.checks import require as _require
+from dynocc.metrics.baselines import BASELINE_KINDS
+from dynocc.store.masks import MASK_SOURCES
+
+
+@dataclass
+class TrainerConfig:
+    """Lightning ``Trainer`` settings shared by every training stage (``trainer=ddp`` for DDP)."""
+
+    accelerator: str = "cpu"
+    devices: int = 1
+    num_nodes: int = 1
+    strategy: str = "auto"
+    precision: str = "32-true"
+    deterministic: bool = True
+    num_threads: int = 2
+    log_every_n_steps: int = 10
+
+    def validate(self) -> None:
+        _require(self.devices >= 1, "trainer.devices", self.devices, ">= 1")
+        _require(self.num_nodes >= 1, "trainer.num_nodes", self.num_nodes, ">= 1")
+        _require(self.num_threads >= 1, "trainer.num_threads", self.num_threads, ">= 1")
+
+
+@dataclass
+class SegmenterConfig:
+    """SalsaNext on SGM + RGM (``train_segmenter``), its threshold baseline and outputs."""
+
+    store_dir: str = "${paths.grids}"
+    rgm_offsets: list[int] = field(default_factory=lambda: [5])
+    width: float = 0.25
+    dropout: float = 0.2
+    batch_size: int = 8
+    max_epochs: int = 12
+    lr: float = 0.01
+    momentum: float = 0.9
+    weight_decay: float = 1e-4
+    warmup_epochs: float = 1.0
+    decay_per_epoch: float = 0.99
+    augment: bool = True
+    max_frames_per_split: int | None = 200
+    threshold_dilation: int = 0
+    class_weight_power: float = 0.0
+    calibrate_threshold: bool = False
+    checkpoint_dir: str = "${paths.models}/segmenter"
+    metrics_path: str = "${paths.metrics}/segmenter.json"
+    variant: str = "main"
+    ablation_group: str = ""
+    resume: bool = False
+
+    def validate(self) -> None:
+        offsets = list(self.rgm_offsets)
+        _require(all(k >= 1 for k in offsets), "segmenter.rgm_offsets", offsets, "offsets >= 1")
+        _require(0 < self.width <= 4, "segmenter.width", self.width, "in (0, 4]")
+        _require(0 <= self.dropout < 1, "segmenter.dropout", self.dropout, "in [0, 1)")
+        _require(self.batch_size >= 1, "segmenter.batch_size", self.batch_size, ">= 1")
+        _require(self.max_epochs >= 1, "segmenter.max_epochs", self.max_epochs, ">= 1")
+        _require(self.lr > 0, "segmenter.lr", self.lr, "> 0")
+        _require(
+            self.threshold_dilation >= 0,
+            "segmenter.threshold_dilation",
+            self.threshold_dilation,
+            ">= 0",
+        )
+
+
+@dataclass
+class SegmenterAblationConfig:
+    """The equal, smaller budget every RGM-offset ablation variant trains under."""
+
+    max_epochs: int = 3
+    max_frames_per_split: int | None = 100
+
+    def validate(self) -> None:
+        _require(self.max_epochs >= 1, "segmenter_ablation.max_epochs", self.max_epochs, ">= 1")
+
+
+@dataclass
+class MasksConfig:
+    """``generate_masks``: predicted dynamic masks for every frame of every split."""
+
+    out_dir: str = "${paths.masks}"
+    checkpoint: str = "${paths.models}/segmenter/best.ckpt"
+    batch_size: int = 16
+
+    def validate(self) -> None:
+        _require(self.batch_size >= 1, "masks.batch_size", self.batch_size, ">= 1")
+
+
+@dataclass
+class PredictorModeConfig:
+    """The budget and learning rate of one training mode of the predictors."""
+
+    max_epochs: int = 1
+    lr: float = 1e-4
+
+
+def predictor_families() -> list[str]:
+    """The registered predictor families (``dynocc.lit.forecasters``; imported on first use)."""
+    from dynocc.registry import available
+
+    return available("forecaster")
+
+
+# The CPU demo's network sizes (``predictor.networks``); the paper's are in
+# ``conf/experiment/paper.yaml``.
+DEMO_PREDICTOR_NETWORKS = {
+    "double_prong": {"static_stack": [2, 16, 32], "dynamic_stack": [2, 16]},
+    "prednet": {"stack_sizes": [2, 16, 32]},
+    "predrnnpp": {"num_hidden": [16, 16], "filter_size": 5, "patch_size": 4},
+    "mim": {"num_hidden": [16, 16, 16], "filter_size": 5, "patch_size": 4},
+}
+
+
+@dataclass
+class PredictorEntryConfig:
+    """One trained predictor of the pipeline (an entry of ``predictors``)."""
+
+    model: str = "double_prong"
+    mask_source: str = "none"
+
+    def validate_entry(self, name: str) -> None:
+        families = predictor_families()
+        _require(
+            self.model in families, f"predictors.{name}.model", self.model, f"one of {families}"
+        )
+        _require(
+            self.mask_source in MASK_SOURCES,
+            f"predictors.{name}.mask_source",
+            self.mask_source,
+            f"one of {list(MASK_SOURCES)}",
+        )
+
+
+DEFAULT_PREDICTORS = {
+    "double_prong_predicted": {"model": "double_prong", "mask_source": "predicted"},
+    "double_prong_gt": {"model": "double_prong", "mask_source": "gt"},
+    "double_prong_none": {"model": "double_prong", "mask_source": "none"},
+    "prednet": {"model": "prednet", "mask_source": "none"},
+    "predrnnpp": {"model": "predrnnpp", "mask_source": "none"},
+    "mim": {"model": "mim", "mask_source": "none"},
+}
+
+
+@dataclass
+class PredictorConfig:
+    """``train_predictor``: one occupancy predictor, trained in mode 1 (t+1) then mode 2
+    (recursive), on windows of ``window`` frames of which ``observed`` are given."""
+
+    store_dir: str = "${paths.grids}"
+    masks_dir: str = "${paths.masks}"
+    model: str = "double_prong"
+    mask_source: str = "predicted"
+    name: str = "double_prong_predicted"
+    checkpoint_root: str = "${paths.models}/predictor"
+    metrics_dir: str = "${paths.metrics}/predictor"
+    window: int = 20
+    observed: int = 5
+    batch_size: int = 8
+    require_dynamic: bool = True
+    train_stride: int = 1
+    max_windows: int | None = 200
+    max_eval_windows: int | None = 8
+    train_crop_cells: int | None = 32
+    gradient_clip_val: float = 1.0
+    dynamic_weight: float = 10.0
+    full_weight: float = 10.0
+    ss_start: float = 1.0
+    ss_steps: int | None = None
+    num_workers: int = 0
+    mode1: PredictorModeConfig = field(
+        default_factory=lambda: PredictorModeConfig(max_epochs=2, lr=3e-3)
+    )
+    mode2: PredictorModeConfig = field(
+        default_factory=lambda: PredictorModeConfig(max_epochs=1, lr=3e-4)
+    )
+    networks: dict[str, Any] = field(default_factory=lambda: copy.deepcopy(DEMO_PREDICTOR_NETWORKS))
+
+    def validate(self) -> None:
+        families = predictor_families()
+        _require(self.model in families, "predictor.model", self.model, f"one of {families}")
+        _require(
+            self.mask_source in MASK_SOURCES,
+            "predictor.mask_source",
+            self.mask_source,
+            f"one of {list(MASK_SOURCES)}",
+        )
+        _require(
+            bool(self.name) and "/" not in self.name,
+            "predictor.name",
+            self.name,
+            "a non-empty name without '/'",
+        )
+        _require(self.window >= 2, "predictor.window", self.window, ">= 2")
+        _require(
+            1 <= self.observed < self.window,
+            "predictor.observed",
+            self.observed,
+            f"in [1, window={self.window})",
+        )
+        _require(self.batch_size >= 1, "predictor.batch_size", self.batch_size, ">= 1")
+        _require(self.train_stride >= 1, "predictor.train_stride", self.train_stride, ">= 1")
+        for key in ("max_windows", "max_eval_windows", "train_crop_cells", "ss_steps"):
+            value = getattr(self, key)
+            _require(value is None or value >= 1, f"predictor.{key}", value, "null or >= 1")
+        _require(
+            self.gradient_clip_val >= 0,
+            "predictor.gradient_clip_val",
+            self.gradient_clip_val,
+            ">= 0",
+        )
+        _require(0 <= self.ss_start <= 1, "predictor.ss_start", self.ss_start, "in [0, 1]")
+        for mode in ("mode1", "mode2"):
+            sub = getattr(self, mode)
+            _require(sub.max_epochs >= 0, f"predictor.{mode}.max_epochs", sub.max_epochs, ">= 0")
+            _require(sub.lr > 0, f"predictor.{mode}.lr", sub.lr, "> 0")
+        _require(
+            self.mode1.max_epochs >= 1, "predictor.mode1.max_epochs", self.mode1.max_epochs, ">= 1"
+        )
+        unknown = sorted(set(self.networks) - set(families))
+        _require(not unknown, "predictor.networks", unknown, f"keys among {families}")
+
+
+@dataclass
+class EvaluateConfig:
+    """``evaluate``: the trained predictors and trivial baselines on the test windows."""
+
+    models: list[str] = "${oc.dict.keys:predictors}"  # type: ignore[assignment]
+    baselines: list[str] = field(
+        default_factory=lambda: ["last_frame", "ego_compensated_last_frame"]
+    )
+    checkpoint_root: str = "${predictor.checkpoint_root}"
+    store_dir: str = "${paths.grids}"
+    masks_dir: str = "${paths.masks}"
+    batch_size: int = 4
+    max_test_windows: int | None = None
+    latency_repeats: int = 5
+    report_path: str = "${paths.reports}/results.md"
+
+    def validate(self) -> None:
+        bad = [b for b in self.baselines if b not in BASELINE_KINDS]
+        _require(not bad, "evaluate.baselines", bad, f"among {list(BASELINE_KINDS)}")
+        _require(
+            len(set(self.models)) == len(self.models),
+            "evaluate.models",
+            list(self.models),
+            "unique names",
+        )
+        _require(self.batch_size >= 1, "evaluate.batch_size", self.batch_size, ">= 1")
+        _require(
+            self.latency_repeats >= 1, "evaluate.latency_repeats", self.latency_repeats, ">= 1"
+        )
+        _require(
+            self.max_test_windows is None or self.max_test_windows >= 1,
+            "evaluate.max_test_windows",
+            self.max_test_windows,
+            "null or >= 1",
+        )
+
+
+@dataclass
+class TrackingConfig:
+    """MLflow: ``uri`` null means the checkout's ``sqlite:///<root>/mlflow.db``."""
+
+    enabled: bool = True
+    experiment: str = "dynocc"
+    uri: str | None = None
