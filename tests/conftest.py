@@ -21,19 +21,6 @@ def workdir(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
 
 @pytest.fixture
 def tiny_sim_overrides() -> list[str]:
-    """A world and sensor small enough for a stage test to run in seconds."""
-    return [
-        "data.sim.num_segments=2",
-        "data.sim.frames_per_segment=3",
-        "data.sim.world.warmup_s=2.0",
-        "data.sim.lidar.num_beams=16",
-        "data.sim.lidar.azimuth_steps=256",
-        "data.sim.world.blocks_x=2",
-        "data.sim.world.blocks_y=2",
-        "data.sim.world.num_moving_vehicles=6",
-        "data.sim.world.num_parked_vehicles=6",
-        "data.sim.world.num_pedestrians=8",
-        "data.sim.world.num_cyclists=2",
-        "simulate.num_workers=1",
-        "simulate.figure_frame=1",
-    ]
+    """A world and sensor small enough for a stage test to run in seconds: the tiny
+    experiment (``conf/experiment/tiny.yaml``), the same a person runs by hand."""
+    return ["experiment=tiny"]

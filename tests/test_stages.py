@@ -1,8 +1,15 @@
-"""The stage functions end to end on a tiny configuration, through Hydra's compose API."""
+"""The stage functions end to end on the tiny configuration (``conf/experiment/tiny.yaml``),
+through Hydra's compose API.
+
+The pipeline runs once per module, a stage per fixture, in one scratch checkout; each test
+checks one stage's outputs, so a failure names the stage that broke. Values from seeded,
+deterministic stages are pinned (a change of them is a change of behaviour to explain).
+"""
 
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -15,32 +22,132 @@ from dynocc.stages import preprocess, simulate
 from dynocc.store import grids as store
 from dynocc.tracking import tracking_uri
 
-
-@pytest.fixture
-def simulated(workdir, tiny_sim_overrides):
-    cfg = compose_conf(tiny_sim_overrides)
-    metrics = simulate.run(cfg)
-    return cfg, metrics
+TINY = ["experiment=tiny"]
+README = Path(__file__).resolve().parents[1] / "README.md"
+# The tiny experiment's store: 3 segments of 4 frames, RGM offsets 1, 2, 5.
+SEGMENTS, FRAMES = 3, 4
 
 
-def test_simulate_writes_archives_metrics_figure_and_mlflow_run(simulated, workdir):
-    cfg, metrics = simulated
-    manifest = json.loads((workdir / "data/sim/manifest.json").read_text())
-    assert [s["frames"] for s in manifest["segments"]] == [3, 3]
-    assert metrics["frames"] == 6 and metrics["points_per_sweep"] > 100
-    assert 0.05 < metrics["ground_point_fraction"] < 0.95
-    assert json.loads((workdir / "metrics/simulate.json").read_text()) == metrics
-    assert (workdir / "plots/simulate/sweep.png").stat().st_size > 10_000
-    client = MlflowClient(tracking_uri(workdir))
-    runs = client.search_runs([client.get_experiment_by_name("dynocc").experiment_id])
-    assert [r.info.run_name for r in runs] == ["simulate"]
-    assert runs[0].data.params["data.sim.lidar.num_beams"] == "16"
-    assert runs[0].data.metrics["frames"] == 6
+@pytest.fixture(scope="module")
+def checkout(tmp_path_factory):
+    """A scratch folder that stands in for a checkout (it holds a dvc.yaml), as the working
+    directory of every test of this module, with its own MLflow store."""
+    root = tmp_path_factory.mktemp("checkout")
+    (root / "dvc.yaml").write_text("stages: {}\n")
+    with pytest.MonkeyPatch.context() as patch:
+        patch.chdir(root)
+        for name in ("DVC_ROOT", "DVC_EXP_NAME", "DVC_EXP_BASELINE_REV"):
+            patch.delenv(name, raising=False)
+        yield root
 
 
-def test_simulate_is_resumable_and_deterministic(simulated, workdir):
-    cfg, _ = simulated
-    path = workdir / "data/sim/segments/sim_s0_000.npz"
+def runs(checkout, name_prefix: str = "") -> list:
+    client = MlflowClient(tracking_uri(checkout))
+    found = client.search_runs([client.get_experiment_by_name("dynocc").experiment_id])
+    return [r for r in found if r.info.run_name.startswith(name_prefix)]
+
+
+@pytest.fixture(scope="module")
+def simulated(checkout):
+    return simulate.run(compose_conf(TINY))
+
+
+@pytest.fixture(scope="module")
+def preprocessed(simulated):
+    return preprocess.run(compose_conf(TINY))
+
+
+@pytest.fixture(scope="module")
+def segmenter(preprocessed):
+    from dynocc.stages import train_segmenter
+
+    return train_segmenter.run(compose_conf(TINY))
+
+
+@pytest.fixture(scope="module")
+def masks(segmenter):
+    from dynocc.stages import generate_masks
+
+    return generate_masks.run(compose_conf(TINY))
+
+
+ABLATION = (("none", "[]"), ("k1", "[1]"))
+
+
+@pytest.fixture(scope="module")
+def ablation(preprocessed):
+    """Two variants as dvc.yaml's train_segmenter_ablation runs them, then the table."""
+    from dynocc.stages import segmenter_ablation, train_segmenter
+
+    cfg = compose_conf(TINY)
+    for variant, offsets in ABLATION:
+        train_segmenter.run(
+            compose_conf(
+                [
+                    *TINY,
+                    f"segmenter.rgm_offsets={offsets}",
+                    f"segmenter.variant={variant}",
+                    "segmenter.ablation_group=rgm_offsets",
+                    f"segmenter.max_epochs={cfg.segmenter_ablation.max_epochs}",
+                    f"segmenter.max_frames_per_split={cfg.segmenter_ablation.max_frames_per_split}",
+                    f"segmenter.checkpoint_dir=models/segmenter_ablation/{variant}",
+                    f"segmenter.metrics_path=metrics/segmenter_ablation/{variant}.json",
+                ]
+            )
+        )
+    return segmenter_ablation.run(cfg)
+
+
+PREDICTORS = (
+    ("double_prong_predicted", "double_prong", "predicted"),
+    ("prednet", "prednet", "none"),
+)
+
+
+@pytest.fixture(scope="module")
+def predictors(masks):
+    from dynocc.stages import train_predictor
+
+    return {
+        name: train_predictor.run(
+            compose_conf(
+                [
+                    *TINY,
+                    f"predictor.model={model}",
+                    f"predictor.mask_source={mask}",
+                    f"predictor.name={name}",
+                ]
+            )
+        )
+        for name, model, mask in PREDICTORS
+    }
+
+
+@pytest.fixture(scope="module")
+def evaluated(predictors, segmenter, ablation):
+    from dynocc.stages import evaluate
+
+    return evaluate.run(compose_conf([*TINY, "evaluate.models=[double_prong_predicted,prednet]"]))
+
+
+# ----------------------------------------------------------------------------- simulate
+
+
+def test_simulate_writes_archives_metrics_figure_and_mlflow_run(simulated, checkout):
+    manifest = json.loads((checkout / "data/sim/manifest.json").read_text())
+    assert [s["frames"] for s in manifest["segments"]] == [FRAMES] * SEGMENTS
+    assert simulated["frames"] == SEGMENTS * FRAMES and simulated["points_per_sweep"] > 100
+    assert 0.05 < simulated["ground_point_fraction"] < 0.95
+    assert json.loads((checkout / "metrics/simulate.json").read_text()) == simulated
+    assert (checkout / "plots/simulate/sweep.png").stat().st_size > 10_000
+    (run,) = runs(checkout, "simulate")
+    assert run.data.params["data.sim.lidar.num_beams"] == "16"
+    assert run.data.metrics["frames"] == SEGMENTS * FRAMES
+
+
+def test_simulate_is_resumable_and_deterministic(simulated, checkout):
+    cfg = compose_conf(TINY)
+    path = checkout / "data/sim/segments/sim_s0_000.npz"
     first = [f.points.copy() for f in archive.read_segment(path)]
     mtime = path.stat().st_mtime_ns
     again = simulate.run(cfg)
@@ -52,183 +159,128 @@ def test_simulate_is_resumable_and_deterministic(simulated, workdir):
         np.testing.assert_array_equal(a, b.points)
 
 
-def test_preprocess_writes_store_manifest_metrics_and_figures(simulated, workdir):
-    cfg, _ = simulated
-    metrics = preprocess.run(cfg)
-    manifest = store.read_manifest(workdir / "data/grids/manifest.json")
+# ----------------------------------------------------------------------------- preprocess
+
+
+def test_preprocess_writes_store_manifest_metrics_and_figures(preprocessed, checkout):
+    manifest = store.read_manifest(checkout / "data/grids/manifest.json")
     assert sorted(manifest["splits"]) == ["test", "train", "val"]
-    assert sum(len(v) for v in manifest["splits"].values()) == 2
-    grids = store.read_segment_grids(workdir / "data/grids" / manifest["segments"][0]["file"])
-    assert grids.sgm.shape == (3, 128, 128) and grids.eogm.shape == (3, 2, 128, 128)
-    assert grids.rgm.shape == (3, 3, 128, 128)
-    assert not grids.rgm_valid[:, 2].any(), "offset 5 has no predecessor in a 3-frame segment"
+    assert sum(len(v) for v in manifest["splits"].values()) == SEGMENTS
+    grids = store.read_segment_grids(checkout / "data/grids" / manifest["segments"][0]["file"])
+    assert grids.sgm.shape == (FRAMES, 128, 128) and grids.eogm.shape == (FRAMES, 2, 128, 128)
+    assert grids.rgm.shape == (FRAMES, 3, 128, 128)
+    assert grids.rgm_valid[:, 0].tolist() == [False, True, True, True], "offset 1 from frame 1 on"
+    assert not grids.rgm_valid[:, 2].any(), "offset 5 has no predecessor in a 4-frame segment"
     masses = grids.eogm.astype(np.float64)
     assert masses.min() >= 0 and (masses.sum(axis=1) <= 1).all()
     assert (grids.sgm == Cell.OCCUPIED).any() and (grids.sgm == Cell.FREE).any()
-    assert (
-        metrics["frames"] == 6
-        and metrics["ground_precision"] > 0.9
-        and metrics["ground_recall"] > 0.9
-    )
-    assert set(metrics["ms_per_frame"]) == {"ground", "sgm", "dynamic", "rgm", "eogm"}
-    assert any((workdir / "plots/preprocess").glob("*.png"))
+    assert preprocessed["frames"] == SEGMENTS * FRAMES
+    assert preprocessed["ground_precision"] > 0.9 and preprocessed["ground_recall"] > 0.9
+    assert set(preprocessed["ms_per_frame"]) == {"ground", "sgm", "dynamic", "rgm", "eogm"}
+    assert any((checkout / "plots/preprocess").glob("*.png"))
 
 
-SEGMENTER_TINY = [
-    "segmenter.width=0.125",
-    "segmenter.max_epochs=1",
-    "segmenter.batch_size=2",
-    "segmenter.rgm_offsets=[1]",
-    "segmenter.max_frames_per_split=4",
-    "trainer.num_threads=1",
-]
+# ----------------------------------------------------------------------------- segmenter
 
 
-def test_segmenter_masks_and_ablation_stages(simulated, workdir, tiny_sim_overrides):
-    from dynocc.stages import generate_masks, segmenter_ablation, train_segmenter
-    from dynocc.store.masks import read_masks
+SEGMENTATION_KEYS = ("iou_static", "iou_dynamic", "iou_mean", "precision_dynamic", "recall_dynamic")
 
-    base = [
-        *tiny_sim_overrides,
-        *SEGMENTER_TINY,
-        "data.sim.num_segments=3",
-        "data.sim.frames_per_segment=4",
-        "segmenter_ablation.max_epochs=1",
-        "segmenter_ablation.max_frames_per_split=4",
-    ]
-    cfg = compose_conf(base)
-    simulate.run(cfg)
-    preprocess.run(cfg)
-    result = train_segmenter.run(cfg)
-    for key in ("iou_static", "iou_dynamic", "iou_mean", "precision_dynamic", "recall_dynamic"):
-        assert 0.0 <= result[key] <= 1.0
-        assert key in result["rgm_threshold"]
-    assert (workdir / "models/segmenter/best.ckpt").exists()
-    assert json.loads((workdir / "metrics/segmenter.json").read_text())["variant"] == "main"
 
-    masks = generate_masks.run(cfg)
-    manifest = store.read_manifest(workdir / "data/grids/manifest.json")
-    for entry in manifest["segments"]:
-        predicted, probability = read_masks(
-            workdir / "data/masks/segments" / f"{entry['name']}.npz"
-        )
-        grids = store.read_segment_grids(workdir / "data/grids" / entry["file"])
-        assert predicted.shape == grids.dynamic_mask.shape == probability.shape
-        assert not predicted[grids.sgm != Cell.OCCUPIED].any(), "only occupied cells can be dynamic"
-    assert set(masks) <= {"train", "val", "test"} and "iou_dynamic" in next(iter(masks.values()))
-
-    for variant, offsets in (("none", "[]"), ("k1", "[1]")):
-        train_segmenter.run(
-            compose_conf(
-                [
-                    *base,
-                    f"segmenter.rgm_offsets={offsets}",
-                    f"segmenter.variant={variant}",
-                    "segmenter.ablation_group=rgm_offsets",
-                    f"segmenter.checkpoint_dir=models/segmenter_ablation/{variant}",
-                    f"segmenter.metrics_path=metrics/segmenter_ablation/{variant}.json",
-                ]
-            )
-        )
-    table = segmenter_ablation.run(cfg)
-    assert list(table) == ["none", "k1"]
-    assert (workdir / "plots/segmenter_ablation.png").exists()
-    client = MlflowClient(tracking_uri(workdir))
-    runs = client.search_runs([client.get_experiment_by_name("dynocc").experiment_id])
-    parents = {
-        r.data.tags.get("mlflow.parentRunId")
-        for r in runs
-        if r.info.run_name != "ablation:rgm_offsets" and r.data.tags.get("dynocc.ablation")
-    }
-    named = {r.info.run_id: r.info.run_name for r in runs}
-    assert len(parents) == 1 and named[parents.pop()] == "ablation:rgm_offsets"
-
-    # The calibrated decision threshold travels in the checkpoint to generate_masks.
-    saved = json.loads((workdir / "metrics/segmenter.json").read_text())
-    assert 0.0 < saved["decision_threshold"] < 1.0 and set(saved["argmax"]) >= {"iou_dynamic"}
+def test_train_segmenter_writes_checkpoint_and_pinned_metrics(segmenter, checkout):
     from dynocc.lit.segmenter import SegmenterModule
 
+    saved = json.loads((checkout / "metrics/segmenter.json").read_text())
+    assert saved == segmenter and saved["variant"] == "main" and saved["rgm_offsets"] == [1]
+    assert set(saved["rgm_threshold"]) >= set(SEGMENTATION_KEYS)
+    # Seeded and deterministic: these are the tiny run's values.
+    assert {k: saved[k] for k in SEGMENTATION_KEYS} == pytest.approx(PINNED_SEGMENTER, abs=2e-5)
+    assert {k: saved["rgm_threshold"][k] for k in SEGMENTATION_KEYS} == pytest.approx(
+        PINNED_RGM_THRESHOLD, abs=2e-5
+    )
+    assert saved["parameters"] == PINNED_SEGMENTER_PARAMETERS
+    # The decision threshold travels in the checkpoint to generate_masks.
     loaded = SegmenterModule.load_from_checkpoint(
-        workdir / "models/segmenter/best.ckpt", weights_only=False
+        checkout / "models/segmenter/best.ckpt", weights_only=False
     )
     assert loaded.hparams.decision_threshold == pytest.approx(saved["decision_threshold"], abs=1e-4)
 
-    _check_predictor_stage(workdir, base)
+
+def test_generate_masks_covers_every_frame_and_only_occupied_cells(masks, checkout):
+    from dynocc.store.masks import read_masks
+
+    manifest = store.read_manifest(checkout / "data/grids/manifest.json")
+    for entry in manifest["segments"]:
+        predicted, probability = read_masks(
+            checkout / "data/masks/segments" / f"{entry['name']}.npz"
+        )
+        grids = store.read_segment_grids(checkout / "data/grids" / entry["file"])
+        assert predicted.shape == grids.dynamic_mask.shape == probability.shape
+        assert not predicted[grids.sgm != Cell.OCCUPIED].any(), "only occupied cells can be dynamic"
+    assert set(masks) <= {"train", "val", "test"} and "iou_dynamic" in next(iter(masks.values()))
+    assert json.loads((checkout / "metrics/masks.json").read_text()) == masks
 
 
-PREDICTOR_TINY = [
-    "predictor.window=4",
-    "predictor.observed=2",
-    "predictor.batch_size=1",
-    "predictor.require_dynamic=false",
-    "predictor.train_crop_cells=32",
-    "predictor.max_windows=2",
-    "predictor.max_eval_windows=2",
-    "predictor.mode1.max_epochs=1",
-    "predictor.mode2.max_epochs=1",
-    "predictor.networks.double_prong={static_stack: [2, 4], dynamic_stack: [2, 4]}",
-    "predictor.networks.prednet={stack_sizes: [2, 4]}",
-]
+def test_ablation_variants_share_one_parent_and_make_one_table(ablation, checkout):
+    assert list(ablation) == [variant for variant, _ in ABLATION]
+    assert (checkout / "plots/segmenter_ablation.png").exists()
+    everything = runs(checkout)
+    children = [
+        r
+        for r in everything
+        if r.data.tags.get("dynocc.ablation") and r.info.run_name != "ablation:rgm_offsets"
+    ]
+    parents = {r.data.tags.get("mlflow.parentRunId") for r in children}
+    named = {r.info.run_id: r.info.run_name for r in everything}
+    assert len(parents) == 1 and named[parents.pop()] == "ablation:rgm_offsets"
+    for variant, _ in ABLATION:
+        saved = json.loads((checkout / f"metrics/segmenter_ablation/{variant}.json").read_text())
+        assert saved["variant"] == variant
 
 
-def _check_predictor_stage(workdir, base):
-    """train_predictor on the store and masks of the segmenter test: both modes' checkpoints,
-    metrics, mode 2 initialised from mode 1, one MLflow parent for the models of a run."""
+# ----------------------------------------------------------------------------- predictor
+
+
+def test_train_predictor_two_modes_checkpoints_and_one_parent(predictors, checkout):
+    """Both modes' checkpoints, metrics, mode 2 initialised from mode 1, one MLflow parent
+    for the models of a run."""
     import torch
 
-    from dynocc.stages import train_predictor
-
-    results = {}
-    for name, model, mask in (
-        ("double_prong_predicted", "double_prong", "predicted"),
-        ("prednet", "prednet", "none"),
-    ):
-        cfg = compose_conf(
-            [
-                *base,
-                *PREDICTOR_TINY,
-                f"predictor.model={model}",
-                f"predictor.mask_source={mask}",
-                f"predictor.name={name}",
-            ]
-        )
-        results[name] = train_predictor.run(cfg)
-        folder = workdir / "models/predictor" / name
+    for name, _, _ in PREDICTORS:
+        folder = checkout / "models/predictor" / name
         mode1 = torch.load(folder / "mode1.ckpt", weights_only=False)
         mode2 = torch.load(folder / "mode2.ckpt", weights_only=False)
         assert (mode1["hyper_parameters"]["mode"], mode2["hyper_parameters"]["mode"]) == (1, 2)
         assert mode2["hyper_parameters"]["lr"] == pytest.approx(
             mode1["hyper_parameters"]["lr"] / 10
         )
-        # Mode 2 starts from the mode-1 weights: after two Adam steps of lr 1e-4 every weight
-        # is within 2e-4 + eps of them (a fresh initialisation is off by O(0.1)).
+        # Mode 2 starts from the mode-1 weights: after two Adam steps of lr 3e-4 every weight
+        # is within 6e-4 of them (a fresh initialisation is off by O(0.1)).
         drift = max(
             (mode2["state_dict"][k] - v).abs().max().item() for k, v in mode1["state_dict"].items()
         )
-        assert drift < 5e-4
-        saved = json.loads((workdir / "metrics/predictor" / f"{name}.json").read_text())
-        assert saved["parameters"] == mode1["parameter_count"] > 0
+        assert drift < 7e-4
+        saved = json.loads((checkout / "metrics/predictor" / f"{name}.json").read_text())
+        assert saved == predictors[name]
+        assert saved["parameters"] == mode1["parameter_count"] == PINNED_PREDICTOR_PARAMETERS[name]
         for mode in ("mode1", "mode2"):
-            assert saved[mode]["test_mse"] >= 0 and saved[mode]["test_dynamic_mse"] >= 0
-            assert saved[mode]["val_mse"] >= 0
-    assert results["double_prong_predicted"]["mask_source"] == "predicted"
-    assert results["prednet"]["mask_source"] is None
+            assert saved[mode]["test_mse"] == pytest.approx(
+                PINNED_PREDICTOR_TEST_MSE[name][mode], abs=1e-5
+            )
+    assert predictors["double_prong_predicted"]["mask_source"] == "predicted"
+    assert predictors["prednet"]["mask_source"] is None, "PredNet reads no mask"
 
-    client = MlflowClient(tracking_uri(workdir))
-    runs = client.search_runs([client.get_experiment_by_name("dynocc").experiment_id])
-    children = [r for r in runs if r.info.run_name.startswith("train_predictor[")]
-    assert len(children) == 2
+    children = runs(checkout, "train_predictor[")
+    assert len(children) == len(PREDICTORS)
     parents = {r.data.tags.get("mlflow.parentRunId") for r in children}
     assert (
         len(parents) == 1
-        and {r.info.run_id: r.info.run_name for r in runs}[parents.pop()] == "predictors"
+        and {r.info.run_id: r.info.run_name for r in runs(checkout)}[parents.pop()] == "predictors"
     )
     keys = set(children[0].data.metrics)
     assert {"mode1-train/loss_epoch", "mode2-train/loss_epoch", "mode1-val/mse"} <= keys, keys
 
-    _check_evaluate_stage(
-        workdir, [*base, *PREDICTOR_TINY, "evaluate.models=[double_prong_predicted,prednet]"]
-    )
+
+# ----------------------------------------------------------------------------- evaluate
 
 
 EVAL_FIELDS = {
@@ -243,11 +295,8 @@ EVAL_FIELDS = {
 }
 
 
-def _check_evaluate_stage(workdir, overrides):
-    from dynocc.stages import evaluate
-
-    results = evaluate.run(compose_conf(overrides))
-    saved = json.loads((workdir / "metrics/eval.json").read_text())
+def test_evaluate_writes_table_curves_report_and_figures(evaluated, checkout):
+    saved = json.loads((checkout / "metrics/eval.json").read_text())
     assert list(saved) == [
         "double_prong_predicted",
         "prednet",
@@ -256,20 +305,23 @@ def _check_evaluate_stage(workdir, overrides):
     ]
     for name, row in saved.items():
         assert EVAL_FIELDS <= set(row), (name, row)
-        assert row["mse"] >= 0 and row["image_similarity"] >= 0 and row["latency_ms"] > 0
+        assert row["latency_ms"] > 0
+    assert {name: row["mse"] for name, row in saved.items()} == pytest.approx(
+        PINNED_EVAL_MSE, abs=1e-6
+    )
     assert saved["last_frame"]["params_m"] == 0 and saved["prednet"]["params_m"] > 0
-    assert results == saved
-    curves = json.loads((workdir / "plots/eval_by_horizon.json").read_text())
+    assert evaluated == saved
+    curves = json.loads((checkout / "plots/eval_by_horizon.json").read_text())
     steps = 2  # window 4, observed 2
     assert len(curves) == 4 * steps
     assert {tuple(sorted(r)) for r in curves} == {
         ("dynamic_mse", "image_similarity", "model", "mse", "seconds", "step")
     }
     assert [r["seconds"] for r in curves[:steps]] == [0.1, 0.2]
-    wide = json.loads((workdir / "plots/eval_by_horizon/mse.json").read_text())
+    wide = json.loads((checkout / "plots/eval_by_horizon/mse.json").read_text())
     first = next(r for r in curves if r["model"] == "prednet" and r["step"] == 1)
     assert wide[0]["step"] == 1 and wide[0]["prednet"] == first["mse"]
-    report = (workdir / "reports/results.md").read_text()
+    report = (checkout / "reports/results.md").read_text()
     for text in (
         "| model | params (M) |",
         "PredNet",
@@ -281,8 +333,51 @@ def _check_evaluate_stage(workdir, overrides):
         "Static / dynamic segmentation",
     ):
         assert text in report, text
-    assert (workdir / "reports/figures/qualitative.png").stat().st_size > 1000
-    assert (workdir / "plots/eval_by_horizon.png").stat().st_size > 1000
+    assert (checkout / "reports/figures/qualitative.png").stat().st_size > 1000
+    assert (checkout / "plots/eval_by_horizon.png").stat().st_size > 1000
+
+
+# ----------------------------------------------------------------------------- a plug-in
+
+
+def readme_plugin_code() -> str:
+    """The Python block of the README's *Adding a model* section."""
+    readme = README.read_text()
+    section = readme.split("## Adding a model", 1)[1].split("\n## ", 1)[0]
+    return section.split("```python\n", 1)[1].split("```", 1)[0]
+
+
+def test_a_family_from_the_readme_trains_and_evaluates_as_one_new_file(masks, checkout):
+    """The README's example family, registered as its file would be, runs through
+    train_predictor and evaluate on the tiny configuration with only its config added."""
+    from dynocc.lit.forecasters import family_names, reads_masks
+    from dynocc.registry import unregister
+    from dynocc.stages import evaluate, train_predictor
+
+    namespace: dict = {}
+    exec(compile(readme_plugin_code(), "README.md (Adding a model)", "exec"), namespace)
+    try:
+        assert "persistence" in family_names() and not reads_masks("persistence")
+        overrides = [
+            *TINY,
+            "+predictor.networks.persistence={hidden: 4}",
+            "+predictors.persistence={model: persistence, mask_source: none}",
+        ]
+        result = train_predictor.run(
+            compose_conf([*overrides, "predictor.model=persistence", "predictor.name=persistence"])
+        )
+        assert result["model"] == "persistence" and result["mask_source"] is None
+        assert result["parameters"] == (2 * 4 * 9 + 4) + (4 * 2 * 9 + 2), (
+            "3x3 convolutions 2 -> 4 -> 2"
+        )
+        assert (checkout / "models/predictor/persistence/mode2.ckpt").exists()
+        table = evaluate.run(compose_conf([*overrides, "evaluate.models=[persistence]"]))
+        assert list(table) == ["persistence", "last_frame", "ego_compensated_last_frame"]
+        assert table["persistence"]["mse"] >= 0
+    finally:
+        unregister("forecaster", "persistence")
+        unregister("predictor", "persistence_net")
+    assert "persistence" not in family_names()
 
 
 def test_readme_results_block_is_replaced_with_the_report():
@@ -297,3 +392,33 @@ def test_readme_results_block_is_replaced_with_the_report():
     assert readme_with_results(out, report, "reports") == out  # idempotent
     with pytest.raises(ValueError, match="results:begin"):
         readme_with_results("# no block\n", report)
+
+
+# ----------------------------------------------------------------------------- pinned values
+# The tiny run's results (seeded; CPU, 1 thread). A change here is a change of behaviour.
+PINNED_SEGMENTER = {
+    "iou_static": 1.0,
+    "iou_dynamic": 0.0,  # the tiny test split's occupied cells are all static
+    "iou_mean": 0.5,
+    "precision_dynamic": 0.0,
+    "recall_dynamic": 0.0,
+}
+PINNED_RGM_THRESHOLD = {
+    "iou_static": 0.98773,
+    "iou_dynamic": 0.0,
+    "iou_mean": 0.49387,
+    "precision_dynamic": 0.0,
+    "recall_dynamic": 0.0,
+}
+PINNED_SEGMENTER_PARAMETERS = 106786  # SalsaNext at width 0.125, 5 input channels
+PINNED_PREDICTOR_PARAMETERS = {"double_prong_predicted": 5612, "prednet": 2806}
+PINNED_PREDICTOR_TEST_MSE = {
+    "double_prong_predicted": {"mode1": 0.10844, "mode2": 0.108335},
+    "prednet": {"mode1": 0.090401, "mode2": 0.08999},
+}
+PINNED_EVAL_MSE = {
+    "double_prong_predicted": 0.1083346,
+    "prednet": 0.0899904,
+    "last_frame": 0.0182616,
+    "ego_compensated_last_frame": 0.0121061,
+}

@@ -1,0 +1,49 @@
+# @package _global_
+# A pipeline small enough to run end to end in about a minute on 2 cores (3 segments of
+# 4 frames, 16-beam sensor, one-epoch networks a few thousand parameters big). The tests run
+# it; a person can run the same by hand:
+#   dvc exp run -S experiment=tiny
+#   python pipelines/<stage>.py experiment=tiny
+# Its numbers say nothing about the method: it checks that every stage runs and connects.
+data:
+  sim:
+    num_segments: 3
+    frames_per_segment: 4
+    world:
+      warmup_s: 2.0
+      blocks_x: 2
+      blocks_y: 2
+      num_moving_vehicles: 6
+      num_parked_vehicles: 6
+      num_pedestrians: 8
+      num_cyclists: 2
+    lidar:
+      num_beams: 16
+      azimuth_steps: 256
+simulate:
+  num_workers: 1
+  figure_frame: 1
+trainer:
+  num_threads: 1
+segmenter:
+  width: 0.125
+  max_epochs: 1
+  batch_size: 2
+  rgm_offsets: [1]
+  max_frames_per_split: 4
+segmenter_ablation:
+  max_epochs: 1
+  max_frames_per_split: 4
+predictor:
+  window: 4
+  observed: 2
+  batch_size: 1
+  require_dynamic: false
+  train_crop_cells: 32
+  max_windows: 2
+  max_eval_windows: 2
+  mode1: {max_epochs: 1}
+  mode2: {max_epochs: 1}
+  networks:
+    double_prong: {static_stack: [2, 4], dynamic_stack: [2, 4]}
+    prednet: {stack_sizes: [2, 4]}
