@@ -32,8 +32,11 @@ figure: $(STAMP)
 results: $(STAMP)
 	$(PY) -m dynocc.report.readme --readme README.md --report reports/results.md
 
+# Every benchmark, one JSON line (or block) each; compare numbers within one run only.
+BENCHMARKS := $(sort $(wildcard benchmarks/*.py))
 bench: $(STAMP)
-	$(PY) benchmarks/lidar.py
+	@for script in $(BENCHMARKS); do echo "== $$script"; $(PY) $$script || exit 1; done
 
 lint: $(STAMP)
 	$(PY) -m ruff check src pipelines tests benchmarks
+	$(PY) -m ruff format --check src pipelines tests benchmarks
