@@ -373,7 +373,8 @@ def test_a_family_from_the_readme_trains_and_evaluates_as_one_new_file(masks, ch
         assert (checkout / "models/predictor/persistence/mode2.ckpt").exists()
         table = evaluate.run(compose_conf([*overrides, "evaluate.models=[persistence]"]))
         assert list(table) == ["persistence", "last_frame", "ego_compensated_last_frame"]
-        assert table["persistence"]["mse"] >= 0
+        # The same test window as train_predictor's own test of the mode-2 checkpoint.
+        assert table["persistence"]["mse"] == pytest.approx(result["mode2"]["test_mse"], abs=1e-6)
     finally:
         unregister("forecaster", "persistence")
         unregister("predictor", "persistence_net")
