@@ -61,8 +61,10 @@ stages:
     deps:
       - pipelines/train_segmenter.py
       - src/dynocc/models
+      - src/dynocc/registry.py
       - src/dynocc/lit
       - src/dynocc/metrics
+      - src/dynocc/store
       - src/dynocc/stages/train_segmenter.py
       - data/grids
     params:
@@ -80,7 +82,11 @@ stages:
     deps:
       - pipelines/generate_masks.py
       - src/dynocc/stages/generate_masks.py
-      - src/dynocc/store/masks.py
+      - src/dynocc/lit
+      - src/dynocc/models
+      - src/dynocc/registry.py
+      - src/dynocc/metrics
+      - src/dynocc/store
       - models/segmenter
       - data/grids
     params:
@@ -114,8 +120,10 @@ stages:
       deps:
         - pipelines/train_segmenter.py
         - src/dynocc/models
+        - src/dynocc/registry.py
         - src/dynocc/lit
         - src/dynocc/metrics
+        - src/dynocc/store
         - src/dynocc/stages/train_segmenter.py
         - data/grids
       params:
@@ -164,7 +172,10 @@ stages:
       deps:
         - pipelines/train_predictor.py
         - src/dynocc/models
+        - src/dynocc/registry.py
         - src/dynocc/lit
+        - src/dynocc/metrics
+        - src/dynocc/store
         - src/dynocc/stages/train_predictor.py
         - data/grids
         - data/masks
@@ -188,6 +199,8 @@ stages:
       - src/dynocc/viz
       - src/dynocc/lit
       - src/dynocc/models
+      - src/dynocc/registry.py
+      - src/dynocc/store
       - data/grids
       - data/masks
       # every train_predictor output (one folder per entry of `predictors`)
@@ -207,14 +220,15 @@ stages:
     outs:
       - reports:
           cache: false
-    metrics:
-      - metrics/eval.json:
-          cache: false
-    plots:
+      # the per-horizon rows (the top-level plots below draw them) and per-metric tables
       - plots/eval_by_horizon.json:
           cache: false
       - plots/eval_by_horizon:
           cache: false
+    metrics:
+      - metrics/eval.json:
+          cache: false
+    plots:
       - plots/eval_by_horizon.png:
           cache: false
 

@@ -90,7 +90,7 @@ def main() -> None:
                     "grid": args.grid,
                     "batch": args.batch,
                     "threads": args.threads,
-                    "parameters": sum(p.numel() for p in module.parameters()),
+                    "parameters": module.parameter_count,
                     "train_step_ms": round(train_ms, 1),
                     "inference_ms": round(infer_ms, 1),
                 }

@@ -175,7 +175,9 @@ def test_preprocess_writes_store_manifest_metrics_and_figures(preprocessed, chec
     assert masses.min() >= 0 and (masses.sum(axis=1) <= 1).all()
     assert (grids.sgm == Cell.OCCUPIED).any() and (grids.sgm == Cell.FREE).any()
     assert preprocessed["frames"] == SEGMENTS * FRAMES
-    assert preprocessed["ground_precision"] > 0.9 and preprocessed["ground_recall"] > 0.9
+    # Seeded simulation and deterministic ground removal: the tiny run's values.
+    assert preprocessed["ground_precision"] == pytest.approx(0.97441, abs=1e-5)
+    assert preprocessed["ground_recall"] == pytest.approx(0.99989, abs=1e-5)
     assert set(preprocessed["ms_per_frame"]) == {"ground", "sgm", "dynamic", "rgm", "eogm"}
     assert any((checkout / "plots/preprocess").glob("*.png"))
 
@@ -216,7 +218,12 @@ def test_generate_masks_covers_every_frame_and_only_occupied_cells(masks, checko
         grids = store.read_segment_grids(checkout / "data/grids" / entry["file"])
         assert predicted.shape == grids.dynamic_mask.shape == probability.shape
         assert not predicted[grids.sgm != Cell.OCCUPIED].any(), "only occupied cells can be dynamic"
-    assert set(masks) <= {"train", "val", "test"} and "iou_dynamic" in next(iter(masks.values()))
+    assert set(masks) == {"train", "val", "test"}
+    # The one-epoch segmenter marks no cell dynamic; the validation segment has dynamic
+    # occupied cells, so its static IoU is the share of static cells among the occupied ones.
+    assert masks["val"]["iou_static"] == pytest.approx(0.85317, abs=1e-5)
+    assert masks["val"]["iou_static_all_cells"] == pytest.approx(0.99767, abs=1e-5)
+    assert masks["val"]["iou_dynamic"] == masks["val"]["recall_dynamic"] == 0.0
     assert json.loads((checkout / "metrics/masks.json").read_text()) == masks
 
 
@@ -229,6 +236,12 @@ def test_ablation_variants_share_one_parent_and_make_one_table(ablation, checkou
         for r in everything
         if r.data.tags.get("dynocc.ablation") and r.info.run_name != "ablation:rgm_offsets"
     ]
+    assert sorted(r.info.run_name for r in children) == [
+        "segmenter_ablation",
+        *sorted(f"train_segmenter[{v}]" for v, _ in ABLATION),
+    ]
+    # The variants (under the ablation's budget) and the summary (run with the main
+    # budget's config) share one parent: the budget keys are not part of its key.
     parents = {r.data.tags.get("mlflow.parentRunId") for r in children}
     named = {r.info.run_id: r.info.run_name for r in everything}
     assert len(parents) == 1 and named[parents.pop()] == "ablation:rgm_offsets"
@@ -309,7 +322,7 @@ def test_evaluate_writes_table_curves_report_and_figures(evaluated, checkout):
     assert {name: row["mse"] for name, row in saved.items()} == pytest.approx(
         PINNED_EVAL_MSE, abs=1e-6
     )
-    assert saved["last_frame"]["params_m"] == 0 and saved["prednet"]["params_m"] > 0
+    assert saved["last_frame"]["params_m"] == 0 and saved["prednet"]["params_m"] == 0.0028
     assert evaluated == saved
     curves = json.loads((checkout / "plots/eval_by_horizon.json").read_text())
     steps = 2  # window 4, observed 2
@@ -342,43 +355,68 @@ def test_evaluate_writes_table_curves_report_and_figures(evaluated, checkout):
 
 def readme_plugin_code() -> str:
     """The Python block of the README's *Adding a model* section."""
-    readme = README.read_text()
-    section = readme.split("## Adding a model", 1)[1].split("\n## ", 1)[0]
+    section = README.read_text().split("## Adding a model", 1)[1].split("\n## ", 1)[0]
     return section.split("```python\n", 1)[1].split("```", 1)[0]
 
 
-def test_a_family_from_the_readme_trains_and_evaluates_as_one_new_file(masks, checkout):
-    """The README's example family, registered as its file would be, runs through
+@pytest.fixture
+def plugin_package(tmp_path, monkeypatch):
+    """The README's example saved as a file of a forecaster package that the registry scans,
+    as ``src/dynocc/lit/forecasters/persistence.py`` would be (a scratch package, so that the
+    test writes nothing into the source tree)."""
+    import sys
+
+    from dynocc import registry
+
+    package = tmp_path / "plugins" / "dynocc_test_forecasters"
+    package.mkdir(parents=True)
+    (package / "__init__.py").write_text("")
+    (package / "persistence.py").write_text(readme_plugin_code())
+    monkeypatch.syspath_prepend(str(tmp_path / "plugins"))
+    scanned = (*registry.BUILTIN_PACKAGES["forecaster"], package.name)
+    monkeypatch.setitem(registry.BUILTIN_PACKAGES, "forecaster", scanned)
+    yield package
+    registry.unregister("forecaster", "persistence")
+    registry.unregister("predictor", "persistence_net")
+    registry._imported.discard(package.name)
+    for name in [n for n in sys.modules if n.startswith(package.name)]:
+        del sys.modules[name]
+
+
+def test_a_family_from_the_readme_trains_and_evaluates_as_one_new_file(
+    plugin_package, masks, checkout
+):
+    """The README's example family, one new file found by the registry, runs through
     train_predictor and evaluate on the tiny configuration with only its config added."""
     from dynocc.lit.forecasters import family_names, reads_masks
-    from dynocc.registry import unregister
     from dynocc.stages import evaluate, train_predictor
 
-    namespace: dict = {}
-    exec(compile(readme_plugin_code(), "README.md (Adding a model)", "exec"), namespace)
-    try:
-        assert "persistence" in family_names() and not reads_masks("persistence")
-        overrides = [
-            *TINY,
-            "+predictor.networks.persistence={hidden: 4}",
-            "+predictors.persistence={model: persistence, mask_source: none}",
-        ]
-        result = train_predictor.run(
-            compose_conf([*overrides, "predictor.model=persistence", "predictor.name=persistence"])
-        )
-        assert result["model"] == "persistence" and result["mask_source"] is None
-        assert result["parameters"] == (2 * 4 * 9 + 4) + (4 * 2 * 9 + 2), (
-            "3x3 convolutions 2 -> 4 -> 2"
-        )
-        assert (checkout / "models/predictor/persistence/mode2.ckpt").exists()
-        table = evaluate.run(compose_conf([*overrides, "evaluate.models=[persistence]"]))
-        assert list(table) == ["persistence", "last_frame", "ego_compensated_last_frame"]
-        # The same test window as train_predictor's own test of the mode-2 checkpoint.
-        assert table["persistence"]["mse"] == pytest.approx(result["mode2"]["test_mse"], abs=1e-6)
-    finally:
-        unregister("forecaster", "persistence")
-        unregister("predictor", "persistence_net")
-    assert "persistence" not in family_names()
+    assert "persistence" in family_names() and not reads_masks("persistence")
+    overrides = [
+        *TINY,
+        "+predictor.networks.persistence={hidden: 4}",
+        "+predictors.persistence={model: persistence, mask_source: none}",
+    ]
+    result = train_predictor.run(
+        compose_conf([*overrides, "predictor.model=persistence", "predictor.name=persistence"])
+    )
+    assert result["model"] == "persistence" and result["mask_source"] is None
+    assert result["parameters"] == (2 * 4 * 9 + 4) + (4 * 2 * 9 + 2), "3x3 convolutions 2-4-2"
+    assert (checkout / "models/predictor/persistence/mode2.ckpt").exists()
+    table = evaluate.run(compose_conf([*overrides, "evaluate.models=[persistence]"]))
+    assert list(table) == ["persistence", "last_frame", "ego_compensated_last_frame"]
+    # The same test window as train_predictor's own test of the mode-2 checkpoint.
+    assert table["persistence"]["mse"] == pytest.approx(result["mode2"]["test_mse"], abs=1e-6)
+
+
+def test_families_are_checked_against_the_registry(masks):
+    from dynocc.errors import ConfigError
+    from dynocc.stages import train_predictor
+
+    with pytest.raises(ConfigError, match="predictors.prednet.mask_source must be 'none'"):
+        train_predictor.run(compose_conf([*TINY, "predictors.prednet.mask_source=gt"]))
+    with pytest.raises(ConfigError, match="predictor.model must be one of"):
+        train_predictor.run(compose_conf([*TINY, "predictor.model=nonesuch"]))
 
 
 def test_readme_results_block_is_replaced_with_the_report():

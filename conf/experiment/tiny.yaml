@@ -31,9 +31,9 @@ segmenter:
   batch_size: 2
   rgm_offsets: [1]
   max_frames_per_split: 4
-segmenter_ablation:
-  max_epochs: 1
-  max_frames_per_split: 4
+segmenter_ablation:             # a budget of its own, as in the demo (the test of the
+  max_epochs: 1                 # ablation's MLflow parent relies on it differing)
+  max_frames_per_split: 3
 predictor:
   window: 4
   observed: 2

@@ -40,7 +40,6 @@ from dynocc.config.sections_models import (
     SegmenterConfig,
     TrackingConfig,
     TrainerConfig,
-    predictor_families,
 )
 from dynocc.errors import ConfigError
 
@@ -117,6 +116,5 @@ __all__ = [
     "TrainerConfig",
     "WaymoV2Config",
     "ConfigError",
-    "predictor_families",
     "validate_config",
 ]

@@ -105,13 +105,6 @@ class PredictorModeConfig:
     lr: float = 1e-4
 
 
-def predictor_families() -> list[str]:
-    """The registered predictor families (``dynocc.lit.forecasters``; imported on first use)."""
-    from dynocc.registry import available
-
-    return available("forecaster")
-
-
 # The CPU demo's network sizes (``predictor.networks``); the paper's are in
 # ``conf/experiment/paper.yaml``.
 DEMO_PREDICTOR_NETWORKS = {
@@ -130,10 +123,9 @@ class PredictorEntryConfig:
     mask_source: str = "none"
 
     def validate_entry(self, name: str) -> None:
-        families = predictor_families()
-        _require(
-            self.model in families, f"predictors.{name}.model", self.model, f"one of {families}"
-        )
+        """The mask source; the family is checked against the registry by the stages that
+        build models (:func:`dynocc.lit.forecasters.check_families`), which import torch."""
+        _require(bool(self.model), f"predictors.{name}.model", self.model, "a family name")
         _require(
             self.mask_source in MASK_SOURCES,
             f"predictors.{name}.mask_source",
@@ -187,8 +179,6 @@ class PredictorConfig:
     networks: dict[str, Any] = field(default_factory=lambda: copy.deepcopy(DEMO_PREDICTOR_NETWORKS))
 
     def validate(self) -> None:
-        families = predictor_families()
-        _require(self.model in families, "predictor.model", self.model, f"one of {families}")
         _require(
             self.mask_source in MASK_SOURCES,
             "predictor.mask_source",
@@ -227,8 +217,6 @@ class PredictorConfig:
         _require(
             self.mode1.max_epochs >= 1, "predictor.mode1.max_epochs", self.mode1.max_epochs, ">= 1"
         )
-        unknown = sorted(set(self.networks) - set(families))
-        _require(not unknown, "predictor.networks", unknown, f"keys among {families}")
 
 
 @dataclass

@@ -21,10 +21,10 @@ import numpy as np
 from numba import njit
 
 from dynocc.data.frame import Boxes, Frame, ObjectClass
-from dynocc.grids import Cell, GridSpec
+from dynocc.grids import DYNAMIC_OTHER_MPS, DYNAMIC_VEHICLE_MPS, Cell, GridSpec
 
-VEHICLE_THRESHOLD_MPS = 5.0 / 3.6
-OTHER_THRESHOLD_MPS = 3.0 / 3.6
+VEHICLE_THRESHOLD_MPS = DYNAMIC_VEHICLE_MPS
+OTHER_THRESHOLD_MPS = DYNAMIC_OTHER_MPS
 BOX_ENLARGE_M = 0.4
 
 

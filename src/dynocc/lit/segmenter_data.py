@@ -25,11 +25,15 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from dynocc.errors import StoreError
 from dynocc.grids import Cell
 from dynocc.lit.data import SplitDataModule
 from dynocc.lit.losses import inverse_frequency_weights
-from dynocc.store.datasets import SegmentCache, read_arrays, seeded_subset, split_segments
+from dynocc.store.datasets import (
+    SegmentCache,
+    frames_with_valid_rgm,
+    offset_indices,
+    split_segments,
+)
 from dynocc.store.grids import SegmentGrids, read_segment_grids
 
 NUM_SGM_CLASSES = len(Cell)
@@ -51,7 +55,7 @@ def encode_input(sgm: np.ndarray, rgm: np.ndarray) -> np.ndarray:
 def select_offsets(grids: SegmentGrids, rgm_offsets: list[int]) -> list[int]:
     """Indices into ``grids.rgm_offsets`` of the requested offsets; StoreError if missing."""
     stored = [int(k) for k in np.asarray(grids.rgm_offsets)]
-    return _offset_indices(stored, rgm_offsets, grids.name)
+    return offset_indices(stored, rgm_offsets, grids.name)
 
 
 def segment_inputs(grids: SegmentGrids, rgm_offsets: list[int]) -> np.ndarray:
@@ -62,13 +66,6 @@ def segment_inputs(grids: SegmentGrids, rgm_offsets: list[int]) -> np.ndarray:
     """
     idx = select_offsets(grids, rgm_offsets)
     return encode_input(grids.sgm, grids.rgm[:, idx])
-
-
-def _offset_indices(stored: list[int], requested: list[int], where: str) -> list[int]:
-    missing = [k for k in requested if k not in stored]
-    if missing:
-        raise StoreError(f"{where}: RGM offsets {missing} not in the store (it holds {stored})")
-    return [stored.index(k) for k in requested]
 
 
 class SegmentationDataset(Dataset):
@@ -105,16 +102,9 @@ class SegmentationDataset(Dataset):
         self.rgm_offsets = [int(k) for k in rgm_offsets]
         self.augment = augment
         _, self.files, self.names = split_segments(self.store_dir, split)
-        self.offset_indices: list[list[int]] = []
-        index: list[tuple[int, int]] = []
-        for segment, path in enumerate(self.files):
-            arrays = read_arrays(path, ("rgm_offsets", "rgm_valid"))
-            stored = [int(k) for k in arrays["rgm_offsets"]]
-            idx = _offset_indices(stored, self.rgm_offsets, str(path))
-            self.offset_indices.append(idx)
-            usable = arrays["rgm_valid"][:, idx].all(axis=1)
-            index.extend((segment, int(t)) for t in np.flatnonzero(usable))
-        self.index = seeded_subset(index, max_frames, seed)
+        self.offset_indices, self.index = frames_with_valid_rgm(
+            self.files, self.rgm_offsets, max_frames, seed
+        )
         self._segments = SegmentCache(self._load_segment)
 
     @property

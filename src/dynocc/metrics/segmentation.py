@@ -25,6 +25,8 @@ import torch
 from torchmetrics import Metric
 
 from dynocc.grids import Cell
+from dynocc.store.datasets import SegmentCache, frames_with_valid_rgm, split_segments
+from dynocc.store.grids import read_segment_grids
 
 METRIC_NAMES = ("iou_static", "iou_dynamic", "iou_mean", "precision_dynamic", "recall_dynamic")
 ALL_CELLS_SUFFIX = "_all_cells"
@@ -161,18 +163,19 @@ def threshold_baseline_metrics(
     seed: int = 0,
 ) -> dict[str, float]:
     """Metrics of :func:`rgm_threshold_masks` over the frames of ``split`` that the segmenter
-    sees (same frame selection as :class:`dynocc.lit.segmenter_data.SegmentationDataset`). Keys: ``METRIC_NAMES`` over
-    occupied cells, and the same with ``_all_cells`` over all cells."""
+    sees (the same selection, :func:`dynocc.store.datasets.frames_with_valid_rgm`). Keys:
+    ``METRIC_NAMES`` over occupied cells, and the same with ``_all_cells`` over all cells."""
     if not rgm_offsets:
         raise ValueError("the threshold baseline needs at least one RGM offset")
-    from dynocc.lit.segmenter_data import SegmentationDataset
-
-    dataset = SegmentationDataset(store_dir, split, rgm_offsets, max_frames=max_frames, seed=seed)
+    _, files, _ = split_segments(store_dir, split)
+    channels, index = frames_with_valid_rgm(files, [int(k) for k in rgm_offsets], max_frames, seed)
+    segments = SegmentCache(lambda segment: read_segment_grids(files[segment]), capacity=1)
     occupied_counts = np.zeros(4, dtype=np.int64)
     all_counts = np.zeros(4, dtype=np.int64)
-    for index in range(len(dataset)):
-        sgm, rgm, dynamic = dataset.frame_arrays(index)
-        pred = rgm_threshold_masks(sgm, rgm, dilation)
+    for segment, frame in index:  # in file and frame order: one segment in memory at a time
+        grids = segments[segment]
+        sgm, dynamic = grids.sgm[frame], grids.dynamic_mask[frame]
+        pred = rgm_threshold_masks(sgm, grids.rgm[frame, channels[segment]], dilation)
         occupied_counts += confusion_counts(pred, dynamic, sgm == Cell.OCCUPIED)
         all_counts += confusion_counts(pred, dynamic)
     return merge_scopes(metrics_from_counts(occupied_counts), metrics_from_counts(all_counts))
@@ -186,7 +189,7 @@ def _as_numpy(array) -> np.ndarray:
 
 class SegmentationScores(Metric):
     """torchmetrics accumulator of the dynamic class's ``[TP, FP, FN, TN]``; ``compute()``
-    returns :func:`metrics_from_counts` as float64 tensors. ``update(pred, target)`` takes bool
+    returns :func:`metrics_from_counts` as float32 tensors on the counts' device. ``update(pred, target)`` takes bool
     (or 0/1) tensors of one shape, already restricted to the scored cells."""
 
     full_state_update = False
@@ -205,7 +208,10 @@ class SegmentationScores(Metric):
 
     def compute(self) -> dict[str, torch.Tensor]:
         values = metrics_from_counts(self.counts.cpu().tolist())
-        return {k: torch.tensor(v, dtype=torch.float64) for k, v in values.items()}
+        return {
+            k: torch.tensor(v, dtype=torch.float32, device=self.counts.device)
+            for k, v in values.items()
+        }
 
 
 __all__ = [

@@ -39,6 +39,7 @@ from omegaconf import DictConfig
 from dynocc import io
 from dynocc.config import validate_config
 from dynocc.errors import ConfigError
+from dynocc.lit.forecasters import check_families
 from dynocc.lit.forecasting import OccupancyForecaster, TrivialForecaster
 from dynocc.lit.predictor import PredictorModule
 from dynocc.lit.predictor_data import PredictorDataModule
@@ -124,6 +125,7 @@ def run(
     cfg: DictConfig | dict, sweep: SweepContext | None = None, output_dir: Path = Path(".")
 ) -> dict:
     cfg = validate_config(cfg)
+    check_families(cfg)
     ev, pred = cfg.evaluate, cfg.predictor
     torch.manual_seed(cfg.seed)
     observed = pred.observed
@@ -137,6 +139,7 @@ def run(
     datamodules: dict[str, PredictorDataModule] = {}
 
     def datamodule_for(mask_source: str | None) -> PredictorDataModule:
+        mask_source = mask_source or "none"  # a model that reads no mask gets the all-static one
         if mask_source not in datamodules:
             datamodules[mask_source] = _datamodule(cfg, mask_source)
             if len(datamodules[mask_source].dataset("test")) == 0:
@@ -220,9 +223,3 @@ def run(
         for path in figures.values():
             tracker.log_artifact(path, "figures")
     return results
-
-
-if __name__ == "__main__":  # the former spelling of ``python -m dynocc.report.readme``
-    from dynocc.report.readme import main
-
-    raise SystemExit(main())

@@ -36,7 +36,7 @@ from dynocc import io
 from dynocc.config import validate_config
 from dynocc.errors import ConfigError
 from dynocc.lit.artifacts import update_hyperparameters
-from dynocc.lit.forecasters import family_names, reads_masks
+from dynocc.lit.forecasters import check_families, reads_masks
 from dynocc.lit.predictor import PredictorModule
 from dynocc.lit.predictor_data import PredictorDataModule
 from dynocc.stages import make_trainer, mlflow_logger, tracked_run, variant_parent
@@ -68,10 +68,9 @@ def network_kwargs(cfg: DictConfig) -> dict:
 
 
 def mask_source(cfg: DictConfig) -> str | None:
-    """The mask source the configured family reads; None when it reads no mask."""
+    """The mask source the configured family reads; None when it reads no mask (then
+    ``predictor.mask_source`` does not apply)."""
     pred = cfg.predictor
-    if pred.model not in family_names():
-        raise ConfigError(f"predictor.model must be one of {family_names()}, got {pred.model!r}")
     return pred.mask_source if reads_masks(pred.model) else None
 
 
@@ -183,6 +182,7 @@ def run(
 ) -> dict:
     """Train ``predictor.model`` in mode 1 then mode 2; write checkpoints and metrics."""
     cfg = validate_config(cfg)
+    check_families(cfg)
     pred = cfg.predictor
     L.seed_everything(cfg.seed, workers=True)
     checkpoint_dir = output_dir / pred.checkpoint_root / pred.name

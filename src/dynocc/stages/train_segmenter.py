@@ -9,9 +9,10 @@ the non-learned baseline. Everything is logged to one MLflow run through Lightni
 
 The RGM time-offset ablation runs this stage once per variant (``dvc.yaml`` foreach stage
 ``train_segmenter_ablation``, or a Hydra multirun); variants with the same
-``segmenter.ablation_group`` share one MLflow parent run. Each variant trains under the equal
-budget of ``segmenter_ablation`` (epochs, frames per split), which ``dvc.yaml`` passes
-explicitly as ``segmenter.max_epochs`` and ``segmenter.max_frames_per_split``.
+``segmenter.ablation_group`` share one MLflow parent run. The budget is what
+``segmenter.max_epochs`` and ``segmenter.max_frames_per_split`` say: ``dvc.yaml`` passes the
+ablation's equal budget (``segmenter_ablation.*``) to each variant as those keys, and a hand
+multirun gives them on its command line (nothing is implied by ``ablation_group``).
 """
 
 from __future__ import annotations
@@ -35,6 +36,18 @@ from dynocc.tracking import SweepContext
 
 log = logging.getLogger(__name__)
 
+# Keys set per ablation variant (dvc.yaml's train_segmenter_ablation), left out of the key of
+# the MLflow parent the variants and the summary share: what it trains on and where it
+# writes, and the ablation budget (the same for every variant, but not the main run's).
+ABLATION_VARIANT_KEYS = (
+    "rgm_offsets",
+    "variant",
+    "checkpoint_dir",
+    "metrics_path",
+    "max_epochs",
+    "max_frames_per_split",
+)
+
 
 def ablation_sweep(cfg: DictConfig) -> SweepContext | None:
     """Parent-run context shared by the variants of one ablation of one pipeline run.
@@ -48,7 +61,7 @@ def ablation_sweep(cfg: DictConfig) -> SweepContext | None:
     return variant_parent(
         cfg,
         "segmenter",
-        ("rgm_offsets", "variant", "checkpoint_dir", "metrics_path"),
+        ABLATION_VARIANT_KEYS,
         marker=f"mlflow_parent_{group}",
         name=f"ablation:{group}",
         tags={"dynocc.sweep": "ablation", "dynocc.ablation": group},

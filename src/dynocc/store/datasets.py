@@ -4,6 +4,8 @@
 * :func:`seeded_subset`: a seeded random subset of an item index, kept in order.
 * :func:`read_arrays`: only some arrays of a store file (no decompression of the rest).
 * :func:`frames_with_dynamic`: which frames of a store file hold a ground-truth dynamic cell.
+* :func:`offset_indices` / :func:`frames_with_valid_rgm`: the stored RGM channels of some
+  offsets, and the frames of a split where all of them are valid (the segmenter's frames).
 * :class:`SegmentCache`: segments kept in memory per process, never pickled to workers.
 """
 
@@ -60,6 +62,33 @@ def frames_with_dynamic(path: Path) -> np.ndarray:
     return packed.reshape(packed.shape[0], -1).any(axis=1)
 
 
+def offset_indices(stored: list[int], requested: list[int], where: str) -> list[int]:
+    """Indices into ``stored`` (a store file's RGM offsets) of the ``requested`` offsets;
+    StoreError naming ``where`` when one is missing."""
+    missing = [k for k in requested if k not in stored]
+    if missing:
+        raise StoreError(f"{where}: RGM offsets {missing} not in the store (it holds {stored})")
+    return [stored.index(k) for k in requested]
+
+
+def frames_with_valid_rgm(
+    files: Sequence[Path], rgm_offsets: list[int], max_frames: int | None = None, seed: int = 0
+) -> tuple[list[list[int]], list[tuple[int, int]]]:
+    """``(channels, index)``: per file the RGM channel indices of ``rgm_offsets``, and the
+    ``(file, frame)`` pairs where every requested RGM is valid (``rgm_valid``), at most
+    ``max_frames`` of them (:func:`seeded_subset`), in file and frame order."""
+    channels: list[list[int]] = []
+    index: list[tuple[int, int]] = []
+    for segment, path in enumerate(files):
+        arrays = read_arrays(path, ("rgm_offsets", "rgm_valid"))
+        stored = [int(k) for k in arrays["rgm_offsets"]]
+        idx = offset_indices(stored, rgm_offsets, str(path))
+        channels.append(idx)
+        usable = arrays["rgm_valid"][:, idx].all(axis=1)
+        index.extend((segment, int(t)) for t in np.flatnonzero(usable))
+    return channels, seeded_subset(index, max_frames, seed)
+
+
 class SegmentCache(Generic[Value]):
     """Segments loaded on first use and kept per process, least recently used evicted.
 
@@ -91,4 +120,12 @@ class SegmentCache(Generic[Value]):
         return state
 
 
-__all__ = ["SegmentCache", "frames_with_dynamic", "read_arrays", "seeded_subset", "split_segments"]
+__all__ = [
+    "SegmentCache",
+    "frames_with_dynamic",
+    "frames_with_valid_rgm",
+    "offset_indices",
+    "read_arrays",
+    "seeded_subset",
+    "split_segments",
+]

@@ -6,12 +6,16 @@
     rnn.py            PredRNN++ and MIM, trained with their own MSE protocol
 
 Adding a family is one new file here (a :class:`ForecasterFamily` subclass with
-``@register("forecaster", "<name>")``) plus its network sizes under
-``predictor.networks.<name>`` in ``conf/config.yaml``; see the README, "Adding a model".
+``@register("forecaster", "<name>")``) plus its configuration in ``conf/config.yaml``: its
+network sizes under ``predictor.networks.<name>`` and its entry in the ``predictors`` table
+(which the pipeline trains and evaluates); see the README, "Adding a model".
 """
 
 from __future__ import annotations
 
+from typing import Any
+
+from dynocc.errors import ConfigError
 from dynocc.lit.forecasters._family import Batch, ForecasterFamily, LossParts
 from dynocc.registry import available, get
 
@@ -31,4 +35,32 @@ def reads_masks(name: str) -> bool:
     return bool(family_class(name).reads_masks)
 
 
-__all__ = ["Batch", "ForecasterFamily", "LossParts", "family_class", "family_names", "reads_masks"]
+def check_families(cfg: Any) -> None:
+    """ConfigError naming the key unless every family the configuration names is registered:
+    ``predictor.model``, the keys of ``predictor.networks`` and each ``predictors`` entry; an
+    entry whose family reads no mask must say ``mask_source: none``."""
+    names = family_names()
+    if cfg.predictor.model not in names:
+        raise ConfigError(f"predictor.model must be one of {names}, got {cfg.predictor.model!r}")
+    unknown = sorted(set(cfg.predictor.networks) - set(names))
+    if unknown:
+        raise ConfigError(f"predictor.networks must have keys among {names}, got {unknown}")
+    for key, entry in cfg.predictors.items():
+        if entry.model not in names:
+            raise ConfigError(f"predictors.{key}.model must be one of {names}, got {entry.model!r}")
+        if not reads_masks(entry.model) and entry.mask_source != "none":
+            raise ConfigError(
+                f"predictors.{key}.mask_source must be 'none' ({entry.model} reads no mask), "
+                f"got {entry.mask_source!r}"
+            )
+
+
+__all__ = [
+    "Batch",
+    "ForecasterFamily",
+    "LossParts",
+    "check_families",
+    "family_class",
+    "family_names",
+    "reads_masks",
+]
