@@ -225,7 +225,9 @@ evaluate:
   - mim
   baselines:
   - last_frame
+  - constant_velocity_last_frame
   - ego_compensated_last_frame
+  image_similarity_rule: reference
   checkpoint_root: models/predictor
   store_dir: data/grids
   masks_dir: data/masks

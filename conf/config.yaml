@@ -134,7 +134,8 @@ predictor:
 # The evaluation of every trained predictor and of the trivial baselines on the test split.
 evaluate:
   models: ${oc.dict.keys:predictors}   # every entry of `predictors`
-  baselines: [last_frame, ego_compensated_last_frame]
+  baselines: [last_frame, constant_velocity_last_frame, ego_compensated_last_frame]
+  image_similarity_rule: reference    # reference (the paper's code: H + W per missing class-direction) | once
   checkpoint_root: ${predictor.checkpoint_root}   # <checkpoint_root>/<model>/mode2.ckpt
   store_dir: ${paths.grids}
   masks_dir: ${paths.masks}

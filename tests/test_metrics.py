@@ -15,6 +15,8 @@ from dynocc.metrics import (
     UNKNOWN,
     OccupancyPredictionMetrics,
     classify_occupancy,
+    constant_velocity_last_frame,
+    constant_velocity_poses,
     dynamic_mse_per_step,
     ego_compensated_last_frame,
     horizon_seconds,
@@ -43,17 +45,20 @@ def brute_force_l1(features: np.ndarray) -> np.ndarray:
     return d.min(axis=-1).astype(np.float64)
 
 
-def brute_force_is(a: np.ndarray, b: np.ndarray) -> float:
-    """Image Similarity of two class maps from brute-force distances (penalty H + W)."""
+def brute_force_is(a: np.ndarray, b: np.ndarray, rule: str = "reference") -> float:
+    """Image Similarity of two class maps from brute-force distances, written from the rule's
+    definition: ``"reference"`` charges H + W for each direction of a class either map
+    lacks; ``"once"`` charges H + W once for a class in one map only, 0 if in neither."""
+    penalty = a.shape[0] + a.shape[1]
     total = 0.0
     for c in (FREE, UNKNOWN, OCCUPIED):
         in_a, in_b = a == c, b == c
-        if not in_a.any() and not in_b.any():
-            continue
-        if in_a.any() != in_b.any():
-            total += a.shape[0] + a.shape[1]
-            continue
-        total += brute_force_l1(in_b)[in_a].mean() + brute_force_l1(in_a)[in_b].mean()
+        if in_a.any() and in_b.any():
+            total += brute_force_l1(in_b)[in_a].mean() + brute_force_l1(in_a)[in_b].mean()
+        elif rule == "reference":
+            total += 2 * penalty
+        elif in_a.any() != in_b.any():
+            total += penalty
     return total
 
 
@@ -149,11 +154,17 @@ def test_manhattan_transform_is_exact(shape, density):
     assert np.isinf(manhattan_distance_transform(np.zeros(shape, bool))).all()
 
 
-def test_is_of_identical_maps_is_zero():
+def test_is_of_identical_maps():
     rng = np.random.default_rng(0)
     p = occupancy_probability(random_masses(rng, (2, 20, 20)))
-    assert image_similarity(p, p) == 0.0
-    assert image_similarity(probability_map(0.5), probability_map(0.5)) == 0.0
+    assert set(np.unique(classify_occupancy(p))) == {FREE, UNKNOWN, OCCUPIED}
+    assert image_similarity(p, p) == 0.0, "all three classes present: 0 under both rules"
+    assert image_similarity(p, p, missing_rule="once") == 0.0
+    # Identical all-unknown 12 x 10 maps: free and occupied absent from both. The reference
+    # code charges H + W = 22 for each direction of each: 4 x 22; the "once" rule nothing.
+    unknown = probability_map(0.5)
+    assert image_similarity(unknown, unknown) == 4 * 22
+    assert image_similarity(unknown, unknown, missing_rule="once") == 0.0
 
 
 @pytest.mark.parametrize("dx, dy", [(3, 0), (0, -2), (4, 5), (-1, 1)])
@@ -168,8 +179,10 @@ def test_is_of_shifted_single_cell(dx, dy):
     # N - 1 free cells; unknown: absent from both maps.
     n = h * w
     expected = 2 * (abs(dx) + abs(dy)) + 2 * (1 / (n - 1))
-    assert image_similarity(a, b) == pytest.approx(expected)
-    assert image_similarity(b, a) == pytest.approx(expected)
+    assert image_similarity(a, b, missing_rule="once") == pytest.approx(expected)
+    assert image_similarity(b, a, missing_rule="once") == pytest.approx(expected)
+    # the reference rule also charges the unknown class, absent from both: 2 (H + W)
+    assert image_similarity(a, b) == pytest.approx(expected + 2 * (h + w))
 
 
 def test_is_only_occupied_class_differs():
@@ -190,14 +203,38 @@ def test_is_missing_class_penalty():
     a = probability_map(0.0, (h, w))  # no occupied cell
     b = probability_map(0.0, (h, w))
     b[2, 3] = 1.0
-    # occupied present in b only: H + W, once for both directions; free: a -> b has the cell
-    # (2, 3) at 1 (mean 1 / N), b -> a all 0
-    expected = (h + w) + 1 / (h * w)
-    assert image_similarity(a, b) == pytest.approx(expected)
-    assert image_similarity(b, a) == pytest.approx(expected)
-    assert image_similarity(a, b, missing_penalty=7.0) == pytest.approx(7.0 + 1 / (h * w))
-    # absent from both maps: no penalty
-    assert image_similarity(a, a.copy()) == 0.0
+    # free: a -> b has the cell (2, 3) at 1 (mean 1 / N), b -> a all 0. Unknown is absent
+    # from both maps, occupied present in b only.
+    free_term = 1 / (h * w)
+    # "once": occupied costs H + W once (both directions together); unknown costs nothing
+    once = (h + w) + free_term
+    assert image_similarity(a, b, missing_rule="once") == pytest.approx(once)
+    assert image_similarity(b, a, missing_rule="once") == pytest.approx(once)
+    assert image_similarity(a, b, missing_penalty=7.0, missing_rule="once") == pytest.approx(
+        7.0 + free_term
+    )
+    assert image_similarity(a, a.copy(), missing_rule="once") == 0.0
+    # reference: each direction of occupied (missing from one map) and of unknown (missing
+    # from both) costs H + W: 2 (H + W) each, 4 (H + W) = 88 in all
+    assert image_similarity(a, b) == pytest.approx(4 * (h + w) + free_term)
+    assert image_similarity(b, a) == pytest.approx(4 * (h + w) + free_term)
+    assert image_similarity(a, b, missing_penalty=7.0) == pytest.approx(4 * 7.0 + free_term)
+    assert image_similarity(a, a.copy()) == pytest.approx(4 * (h + w)), "unknown, occupied absent"
+
+
+def test_is_rules_differ_exactly_by_the_missing_classes_on_128_grids():
+    """The two rules' difference on 128 x 128 maps, as the issue states: 512 when both maps
+    lack the unknown class, 256 more when the prediction has no occupied cell."""
+    target = np.zeros((128, 128))
+    target[40:50, 60:70] = 1.0  # free and occupied, no unknown
+    prediction = np.zeros((128, 128))  # free only
+    both = image_similarity(prediction, target) - image_similarity(
+        prediction, target, missing_rule="once"
+    )
+    assert both == pytest.approx(512 + 256)
+    full = target.copy()
+    full[0, 0] = 0.5  # all three classes in both maps: the rules agree
+    assert image_similarity(full, full) == image_similarity(full, full, missing_rule="once") == 0.0
 
 
 def test_is_matches_brute_force_on_random_maps():
@@ -208,6 +245,18 @@ def test_is_matches_brute_force_on_random_maps():
     for k in range(3):
         expected = brute_force_is(classify_occupancy(maps[k]), classify_occupancy(maps[3 + k]))
         assert values[k] == pytest.approx(expected)
+    # maps with classes missing, under both rules
+    sparse = occupancy_probability(random_masses(rng, (4, 2, 9, 13)))
+    sparse[0][sparse[0] >= 0.85] = 0.5  # no occupied cell
+    sparse[1][(sparse[1] >= 0.2) & (sparse[1] < 0.85)] = 0.0  # no unknown cell
+    for rule in ("reference", "once"):
+        for x, y in ((0, 1), (0, 2), (1, 3), (2, 2)):
+            expected = brute_force_is(
+                classify_occupancy(sparse[x]), classify_occupancy(sparse[y]), rule
+            )
+            assert image_similarity(sparse[x], sparse[y], missing_rule=rule) == pytest.approx(
+                expected
+            )
     torch_values = image_similarity_per_step(torch.from_numpy(maps[:3]), torch.from_numpy(maps[3:]))
     np.testing.assert_allclose(torch_values, values)
 
@@ -374,3 +423,48 @@ def test_ego_compensated_ego_mask():
     kept = ego_compensated_last_frame(window, poses, 2, 1.0, ego_mask=ego)
     assert (plain[:, 0][:, ego] < 1).any()  # the footprint moved away with the world
     assert (kept[:, 0][:, ego] == 1.0).all() and kept[:, 0][:, ~ego].max() == 0.0
+
+
+def test_constant_velocity_poses_continue_a_straight_line_and_an_arc():
+    # straight at 1.5 m per frame: the future continues the line
+    straight = np.stack([pose(1.5 * t, 0.0) for t in range(8)])
+    changed = straight.copy()
+    changed[3:] = np.eye(4)  # the future is not read
+    out = constant_velocity_poses(changed, observed=3)
+    np.testing.assert_allclose(out, straight, atol=1e-12)
+    # a left arc: 2 m per frame along a heading that turns 0.1 rad per frame
+    arc, heading, xy = [], 0.0, np.zeros(2)
+    for _ in range(10):
+        arc.append(pose(xy[0], xy[1], heading))
+        xy = xy + 2.0 * np.array([math.cos(heading + 0.05), math.sin(heading + 0.05)])
+        heading += 0.1
+    arc = np.stack(arc)
+    np.testing.assert_allclose(constant_velocity_poses(arc, observed=5), arc, atol=1e-9)
+    # one observed frame: standing still; a batch: per window
+    still = constant_velocity_poses(arc[None, :4], observed=1)
+    assert still.shape == (1, 4, 4, 4)
+    np.testing.assert_allclose(still[0, 1:], np.repeat(arc[:1], 3, axis=0))
+    with pytest.raises(ValueError, match="observed"):
+        constant_velocity_poses(arc, observed=11)
+
+
+def test_constant_velocity_last_frame_uses_no_future_pose():
+    spec = GridSpec(size=48, resolution_m=1.0 / 3.0)
+    res, observed, length = spec.resolution_m, 5, 12
+    poses = np.stack([pose(t * res, t * res, 0.0) for t in range(length)])
+    window = static_world_window(list(poses), spec, observed)
+    # at constant velocity it is the recorded-pose baseline exactly
+    np.testing.assert_allclose(
+        constant_velocity_last_frame(window, poses, observed, res),
+        ego_compensated_last_frame(window, poses, observed, res),
+    )
+    # the ego brakes to a stop after the observed frames: the recorded poses know it, the
+    # constant-velocity baseline does not (it is the recorded-pose baseline of the
+    # extrapolated poses)
+    stopped = poses.copy()
+    stopped[observed:] = poses[observed - 1]
+    extrapolated = constant_velocity_last_frame(window, stopped, observed, res)
+    np.testing.assert_allclose(
+        extrapolated, ego_compensated_last_frame(window, poses, observed, res)
+    )
+    assert not np.allclose(extrapolated, ego_compensated_last_frame(window, stopped, observed, res))

@@ -314,6 +314,7 @@ def test_evaluate_writes_table_curves_report_and_figures(evaluated, checkout):
         "double_prong_predicted",
         "prednet",
         "last_frame",
+        "constant_velocity_last_frame",
         "ego_compensated_last_frame",
     ]
     for name, row in saved.items():
@@ -326,7 +327,7 @@ def test_evaluate_writes_table_curves_report_and_figures(evaluated, checkout):
     assert evaluated == saved
     curves = json.loads((checkout / "plots/eval_by_horizon.json").read_text())
     steps = 2  # window 4, observed 2
-    assert len(curves) == 4 * steps
+    assert len(curves) == 5 * steps
     assert {tuple(sorted(r)) for r in curves} == {
         ("dynamic_mse", "image_similarity", "model", "mse", "seconds", "step")
     }
@@ -404,7 +405,12 @@ def test_a_family_from_the_readme_trains_and_evaluates_as_one_new_file(
     assert result["parameters"] == (2 * 4 * 9 + 4) + (4 * 2 * 9 + 2), "3x3 convolutions 2-4-2"
     assert (checkout / "models/predictor/persistence/mode2.ckpt").exists()
     table = evaluate.run(compose_conf([*overrides, "evaluate.models=[persistence]"]))
-    assert list(table) == ["persistence", "last_frame", "ego_compensated_last_frame"]
+    assert list(table) == [
+        "persistence",
+        "last_frame",
+        "constant_velocity_last_frame",
+        "ego_compensated_last_frame",
+    ]
     # The same test window as train_predictor's own test of the mode-2 checkpoint.
     assert table["persistence"]["mse"] == pytest.approx(result["mode2"]["test_mse"], abs=1e-6)
 
@@ -459,5 +465,6 @@ PINNED_EVAL_MSE = {
     "double_prong_predicted": 0.1083346,
     "prednet": 0.0899904,
     "last_frame": 0.0182616,
+    "constant_velocity_last_frame": 0.0117514,
     "ego_compensated_last_frame": 0.0121061,
 }

@@ -10,6 +10,7 @@ from typing import Any
 
 from dynocc.config.checks import require as _require
 from dynocc.metrics.baselines import BASELINE_KINDS
+from dynocc.metrics.similarity import MISSING_RULES
 from dynocc.store.masks import MASK_SOURCES
 
 
@@ -224,9 +225,8 @@ class EvaluateConfig:
     """``evaluate``: the trained predictors and trivial baselines on the test windows."""
 
     models: list[str] = "${oc.dict.keys:predictors}"  # type: ignore[assignment]
-    baselines: list[str] = field(
-        default_factory=lambda: ["last_frame", "ego_compensated_last_frame"]
-    )
+    baselines: list[str] = field(default_factory=lambda: list(BASELINE_KINDS))
+    image_similarity_rule: str = "reference"
     checkpoint_root: str = "${predictor.checkpoint_root}"
     store_dir: str = "${paths.grids}"
     masks_dir: str = "${paths.masks}"
@@ -238,6 +238,12 @@ class EvaluateConfig:
     def validate(self) -> None:
         bad = [b for b in self.baselines if b not in BASELINE_KINDS]
         _require(not bad, "evaluate.baselines", bad, f"among {list(BASELINE_KINDS)}")
+        _require(
+            self.image_similarity_rule in MISSING_RULES,
+            "evaluate.image_similarity_rule",
+            self.image_similarity_rule,
+            f"one of {list(MISSING_RULES)}",
+        )
         _require(
             len(set(self.models)) == len(self.models),
             "evaluate.models",

@@ -13,7 +13,12 @@ import numpy as np
 import torch
 
 from dynocc.grids import EGO_FOOTPRINT_X_M, EGO_FOOTPRINT_Y_M
-from dynocc.metrics import OccupancyPredictionMetrics, ego_compensated_last_frame, last_frame
+from dynocc.metrics import (
+    OccupancyPredictionMetrics,
+    constant_velocity_last_frame,
+    ego_compensated_last_frame,
+    last_frame,
+)
 from dynocc.metrics.baselines import BASELINE_KINDS
 from dynocc.metrics.occupancy import occupancy_probability
 
@@ -81,8 +86,10 @@ class TrivialForecaster(OccupancyForecaster):
     that ``Trainer.test`` runs like a trained predictor.
 
     Args:
-        kind: ``"last_frame"`` (the last observed eOGM repeated) or
-            ``"ego_compensated_last_frame"`` (moved by the known future ego motion).
+        kind: ``"last_frame"`` (the last observed eOGM repeated),
+            ``"constant_velocity_last_frame"`` (moved by the ego motion extrapolated from the
+            observed poses) or ``"ego_compensated_last_frame"`` (moved by the recorded future
+            ego motion).
         observed: observed frames.
         resolution_m: grid resolution, metres.
         ego_x_m, ego_y_m: the ego footprint (vehicle frame, metres) kept in place by the
@@ -113,9 +120,12 @@ class TrivialForecaster(OccupancyForecaster):
 
         spec = GridSpec(size=masses.shape[-1], resolution_m=self.hparams.resolution_m)
         ego = ego_footprint_mask(spec, tuple(self.hparams.ego_x_m), tuple(self.hparams.ego_y_m))
-        return ego_compensated_last_frame(
-            masses, batch["poses"], k, self.hparams.resolution_m, ego_mask=ego
+        move = (
+            constant_velocity_last_frame
+            if self.hparams.kind == "constant_velocity_last_frame"
+            else ego_compensated_last_frame
         )
+        return move(masses, batch["poses"], k, self.hparams.resolution_m, ego_mask=ego)
 
 
 __all__ = ["OccupancyForecaster", "TrivialForecaster"]

@@ -4,6 +4,7 @@
                       standard errors); see ``docs/method.md``, "Metrics"
     accumulator.py    their torchmetrics accumulator over test windows
     baselines.py      the trivial prediction baselines (last frame, ego-compensated)
+    similarity.py         the Image Similarity kernels and its missing-class rules
     segmentation.py   static / dynamic segmentation metrics and the RGM-threshold baseline
 
 Names are imported on first use (PEP 562), so that reading a constant such as
@@ -19,7 +20,10 @@ _HOMES = {
     "OccupancyPredictionMetrics": "accumulator",
     "BASELINE_KINDS": "baselines",
     "ego_compensated_last_frame": "baselines",
+    "constant_velocity_last_frame": "baselines",
+    "constant_velocity_poses": "baselines",
     "last_frame": "baselines",
+    "MISSING_RULES": "similarity",
     **{
         name: "occupancy"
         for name in (

@@ -30,8 +30,9 @@ class OccupancyPredictionMetrics(Metric):
 
     Args:
         with_image_similarity: compute the Image Similarity (on CPU numpy, the slow part).
-        free_below, occupied_from, missing_penalty: see
-            :func:`dynocc.metrics.occupancy.image_similarity`.
+        free_below, occupied_from, missing_penalty, missing_rule: see
+            :func:`dynocc.metrics.occupancy.image_similarity` (``missing_rule`` may also be
+            set on the instance before ``update``).
 
     ``update(pred_masses, target_masses, true_mask)``:
         * ``pred_masses``, ``target_masses``: ``(B, S, 2, H, W)`` eOGM masses (m_O, m_F) of the
@@ -61,6 +62,7 @@ class OccupancyPredictionMetrics(Metric):
         free_below: float = FREE_BELOW,
         occupied_from: float = OCCUPIED_FROM,
         missing_penalty: float | None = None,
+        missing_rule: str = "reference",
         **kwargs,
     ):
         super().__init__(**kwargs)
@@ -68,6 +70,7 @@ class OccupancyPredictionMetrics(Metric):
         self.free_below = float(free_below)
         self.occupied_from = float(occupied_from)
         self.missing_penalty = missing_penalty
+        self.missing_rule = missing_rule
         for name in self.names:
             self.add_state(name, default=[], dist_reduce_fx="cat")
 
@@ -97,7 +100,12 @@ class OccupancyPredictionMetrics(Metric):
         self.dynamic_mse.append(dynamic_mse_per_step(pred_p, target_p, mask).to(self.device))
         if self.with_image_similarity:
             values = image_similarity_per_step(
-                pred_p, target_p, self.free_below, self.occupied_from, self.missing_penalty
+                pred_p,
+                target_p,
+                self.free_below,
+                self.occupied_from,
+                self.missing_penalty,
+                self.missing_rule,
             )
             self.image_similarity.append(torch.from_numpy(values).to(self.device))
 

@@ -8,9 +8,13 @@ out; torch in, torch out (same device and dtype).
 
 * :func:`last_frame`: the last observed eOGM repeated, in its own vehicle frame (no
   ego-motion compensation): the "nothing changes, nothing moves" baseline.
+* :func:`constant_velocity_last_frame`: the last observed eOGM moved into each future
+  vehicle frame with poses extrapolated from the last two observed ones
+  (:func:`constant_velocity_poses`): a static world and an ego at constant speed and yaw
+  rate, with no future information.
 * :func:`ego_compensated_last_frame`: the last observed eOGM moved into each future vehicle
-  frame with the known future ego poses (as in evaluation, where the poses of every frame
-  are known): the "static world" baseline.
+  frame with the recorded future ego poses (known in evaluation; they stand for a planner's
+  intended motion): the "static world" baseline.
 """
 
 from __future__ import annotations
@@ -21,7 +25,7 @@ from dynocc.grids import GridSpec
 from dynocc.grids.warp import relative_se2, warp_masses
 
 # The trivial baselines every table compares against.
-BASELINE_KINDS = ("last_frame", "ego_compensated_last_frame")
+BASELINE_KINDS = ("last_frame", "constant_velocity_last_frame", "ego_compensated_last_frame")
 
 
 def _is_torch(x) -> bool:
@@ -141,10 +145,63 @@ def ego_compensated_last_frame(
     return out
 
 
+def constant_velocity_poses(poses, observed: int = 5) -> np.ndarray:
+    """The window's poses with the future ones extrapolated from the observed ones only.
+
+    The motion between the last two observed frames, ``M = inverse(P[k-2]) @ P[k-1]`` (the
+    pose of frame ``k - 1`` in the vehicle frame of ``k - 2``, ``k = observed``), repeats
+    every frame: ``P[k-1+n] = P[k-1] @ M^n``. On the ground plane that is constant speed and
+    yaw rate (an arc); frames are taken as equally spaced (10 Hz). With one observed frame
+    the ego stands still.
+
+    Args:
+        poses: ``(T, 4, 4)`` or ``(B, T, 4, 4)`` world-from-vehicle poses (metres); only the
+            first ``observed`` are read.
+        observed: number of observed frames.
+
+    Returns float64 numpy of the input's shape: the observed poses unchanged, then the
+    extrapolated ones.
+    """
+    poses = np.array(_numpy(poses), dtype=np.float64)
+    if poses.ndim == 4:
+        return np.stack([constant_velocity_poses(p, observed) for p in poses])
+    if poses.ndim != 3 or poses.shape[1:] != (4, 4):
+        raise ValueError(f"poses must be (T, 4, 4) or (B, T, 4, 4), got {poses.shape}")
+    if not 1 <= observed <= poses.shape[0]:
+        raise ValueError(f"observed must be in [1, {poses.shape[0]}], got {observed}")
+    step = np.eye(4) if observed < 2 else np.linalg.inv(poses[observed - 2]) @ poses[observed - 1]
+    for t in range(observed, poses.shape[0]):
+        poses[t] = poses[t - 1] @ step
+    return poses
+
+
+def constant_velocity_last_frame(
+    masses,
+    poses,
+    observed: int = 5,
+    resolution_m: float = 1.0 / 3.0,
+    method: str = "bilinear",
+    ego_mask: np.ndarray | None = None,
+):
+    """:func:`ego_compensated_last_frame` with the future poses of
+    :func:`constant_velocity_poses` instead of the recorded ones: no future information is
+    used (arguments and result as there)."""
+    future_poses = constant_velocity_poses(poses, observed)
+    return ego_compensated_last_frame(
+        masses, future_poses, observed, resolution_m, method, ego_mask
+    )
+
+
 def _numpy(x):
     if _is_torch(x):
         return x.detach().cpu().numpy()
     return np.asarray(x)
 
 
-__all__ = ["ego_compensated_last_frame", "last_frame"]
+__all__ = [
+    "BASELINE_KINDS",
+    "constant_velocity_last_frame",
+    "constant_velocity_poses",
+    "ego_compensated_last_frame",
+    "last_frame",
+]

@@ -25,9 +25,12 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-from scipy.ndimage import distance_transform_cdt
 
 from dynocc.grids.evidential import occupancy_probability as _occupancy_probability_numpy
+from dynocc.metrics.similarity import (
+    image_similarity_of_classes,
+    l1_distance_transform,
+)
 
 #: Class codes of :func:`classify_occupancy`.
 FREE, UNKNOWN, OCCUPIED = 0, 1, 2
@@ -124,19 +127,11 @@ def manhattan_distance_transform(features: np.ndarray) -> np.ndarray:
         features: ``(H, W)`` bool, True on the feature cells.
 
     Returns ``(H, W)`` float64: ``min over features (k, l) of |i - k| + |j - l|`` (0 on the
-    features); ``inf`` everywhere when there is no feature.
-
-    Computed by :func:`scipy.ndimage.distance_transform_cdt` with ``metric="taxicab"``: a
-    two-pass chamfer transform with the 4-neighbour unit mask, which is exact for the L1
-    distance (the shortest 4-connected path between two cells of an obstacle-free grid has
-    exactly ``|di| + |dj|`` unit steps); checked against brute force in the tests.
+    features); ``inf`` everywhere when there is no feature. Two compiled raster passes
+    (:func:`dynocc.metrics.similarity.l1_distance_transform`); checked against brute
+    force in the tests.
     """
-    features = np.asarray(features, dtype=bool)
-    if features.ndim != 2:
-        raise ValueError(f"features must be (H, W), got {features.shape}")
-    if not features.any():
-        return np.full(features.shape, np.inf)
-    return distance_transform_cdt(~features, metric="taxicab").astype(np.float64)
+    return l1_distance_transform(features)
 
 
 def image_similarity(
@@ -145,46 +140,21 @@ def image_similarity(
     free_below: float = FREE_BELOW,
     occupied_from: float = OCCUPIED_FROM,
     missing_penalty: float | None = None,
+    missing_rule: str = "reference",
 ) -> float:
-    """Image Similarity (Birk & Carpin's picture distance) of two ``(H, W)`` maps, in cells.
+    """Image Similarity (Birk & Carpin's picture distance) of two ``(H, W)`` probability
+    maps, in cells: both are thresholded by :func:`classify_occupancy`, then scored by
+    :func:`dynocc.metrics.similarity.image_similarity_of_classes`.
 
-    Both maps are thresholded by :func:`classify_occupancy` into free / unknown / occupied.
-    For a class ``c`` present in both maps (``A_c``, ``B_c`` its non-empty cell sets)::
-
-        d(A, B, c) = mean over a in A_c of  min over b in B_c of |a - b|_1
-        term_c     = d(A, B, c) + d(B, A, c)
-
-    and ``IS = term_free + term_unknown + term_occupied``. Lower is better; identical maps
-    give 0; the function is symmetric in its arguments.
-
-    Missing classes (decision): when a class is present in exactly one of the two maps,
-    ``term_c = missing_penalty`` (default ``H + W``), which *replaces both directions'
-    terms* of that class (it is not added once per direction). When a class is absent from
-    both maps the maps agree on it and ``term_c = 0``. (``H + W`` exceeds any one-direction
-    term, at most ``H + W - 2``, though not every two-direction sum.)
-
-    The distances come from exact Manhattan distance transforms
-    (:func:`manhattan_distance_transform`), one per class and map; no per-cell loop.
-    Torch input is moved to CPU numpy.
+    ``missing_rule``: ``"reference"`` (default, the public code behind the paper's numbers:
+    ``H + W`` for each direction of a class that either map lacks) or ``"once"`` (``H + W``
+    once for a class present in one map only, 0 for a class absent from both); see
+    :mod:`dynocc.metrics.similarity`. ``missing_penalty`` replaces ``H + W``. Torch
+    input is moved to CPU numpy.
     """
     a = classify_occupancy(pred_p, free_below, occupied_from)
     b = classify_occupancy(target_p, free_below, occupied_from)
-    if a.ndim != 2 or a.shape != b.shape:
-        raise ValueError(f"expected two (H, W) maps of equal shape, got {a.shape}, {b.shape}")
-    height, width = a.shape
-    penalty = float(height + width) if missing_penalty is None else float(missing_penalty)
-    total = 0.0
-    for c in CLASSES:
-        in_a, in_b = a == c, b == c
-        has_a, has_b = bool(in_a.any()), bool(in_b.any())
-        if not has_a and not has_b:
-            continue
-        if has_a != has_b:
-            total += penalty
-            continue
-        total += float(manhattan_distance_transform(in_b)[in_a].mean())
-        total += float(manhattan_distance_transform(in_a)[in_b].mean())
-    return total
+    return image_similarity_of_classes(a, b, missing_rule, missing_penalty)
 
 
 def image_similarity_per_step(
@@ -193,6 +163,7 @@ def image_similarity_per_step(
     free_below: float = FREE_BELOW,
     occupied_from: float = OCCUPIED_FROM,
     missing_penalty: float | None = None,
+    missing_rule: str = "reference",
 ) -> np.ndarray:
     """:func:`image_similarity` of every map pair: ``(..., H, W) -> (...)`` float64 numpy
     (e.g. ``(B, S, H, W) -> (B, S)``). Torch input is moved to CPU numpy."""
@@ -203,7 +174,7 @@ def image_similarity_per_step(
     pred = pred.reshape(-1, *pred.shape[-2:])
     target = target.reshape(-1, *target.shape[-2:])
     values = [
-        image_similarity(x, y, free_below, occupied_from, missing_penalty)
+        image_similarity(x, y, free_below, occupied_from, missing_penalty, missing_rule)
         for x, y in zip(pred, target)
     ]
     return np.asarray(values, np.float64).reshape(lead)
@@ -217,6 +188,7 @@ def sequence_metrics(
     free_below: float = FREE_BELOW,
     occupied_from: float = OCCUPIED_FROM,
     missing_penalty: float | None = None,
+    missing_rule: str = "reference",
 ) -> dict[str, np.ndarray]:
     """All three metrics per step of predicted against true eOGM masses.
 
@@ -242,7 +214,7 @@ def sequence_metrics(
     }
     if with_image_similarity:
         out["image_similarity"] = image_similarity_per_step(
-            pred_p, target_p, free_below, occupied_from, missing_penalty
+            pred_p, target_p, free_below, occupied_from, missing_penalty, missing_rule
         )
     return out
 

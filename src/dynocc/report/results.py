@@ -57,22 +57,34 @@ def render_report(
         )
         lines.append("")
     penalty = 2 * cfg.grid.size_cells
+    reference = cfg.evaluate.image_similarity_rule == "reference"
     if any(
         r["image_similarity"] is not None and r["image_similarity"] >= penalty
         for r in results.values()
     ):
         lines.append(
-            f"An Image Similarity of H + W = {penalty} cells or more means a model's predictions never "
-            "reached one of the three classes (occupied p >= 0.85, free p < 0.20) over a whole "
-            "window: the missing-class penalty."
+            (
+                f"Image Similarity follows the public Occupancy-Grid-Metrics code behind the "
+                f"paper's numbers: each direction of a class that either map lacks costs "
+                f"H + W = {penalty} cells, so a class missing from a prediction, or from both "
+                f"maps, adds {2 * penalty}. A score of {2 * penalty} or more means some "
+                "predictions never reached one of the three classes (occupied p >= 0.85, "
+                "free p < 0.20) or a window's ground truth has no cell of one."
+            )
+            if reference
+            else (
+                f"An Image Similarity of H + W = {penalty} cells or more means a model's "
+                "predictions never reached one of the three classes (occupied p >= 0.85, "
+                "free p < 0.20) over a whole window: the missing-class penalty (rule `once`)."
+            )
         )
         lines.append("")
     beaten = [n for n, ok in learned_beat.items() if not ok]
     if trained:
         lines.append(
-            "Every learned model beats both trivial baselines on MSE."
+            "Every learned model beats every trivial baseline on MSE."
             if not beaten
-            else "Learned models that do **not** beat both trivial baselines on MSE: "
+            else "Learned models that do **not** beat every trivial baseline on MSE: "
             + ", ".join(beaten)
             + " (reported as measured, not hidden)."
         )

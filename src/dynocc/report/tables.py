@@ -17,7 +17,8 @@ LABELS = {
     "predrnnpp": "PredRNN++",
     "mim": "MIM",
     "last_frame": "last frame (no motion)",
-    "ego_compensated_last_frame": "last frame moved by the ego motion",
+    "constant_velocity_last_frame": "last frame moved by the extrapolated ego motion (constant velocity)",
+    "ego_compensated_last_frame": "last frame moved by the recorded future ego motion",
 }
 
 # The paper's Table (Waymo, averaged over the 15-step horizon): params (M), MSE x1e-2,

@@ -5,7 +5,9 @@ baseline of ``evaluate.baselines`` through ``Trainer.test`` on the non-overlappi
 windows (``predictor.window`` frames, ``predictor.observed`` observed), with
 :class:`dynocc.metrics.OccupancyPredictionMetrics`. A double prong is fed the mask source
 it was trained with (recorded in its checkpoint); a model that reads no mask, and each
-baseline, gets none. ``evaluate.models`` defaults to every entry of ``predictors``. Writes:
+baseline, gets none. ``evaluate.models`` defaults to every entry of ``predictors``. The
+Image Similarity counts missing classes by ``evaluate.image_similarity_rule`` (default
+``reference``, the paper's code; see :mod:`dynocc.metrics.similarity`). Writes:
 
     metrics/eval.json              model -> params_m, mse, mse_se, dynamic_mse,
                                    dynamic_mse_se, image_similarity, image_similarity_se,
@@ -177,6 +179,7 @@ def run(
         },
     ) as tracker:
         for name, module, mask_source, params in entries:
+            module.test_metrics.missing_rule = ev.image_similarity_rule
             datamodule = datamodule_for(mask_source)
             trainer.test(module, datamodule=datamodule, verbose=False)
             latency = _latency_ms(module, _first_item(datamodule), ev.latency_repeats)
