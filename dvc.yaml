@@ -8,6 +8,7 @@ stages:
     cmd: python pipelines/simulate.py ${hydra_args}
     deps:
       - pipelines/simulate.py
+      - src/dynocc/stages/__init__.py
       - src/dynocc/data/sim
       - src/dynocc/data/archive.py
       - src/dynocc/data/frame.py
@@ -32,6 +33,7 @@ stages:
     cmd: python pipelines/preprocess.py ${hydra_args}
     deps:
       - pipelines/preprocess.py
+      - src/dynocc/stages/__init__.py
       - src/dynocc/grids
       - src/dynocc/representations.py
       - src/dynocc/stages/preprocess.py
@@ -60,6 +62,7 @@ stages:
     cmd: python pipelines/train_segmenter.py ${hydra_args}
     deps:
       - pipelines/train_segmenter.py
+      - src/dynocc/stages/__init__.py
       - src/dynocc/models
       - src/dynocc/registry.py
       - src/dynocc/lit
@@ -81,6 +84,7 @@ stages:
     cmd: python pipelines/generate_masks.py ${hydra_args}
     deps:
       - pipelines/generate_masks.py
+      - src/dynocc/stages/__init__.py
       - src/dynocc/stages/generate_masks.py
       - src/dynocc/lit
       - src/dynocc/models
@@ -119,6 +123,7 @@ stages:
         segmenter.metrics_path=metrics/segmenter_ablation/${key}.json
       deps:
         - pipelines/train_segmenter.py
+        - src/dynocc/stages/__init__.py
         - src/dynocc/models
         - src/dynocc/registry.py
         - src/dynocc/lit
@@ -141,6 +146,7 @@ stages:
     cmd: python pipelines/segmenter_ablation.py ${hydra_args}
     deps:
       - pipelines/segmenter_ablation.py
+      - src/dynocc/stages/__init__.py
       - src/dynocc/stages/segmenter_ablation.py
       - metrics/segmenter_ablation/none.json
       - metrics/segmenter_ablation/k1.json
@@ -171,6 +177,7 @@ stages:
         predictor.model=${item.model} predictor.mask_source=${item.mask_source} predictor.name=${key}
       deps:
         - pipelines/train_predictor.py
+        - src/dynocc/stages/__init__.py
         - src/dynocc/models
         - src/dynocc/registry.py
         - src/dynocc/lit
@@ -193,6 +200,7 @@ stages:
     cmd: python pipelines/evaluate.py ${hydra_args}
     deps:
       - pipelines/evaluate.py
+      - src/dynocc/stages/__init__.py
       - src/dynocc/stages/evaluate.py
       - src/dynocc/metrics
       - src/dynocc/report

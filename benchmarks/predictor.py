@@ -1,10 +1,14 @@
 """Time the occupancy predictors on this machine: one training step and one inference.
 
 Usage: ``python benchmarks/predictor.py [--grid N] [--batch B] [--threads T] [--repeats R]
-[--config demo|paper] [--models double_prong,prednet,...]``. Prints one JSON line per model:
-parameters, milliseconds per training step (mode 1 loss, backward, Adam step; batch ``B`` of
-20-frame windows of ``N x N`` random valid masses) and per 15-step inference (batch 1,
-5 observed frames, ``torch.inference_mode``), medians over ``--repeats`` after one warm-up.
+[--config demo|paper] [--models double_prong,prednet,...] [--precisions fp32,bf16]``. Prints
+one JSON line per model: parameters, milliseconds per training step (mode 1 loss, backward,
+Adam step; batch ``B`` of 20-frame windows of ``N x N`` random valid masses) and per 15-step
+inference (batch 1, 5 observed frames, ``torch.inference_mode``), medians over ``--repeats``
+after one warm-up, for each precision side by side (``train_step_ms_fp32``,
+``train_step_ms_bf16``, ...; bf16 is ``torch.autocast("cpu", torch.bfloat16)``, what
+``trainer.precision=bf16-mixed`` runs, and is left out on a CPU without native bf16), and
+``bf16_speedup_train`` / ``bf16_speedup_inference``, measured in the same run.
 ``--config demo`` uses the network sizes of ``conf/`` (``predictor.networks``), ``paper``
 those of ``conf/experiment/paper.yaml``.
 """
@@ -27,6 +31,7 @@ import torch  # noqa: E402
 
 from dynocc.config.compose import composed_params  # noqa: E402
 from dynocc.lit.forecasters import family_names  # noqa: E402
+from dynocc.lit.precision import cpu_supports_bf16  # noqa: E402
 from dynocc.lit.predictor import PredictorModule  # noqa: E402
 
 
@@ -56,47 +61,54 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--config", choices=("demo", "paper"), default="demo")
     parser.add_argument("--models", default=",".join(family_names()))
+    parser.add_argument("--precisions", default="fp32,bf16")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     overrides = ["experiment=paper"] if args.config == "paper" else []
     networks = composed_params(overrides)["predictor"]["networks"]
     train_batch = random_batch(args.batch, args.grid)
     infer_batch = random_batch(1, args.grid, seed=1)
+    precisions = [p for p in args.precisions.split(",") if p != "bf16" or cpu_supports_bf16()]
     for name in args.models.split(","):
         module = PredictorModule(
             model_name=name, model_kwargs=dict(networks.get(name) or {}), mode=1
         )
         optimizer = torch.optim.Adam(module.parameters(), lr=1e-4)
+        row = {
+            "model": name,
+            "config": args.config,
+            "grid": args.grid,
+            "batch": args.batch,
+            "threads": args.threads,
+            "parameters": module.parameter_count,
+            "cpu_bf16": cpu_supports_bf16(),
+        }
+        for precision in precisions:
+            autocast = torch.autocast("cpu", dtype=torch.bfloat16, enabled=precision == "bf16")
 
-        def train_step(module=module, optimizer=optimizer):
-            optimizer.zero_grad()
-            loss, _ = module.compute_loss(train_batch, training=True)
-            loss.backward()
-            optimizer.step()
+            def train_step(module=module, optimizer=optimizer, autocast=autocast):
+                optimizer.zero_grad()
+                with autocast:
+                    loss, _ = module.compute_loss(train_batch, training=True)
+                loss.backward()
+                optimizer.step()
 
-        def infer(module=module):
-            with torch.inference_mode():
-                module.predict_future(infer_batch)
+            def infer(module=module, autocast=autocast):
+                with torch.inference_mode(), autocast:
+                    module.predict_future(infer_batch)
 
-        module.train()
-        train_ms = median_ms(train_step, args.repeats)
-        module.eval()
-        infer_ms = median_ms(infer, args.repeats)
-        print(
-            json.dumps(
-                {
-                    "model": name,
-                    "config": args.config,
-                    "grid": args.grid,
-                    "batch": args.batch,
-                    "threads": args.threads,
-                    "parameters": module.parameter_count,
-                    "train_step_ms": round(train_ms, 1),
-                    "inference_ms": round(infer_ms, 1),
-                }
-            ),
-            flush=True,
-        )
+            module.train()
+            row[f"train_step_ms_{precision}"] = round(median_ms(train_step, args.repeats), 1)
+            module.eval()
+            row[f"inference_ms_{precision}"] = round(median_ms(infer, args.repeats), 1)
+        if {"fp32", "bf16"} <= set(precisions):
+            row["bf16_speedup_train"] = round(
+                row["train_step_ms_fp32"] / row["train_step_ms_bf16"], 2
+            )
+            row["bf16_speedup_inference"] = round(
+                row["inference_ms_fp32"] / row["inference_ms_bf16"], 2
+            )
+        print(json.dumps(row), flush=True)
 
 
 if __name__ == "__main__":

@@ -177,10 +177,11 @@ class _Fixed(torch.utils.data.Dataset):
         return self.items[i]
 
 
-def _fit(module: PredictorModule, batch: dict, steps: int) -> None:
+def _fit(module: PredictorModule, batch: dict, steps: int, precision: str = "32-true") -> None:
     loader = torch.utils.data.DataLoader(_Fixed(batch), batch_size=len(batch["start"]))
     trainer = L.Trainer(
         max_steps=steps,
+        precision=precision,
         accelerator="cpu",
         logger=False,
         enable_checkpointing=False,
@@ -296,3 +297,37 @@ def test_trivial_forecaster_through_trainer_test_matches_numpy(store):
     )
     assert np.all(np.diff(summary["dynamic_mse_per_step"]) > 0)
     assert np.all(np.diff(summary["image_similarity_per_step"]) >= 0)
+
+
+def test_bf16_falls_back_to_fp32_on_a_cpu_without_it(monkeypatch):
+    from dynocc.lit import precision
+
+    monkeypatch.setattr(precision, "cpu_supports_bf16", lambda: False)
+    assert precision.resolve_precision("bf16-mixed") == "32-true"
+    assert precision.resolve_precision("bf16-mixed", accelerator="gpu") == "bf16-mixed"
+    assert precision.resolve_precision("32-true") == "32-true"
+    monkeypatch.setattr(precision, "cpu_supports_bf16", lambda: True)
+    assert precision.resolve_precision("bf16-mixed") == "bf16-mixed"
+
+
+def test_bf16_mixed_training_learns_like_fp32(store):
+    """Lightning's bf16-mixed on the CPU: the double prong's mode-1 loss falls as in fp32 and
+    ends within a few percent of it (bf16 keeps 8 bits of mantissa in the autocast ops)."""
+    from dynocc.lit.precision import cpu_supports_bf16, resolve_precision
+
+    if not cpu_supports_bf16():
+        pytest.skip("this CPU has no native bf16")
+    batch = first_batch(store)
+    losses = {}
+    for precision in ("32-true", "bf16-mixed"):
+        torch.manual_seed(0)
+        module = PredictorModule(
+            "double_prong", TINY["double_prong"], mode=1, observed=OBSERVED, lr=1e-2
+        )
+        before = _loss(module, batch)
+        _fit(module, batch, 15, precision=resolve_precision(precision))
+        losses[precision] = (before, _loss(module, batch))
+    assert losses["32-true"][0] == losses["bf16-mixed"][0], "the same initial weights"
+    for before, after in losses.values():
+        assert after < 0.9 * before
+    assert losses["bf16-mixed"][1] == pytest.approx(losses["32-true"][1], rel=0.1)

@@ -68,13 +68,15 @@ def make_trainer(
     import lightning as L
     import torch
 
+    from dynocc.lit.precision import resolve_precision
+
     torch.set_num_threads(cfg.trainer.num_threads)
     kwargs = dict(
         accelerator=cfg.trainer.accelerator,
         devices=cfg.trainer.devices,
         num_nodes=cfg.trainer.num_nodes,
         strategy=cfg.trainer.strategy,
-        precision=cfg.trainer.precision,
+        precision=resolve_precision(cfg.trainer.precision, cfg.trainer.accelerator),
         deterministic=cfg.trainer.deterministic,
         log_every_n_steps=cfg.trainer.log_every_n_steps,
         max_epochs=max_epochs,

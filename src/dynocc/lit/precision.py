@@ -1,0 +1,52 @@
+"""Numeric precision of training and inference: bf16 where the CPU computes it natively.
+
+``trainer.precision`` takes Lightning's values (``32-true``, ``bf16-mixed``, ...). On a CPU
+without native bfloat16 arithmetic (AVX-512 BF16 or AMX), bf16 autocast is emulated and
+slower than fp32, so :func:`resolve_precision` falls back to ``32-true`` there, with a
+warning. On this project's reference CPU (AMX and AVX-512 BF16) a training step of the
+double prong runs about 1.7 times (demo size) to 2.5 times (paper size) faster in bf16;
+``benchmarks/predictor.py`` prints fp32 and bf16 side by side.
+"""
+
+from __future__ import annotations
+
+import functools
+import logging
+from pathlib import Path
+
+log = logging.getLogger(__name__)
+
+BF16_CPU_FLAGS = ("avx512_bf16", "amx_bf16")
+
+
+@functools.lru_cache(maxsize=1)
+def cpu_supports_bf16() -> bool:
+    """True when the CPU has native bfloat16 arithmetic: a ``BF16_CPU_FLAGS`` flag in
+    ``/proc/cpuinfo`` (Linux), else oneDNN's own check."""
+    try:
+        flags = Path("/proc/cpuinfo").read_text().split()
+        if any(flag in flags for flag in BF16_CPU_FLAGS):
+            return True
+    except OSError:
+        pass
+    try:
+        import torch
+
+        return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+    except (AttributeError, RuntimeError):
+        return False
+
+
+def resolve_precision(precision: str, accelerator: str = "cpu") -> str:
+    """The precision to run: ``precision``, except a bf16 one on a CPU without native bf16,
+    which becomes ``"32-true"`` (logged)."""
+    precision = str(precision)
+    if accelerator == "cpu" and precision.startswith("bf16") and not cpu_supports_bf16():
+        log.warning(
+            "trainer.precision=%s: this CPU has no native bf16; training in 32-true", precision
+        )
+        return "32-true"
+    return precision
+
+
+__all__ = ["BF16_CPU_FLAGS", "cpu_supports_bf16", "resolve_precision"]
