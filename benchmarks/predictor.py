@@ -68,6 +68,9 @@ def main() -> None:
     networks = composed_params(overrides)["predictor"]["networks"]
     train_batch = random_batch(args.batch, args.grid)
     infer_batch = random_batch(1, args.grid, seed=1)
+    unknown = sorted(set(args.precisions.split(",")) - {"fp32", "bf16"})
+    if unknown:
+        parser.error(f"--precisions takes fp32 and bf16, got {unknown}")
     precisions = [p for p in args.precisions.split(",") if p != "bf16" or cpu_supports_bf16()]
     for name in args.models.split(","):
         module = PredictorModule(

@@ -468,3 +468,19 @@ def test_constant_velocity_last_frame_uses_no_future_pose():
         extrapolated, ego_compensated_last_frame(window, poses, observed, res)
     )
     assert not np.allclose(extrapolated, ego_compensated_last_frame(window, stopped, observed, res))
+
+
+def test_is_rejects_bad_class_codes_and_rules():
+    from dynocc.metrics.similarity import image_similarity_of_classes
+
+    good = np.array([[0, 1], [2, 2]])
+    with pytest.raises(ValueError, match="class codes"):
+        image_similarity_of_classes(np.array([[0, 1], [2, 3]]), good)
+    with pytest.raises(ValueError, match="class codes"):
+        image_similarity_of_classes(good.astype(float), good)
+    with pytest.raises(ValueError, match="missing_rule"):
+        image_similarity_of_classes(good, good, missing_rule="twice")
+    metrics = OccupancyPredictionMetrics()
+    with pytest.raises(ValueError, match="missing_rule"):
+        metrics.missing_rule = "twice"
+    assert metrics.missing_rule == "reference"

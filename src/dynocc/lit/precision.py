@@ -18,15 +18,22 @@ log = logging.getLogger(__name__)
 
 BF16_CPU_FLAGS = ("avx512_bf16", "amx_bf16")
 
+# Evaluation and mask generation run in 32 bits whatever ``trainer.precision`` trains in, so
+# that reported metrics (and the 0.85 / 0.20 thresholds of the Image Similarity) do not
+# depend on the training precision; latency is timed in 32 bits too.
+EVALUATION_PRECISION = "32-true"
+
 
 @functools.lru_cache(maxsize=1)
 def cpu_supports_bf16() -> bool:
     """True when the CPU has native bfloat16 arithmetic: a ``BF16_CPU_FLAGS`` flag in
-    ``/proc/cpuinfo`` (Linux), else oneDNN's own check."""
+    ``/proc/cpuinfo`` (x86 Linux; oneDNN's own check would also accept plain AVX-512 CPUs,
+    where bf16 is emulated and slower), else, where there is no ``/proc/cpuinfo`` or it names
+    no x86 flags (e.g. aarch64), oneDNN's check."""
     try:
         flags = Path("/proc/cpuinfo").read_text().split()
-        if any(flag in flags for flag in BF16_CPU_FLAGS):
-            return True
+        if "avx2" in flags or "sse4_2" in flags:  # an x86 CPU: its flags decide
+            return any(flag in flags for flag in BF16_CPU_FLAGS)
     except OSError:
         pass
     try:
@@ -41,7 +48,12 @@ def resolve_precision(precision: str, accelerator: str = "cpu") -> str:
     """The precision to run: ``precision``, except a bf16 one on a CPU without native bf16,
     which becomes ``"32-true"`` (logged)."""
     precision = str(precision)
-    if accelerator == "cpu" and precision.startswith("bf16") and not cpu_supports_bf16():
+    on_cpu = accelerator == "cpu"
+    if accelerator == "auto":
+        import torch
+
+        on_cpu = not torch.cuda.is_available()
+    if on_cpu and precision.startswith("bf16") and not cpu_supports_bf16():
         log.warning(
             "trainer.precision=%s: this CPU has no native bf16; training in 32-true", precision
         )
@@ -49,4 +61,4 @@ def resolve_precision(precision: str, accelerator: str = "cpu") -> str:
     return precision
 
 
-__all__ = ["BF16_CPU_FLAGS", "cpu_supports_bf16", "resolve_precision"]
+__all__ = ["BF16_CPU_FLAGS", "EVALUATION_PRECISION", "cpu_supports_bf16", "resolve_precision"]

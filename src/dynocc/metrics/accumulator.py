@@ -23,6 +23,7 @@ from dynocc.metrics.occupancy import (
     occupancy_probability,
     summarize,
 )
+from dynocc.metrics.similarity import MISSING_RULES
 
 
 class OccupancyPredictionMetrics(Metric):
@@ -71,6 +72,17 @@ class OccupancyPredictionMetrics(Metric):
         self.occupied_from = float(occupied_from)
         self.missing_penalty = missing_penalty
         self.missing_rule = missing_rule
+
+    @property
+    def missing_rule(self) -> str:
+        """The Image Similarity's missing-class rule (``MISSING_RULES``)."""
+        return self._missing_rule
+
+    @missing_rule.setter
+    def missing_rule(self, rule: str) -> None:
+        if rule not in MISSING_RULES:
+            raise ValueError(f"missing_rule must be one of {MISSING_RULES}, got {rule!r}")
+        self._missing_rule = rule
         for name in self.names:
             self.add_state(name, default=[], dist_reduce_fx="cat")
 

@@ -114,10 +114,18 @@ def image_similarity_of_classes(
     class-direction (``"reference"``) or of one class present in one map only (``"once"``)."""
     if missing_rule not in MISSING_RULES:
         raise ValueError(f"missing_rule must be one of {MISSING_RULES}, got {missing_rule!r}")
-    a = np.ascontiguousarray(a, dtype=np.uint8)
-    b = np.ascontiguousarray(b, dtype=np.uint8)
+    a, b = np.asarray(a), np.asarray(b)
     if a.ndim != 2 or a.shape != b.shape:
         raise ValueError(f"expected two (H, W) maps of equal shape, got {a.shape}, {b.shape}")
+    for name, classes in (("a", a), ("b", b)):
+        if classes.size and not (
+            np.issubdtype(classes.dtype, np.integer) and classes.min() >= 0 and classes.max() <= 2
+        ):
+            raise ValueError(
+                f"{name} must hold the class codes 0, 1, 2 (integers), got {classes.dtype}"
+            )
+    a = np.ascontiguousarray(a, dtype=np.uint8)
+    b = np.ascontiguousarray(b, dtype=np.uint8)
     penalty = float(sum(a.shape)) if missing_penalty is None else float(missing_penalty)
     rule = _REFERENCE if missing_rule == "reference" else _ONCE
     return float(_image_similarity_classes(a, b, penalty, rule))

@@ -58,8 +58,9 @@ def render_report(
         lines.append("")
     penalty = 2 * cfg.grid.size_cells
     reference = cfg.evaluate.image_similarity_rule == "reference"
+    threshold = 2 * penalty if reference else penalty
     if any(
-        r["image_similarity"] is not None and r["image_similarity"] >= penalty
+        r["image_similarity"] is not None and r["image_similarity"] >= threshold
         for r in results.values()
     ):
         lines.append(
@@ -67,9 +68,9 @@ def render_report(
                 f"Image Similarity follows the public Occupancy-Grid-Metrics code behind the "
                 f"paper's numbers: each direction of a class that either map lacks costs "
                 f"H + W = {penalty} cells, so a class missing from a prediction, or from both "
-                f"maps, adds {2 * penalty}. A score of {2 * penalty} or more means some "
-                "predictions never reached one of the three classes (occupied p >= 0.85, "
-                "free p < 0.20) or a window's ground truth has no cell of one."
+                f"maps, adds {2 * penalty}. A mean of {2 * penalty} or more means that on "
+                "average every predicted frame misses one of the three classes (occupied "
+                "p >= 0.85, free p < 0.20) that it or its ground truth lacks."
             )
             if reference
             else (

@@ -43,6 +43,7 @@ from dynocc.config import validate_config
 from dynocc.errors import ConfigError
 from dynocc.lit.forecasters import check_families
 from dynocc.lit.forecasting import OccupancyForecaster, TrivialForecaster
+from dynocc.lit.precision import EVALUATION_PRECISION
 from dynocc.lit.predictor import PredictorModule
 from dynocc.lit.predictor_data import PredictorDataModule
 from dynocc.metrics import METRIC_NAMES, horizon_seconds
@@ -136,7 +137,9 @@ def run(
     results: dict[str, dict] = {}
     curves: list[dict] = []
     examples: dict[str, np.ndarray] = {}
-    trainer = make_trainer(cfg, 1, False, [], enable_progress_bar=False)
+    trainer = make_trainer(
+        cfg, 1, False, [], enable_progress_bar=False, precision=EVALUATION_PRECISION
+    )
 
     datamodules: dict[str, PredictorDataModule] = {}
 

@@ -21,6 +21,7 @@ from dynocc import io
 from dynocc.config import validate_config
 from dynocc.errors import ConfigError
 from dynocc.grids import Cell
+from dynocc.lit.precision import EVALUATION_PRECISION
 from dynocc.lit.segmenter import SegmenterModule
 from dynocc.lit.segmenter_data import segment_inputs, segmenter_in_channels
 from dynocc.metrics.segmentation import confusion_counts, merge_scopes, metrics_from_counts
@@ -72,7 +73,14 @@ def run(
     }
 
     with tracked_run(cfg, "generate_masks", sweep=sweep) as tracker:
-        trainer = make_trainer(cfg, 1, logger=False, callbacks=[], enable_progress_bar=False)
+        trainer = make_trainer(
+            cfg,
+            1,
+            logger=False,
+            callbacks=[],
+            enable_progress_bar=False,
+            precision=EVALUATION_PRECISION,
+        )
         for entry in tqdm(
             manifest["segments"], desc="generate_masks", unit="segment", dynamic_ncols=True
         ):

@@ -37,6 +37,7 @@ from dynocc.config import validate_config
 from dynocc.errors import ConfigError
 from dynocc.lit.artifacts import update_hyperparameters
 from dynocc.lit.forecasters import check_families, reads_masks
+from dynocc.lit.precision import EVALUATION_PRECISION
 from dynocc.lit.predictor import PredictorModule
 from dynocc.lit.predictor_data import PredictorDataModule
 from dynocc.stages import make_trainer, mlflow_logger, tracked_run, variant_parent
@@ -166,7 +167,9 @@ def _evaluate(cfg: DictConfig, checkpoint: Path, datamodule: PredictorDataModule
     module = PredictorModule.load_from_checkpoint(
         checkpoint, map_location="cpu", weights_only=False
     )
-    trainer = make_trainer(cfg, 1, False, [], enable_progress_bar=False)
+    trainer = make_trainer(
+        cfg, 1, False, [], enable_progress_bar=False, precision=EVALUATION_PRECISION
+    )
     (tested,) = trainer.test(module, datamodule=datamodule, verbose=False)
     return {f"test_{k.removeprefix('test/')}": round(float(v), 6) for k, v in tested.items()}
 
