@@ -174,7 +174,8 @@ stages:
     do:
       cmd: >-
         python pipelines/train_predictor.py ${hydra_args}
-        predictor.model=${item.model} predictor.mask_source=${item.mask_source} predictor.name=${key}
+        predictor.model=${item.model} predictor.mask_source=${item.mask_source}
+        predictor.ego_motion=${item.ego_motion} predictor.name=${key}
       deps:
         - pipelines/train_predictor.py
         - src/dynocc/stages/__init__.py
@@ -184,10 +185,13 @@ stages:
         - src/dynocc/metrics
         - src/dynocc/store
         - src/dynocc/stages/train_predictor.py
+        - src/dynocc/ego_motion.py
+        - src/dynocc/grids
         - data/grids
         - data/masks
       params:
         - seed
+        - grid
         - predictor
         - trainer
       outs:
@@ -202,6 +206,8 @@ stages:
       - pipelines/evaluate.py
       - src/dynocc/stages/__init__.py
       - src/dynocc/stages/evaluate.py
+      - src/dynocc/ego_motion.py
+      - src/dynocc/grids
       - src/dynocc/metrics
       - src/dynocc/report
       - src/dynocc/viz

@@ -94,6 +94,7 @@ preprocess:
   out_dir: data/grids
   num_workers: 2
   ground_method: mrf
+  free_space: all_returns
   rgm_offsets:
   - 1
   - 2
@@ -145,26 +146,42 @@ predictors:
   double_prong_predicted:
     model: double_prong
     mask_source: predicted
-  double_prong_gt:
-    model: double_prong
-    mask_source: gt
-  double_prong_none:
-    model: double_prong
-    mask_source: none
+    ego_motion: implicit
   prednet:
     model: prednet
     mask_source: none
-  predrnnpp:
+    ego_motion: implicit
+  double_prong_predicted_ego:
+    model: double_prong
+    mask_source: predicted
+    ego_motion: compensated
+  double_prong_gt_ego:
+    model: double_prong
+    mask_source: gt
+    ego_motion: compensated
+  double_prong_none_ego:
+    model: double_prong
+    mask_source: none
+    ego_motion: compensated
+  prednet_ego:
+    model: prednet
+    mask_source: none
+    ego_motion: compensated
+  predrnnpp_ego:
     model: predrnnpp
     mask_source: none
-  mim:
+    ego_motion: compensated
+  mim_ego:
     model: mim
     mask_source: none
+    ego_motion: compensated
 predictor:
   store_dir: data/grids
   masks_dir: data/masks
   model: double_prong
   mask_source: predicted
+  ego_motion: implicit
+  future_poses: constant_velocity
   name: double_prong_predicted
   checkpoint_root: models/predictor
   metrics_dir: metrics/predictor
@@ -218,11 +235,13 @@ predictor:
 evaluate:
   models:
   - double_prong_predicted
-  - double_prong_gt
-  - double_prong_none
   - prednet
-  - predrnnpp
-  - mim
+  - double_prong_predicted_ego
+  - double_prong_gt_ego
+  - double_prong_none_ego
+  - prednet_ego
+  - predrnnpp_ego
+  - mim_ego
   baselines:
   - last_frame
   - constant_velocity_last_frame

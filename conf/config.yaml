@@ -40,6 +40,7 @@ preprocess:
   out_dir: ${paths.grids}
   num_workers: 2
   ground_method: mrf          # mrf | rings (the predecessors' rule, for comparison)
+  free_space: all_returns     # all_returns | nonground_returns | border_rays (the predecessors')
   rgm_offsets: [1, 2, 5]      # residual offsets stored, in frames
   rgm_tolerance_cells: 1      # a class 'changes' only if absent within this many cells (0: the paper)
   alpha: 0.9                  # information aging of the evidential filter
@@ -88,16 +89,22 @@ masks:
   checkpoint: ${paths.models}/segmenter/best.ckpt   # the main train_segmenter output
   batch_size: 16
 
-# Every predictor the pipeline trains and evaluates: name -> family (dynocc.lit.forecasters)
-# and mask source (gt | predicted | none; a family that reads no mask ignores it). The
-# dvc.yaml foreach stage `train_predictor` runs one entry each; `evaluate` runs them all.
+# Every predictor the pipeline trains and evaluates: name -> family (dynocc.lit.forecasters),
+# mask source (gt | predicted | none; a family that reads no mask says none) and ego motion
+# (implicit: the paper's, each frame in its own vehicle frame | compensated: predicted in the
+# last observed frame, then warped to each future frame; evaluate reports a compensated
+# model with constant-velocity future poses as <name> and with recorded ones as
+# <name>_planned). The dvc.yaml foreach stage `train_predictor` runs one entry each;
+# `evaluate` runs them all.
 predictors:
-  double_prong_predicted: {model: double_prong, mask_source: predicted}
-  double_prong_gt: {model: double_prong, mask_source: gt}
-  double_prong_none: {model: double_prong, mask_source: none}
-  prednet: {model: prednet, mask_source: none}
-  predrnnpp: {model: predrnnpp, mask_source: none}
-  mim: {model: mim, mask_source: none}
+  double_prong_predicted: {model: double_prong, mask_source: predicted, ego_motion: implicit}
+  prednet: {model: prednet, mask_source: none, ego_motion: implicit}
+  double_prong_predicted_ego: {model: double_prong, mask_source: predicted, ego_motion: compensated}
+  double_prong_gt_ego: {model: double_prong, mask_source: gt, ego_motion: compensated}
+  double_prong_none_ego: {model: double_prong, mask_source: none, ego_motion: compensated}
+  prednet_ego: {model: prednet, mask_source: none, ego_motion: compensated}
+  predrnnpp_ego: {model: predrnnpp, mask_source: none, ego_motion: compensated}
+  mim_ego: {model: mim, mask_source: none, ego_motion: compensated}
 
 # Occupancy prediction (train_predictor): one model, trained in mode 1 (t+1, teacher forcing)
 # then mode 2 (recursive, from mode 1). model / mask_source / name pick one entry by hand.
@@ -106,6 +113,8 @@ predictor:
   masks_dir: ${paths.masks}
   model: double_prong         # a family: double_prong | prednet | predrnnpp | mim | a plug-in
   mask_source: predicted      # gt | predicted | none (families that read masks)
+  ego_motion: implicit        # implicit (the paper's) | compensated (dynocc.lit.ego_frame)
+  future_poses: constant_velocity   # a compensated model's future poses when it predicts: constant_velocity | recorded
   name: double_prong_predicted   # outputs: <checkpoint_root>/<name>/, <metrics_dir>/<name>.json
   checkpoint_root: ${paths.models}/predictor
   metrics_dir: ${paths.metrics}/predictor

@@ -6,7 +6,12 @@ import numpy as np
 import pytest
 
 from dynocc.grids import Cell, GridSpec
-from dynocc.grids.raytrace import ego_footprint_mask, sensor_grid_map
+from dynocc.grids.raytrace import (
+    border_ray_grid_map,
+    ego_footprint_mask,
+    sensor_grid_map,
+    sensor_grid_map_from_returns,
+)
 
 METHODS = ("wedges", "traversal")
 DEFAULT = GridSpec()  # 128 cells of 1/3 m
@@ -220,3 +225,124 @@ def test_input_handling():
         sensor_grid_map(points[:1], (30.0, 0.0), spec)
     with pytest.raises(ValueError):
         sensor_grid_map(points[:1], (0.0, 0.0), spec, ego_mask=np.zeros((4, 4), bool))
+
+
+# --------------------------------------------------------------------------- free space
+
+
+@pytest.mark.parametrize("sensor", [(0.0, 0.0), (1.23, -0.41), (0.5, 0.5)])
+def test_freeing_returns_agree_between_methods(sensor):
+    rng = np.random.default_rng(5)
+    spec = EXACT if sensor == (0.5, 0.5) else DEFAULT
+    obstacles = _random_returns(rng, 400, spec)
+    ground = _random_returns(rng, 3000, spec)
+    # Boundary, corner and axis-aligned freeing returns are walked by the traversal.
+    ground = np.vstack([ground, [[3.0, 0.5], [5.0, 5.0], [6.5, sensor[1]], list(sensor)]])
+    grids = [
+        sensor_grid_map(obstacles, sensor, spec, free_points_xy=ground, method=method)
+        for method in METHODS
+    ]
+    np.testing.assert_array_equal(grids[0], grids[1])
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_ground_return_frees_its_own_cell_and_occupies_nothing(method):
+    spec = DEFAULT
+    target = np.array([[10.0, 0.0]])
+    grid = sensor_grid_map(np.empty((0, 2)), (0.0, 0.0), spec, free_points_xy=target, method=method)
+    (i0,), (j0,) = spec.cell_of(np.array([0.0]), np.array([0.0]))
+    (i1,), _ = spec.cell_of(target[:, 0], target[:, 1])
+    expected = np.full(spec.shape, Cell.OCCLUDED, np.uint8)
+    expected[i1 : i0 + 1, j0] = Cell.FREE
+    np.testing.assert_array_equal(grid, expected)
+
+    # A ground return in the sensor's own cell frees that cell; an obstacle there does not.
+    own = sensor_grid_map(np.empty((0, 2)), (0.0, 0.0), spec, free_points_xy=[[-0.05, -0.05]])
+    assert own[i0, j0] == Cell.FREE and (own == Cell.FREE).sum() == 1
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_occupied_wins_over_a_ground_return_in_the_same_cell(method):
+    spec = DEFAULT
+    rng = np.random.default_rng(9)
+    obstacles = _random_returns(rng, 300, spec, far_fraction=0.0)
+    ground = obstacles + rng.uniform(-1e-3, 1e-3, obstacles.shape)  # same cells, mostly
+    with_ground = sensor_grid_map(obstacles, (0.0, 0.0), spec, free_points_xy=ground, method=method)
+    without = sensor_grid_map(obstacles, (0.0, 0.0), spec, method=method)
+    rows, cols = spec.cell_of(obstacles[:, 0], obstacles[:, 1])
+    assert (with_ground[rows, cols] == Cell.OCCUPIED).all()
+    # Adding freeing returns only turns occluded cells free: occupied cells are the same.
+    np.testing.assert_array_equal(with_ground == Cell.OCCUPIED, without == Cell.OCCUPIED)
+    assert ((without == Cell.FREE) <= (with_ground == Cell.FREE)).all()
+
+
+def test_border_rays_free_everything_without_obstacles_and_stop_at_a_wall():
+    spec = DEFAULT
+    mask = ego_footprint_mask(spec)
+    empty = border_ray_grid_map(np.empty((0, 2)), (1.5, 0.0), spec, ego_mask=mask)
+    assert (empty[~mask] == Cell.FREE).all() and (empty[mask] == Cell.EGO).all()
+
+    # A wall across the whole grid at x = 10 m: free before it, occluded behind it.
+    y = np.linspace(-spec.half_extent_m, spec.half_extent_m, 2000)
+    wall = np.stack([np.full_like(y, 10.0), y], axis=1)
+    grid = border_ray_grid_map(wall, (0.0, 0.0), spec)
+    x, _ = spec.cell_centers()
+    (wall_row,), _ = spec.cell_of(np.array([10.0]), np.array([0.0]))
+    assert (grid[wall_row] == Cell.OCCUPIED).all()
+    assert (grid[x > 10.0 + spec.resolution_m] == Cell.OCCLUDED).all()
+    assert (grid[x < 10.0 - spec.resolution_m] == Cell.FREE).all()
+
+
+def test_border_rays_match_the_predecessors_sampled_rays():
+    """The predecessors sampled each border ray every 0.01 cells and stopped at the first
+    occupied cell; the exact traversal differs only where sampling skips a corner cell."""
+    spec = DEFAULT
+    rng = np.random.default_rng(2)
+    obstacles = _random_returns(rng, 150, spec, far_fraction=0.0)
+    grid = border_ray_grid_map(obstacles, (0.0, 0.0), spec)
+    size = spec.size
+    occupied = grid == Cell.OCCUPIED
+    sampled = np.zeros(spec.shape, bool)
+    start = _to_uv(spec, np.zeros(2))
+    border = [(0, k) for k in range(size)] + [(size - 1, k) for k in range(size)]
+    border += [(k, 0) for k in range(size)] + [(k, size - 1) for k in range(size)]
+    for i, j in border:
+        end = np.array([i + 0.5, j + 0.5])
+        steps = int(np.ceil(np.abs(end - start).max() / 0.01)) + 1
+        cells = np.floor(start + np.linspace(0, 1, steps)[:, None] * (end - start)).astype(int)
+        hit = occupied[cells[:, 0], cells[:, 1]]
+        stop = np.argmax(hit) if hit.any() else len(cells)
+        sampled[cells[:stop, 0], cells[:stop, 1]] = True
+    exact_free = grid == Cell.FREE
+    assert (exact_free != sampled).sum() <= 0.002 * size * size
+    assert exact_free.sum() > 0.5 * size * size
+
+
+@pytest.mark.parametrize("free_space", ["all_returns", "nonground_returns", "border_rays"])
+def test_free_space_options_keep_the_same_occupied_cells(free_space):
+    spec = DEFAULT
+    rng = np.random.default_rng(4)
+    obstacles = _random_returns(rng, 500, spec)
+    ground = _random_returns(rng, 5000, spec)
+    points = np.vstack([obstacles, ground, [[100.0, 100.0]]]).astype(np.float32)
+    is_obstacle = np.arange(len(points)) < len(obstacles)
+    is_ground = ~is_obstacle
+    is_ground[-1] = False  # neither: ignored
+    grid = sensor_grid_map_from_returns(
+        points, is_obstacle, is_ground, (0.0, 0.0), spec, free_space=free_space
+    )
+    # float32 points give the cells of their float64 values (GridSpec.cell_of arithmetic).
+    obstacles = points[is_obstacle].astype(np.float64)
+    reference = sensor_grid_map(obstacles, (0.0, 0.0), spec)
+    np.testing.assert_array_equal(grid == Cell.OCCUPIED, reference == Cell.OCCUPIED)
+    if free_space == "all_returns":  # (border rays free more or less, with the clutter)
+        assert (grid == Cell.FREE).sum() > (reference == Cell.FREE).sum()
+        ground64 = points[is_ground].astype(np.float64)
+        expected = sensor_grid_map(obstacles, (0.0, 0.0), spec, free_points_xy=ground64)
+        np.testing.assert_array_equal(grid, expected)
+    if free_space == "nonground_returns":
+        np.testing.assert_array_equal(grid, reference)
+    with pytest.raises(ValueError, match="free_space"):
+        sensor_grid_map_from_returns(
+            points, is_obstacle, is_ground, (0.0, 0.0), spec, free_space="rays"
+        )

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -25,12 +27,15 @@ def _pose(x: float = 0.0) -> np.ndarray:
 
 
 def _wall_frame(t: int, x_wall: float = 10.0, pose_x: float = 0.0) -> Frame:
-    """Ground plane returns plus a wall across the road ``x_wall`` m ahead (vehicle frame)."""
+    """Ground plane returns plus a wall across the road ``x_wall`` m ahead (vehicle frame);
+    the wall hides the ground behind it (|y| <= 3 m beyond ``x_wall``)."""
     ys = np.linspace(-3, 3, 61)
     zs = np.linspace(0.3, 2.0, 12)
     wall = np.array([[x_wall, y, z] for y in ys for z in zs], np.float32)
     gx, gy = np.meshgrid(np.linspace(-15, 15, 61), np.linspace(-15, 15, 61))
-    ground = np.stack([gx.ravel(), gy.ravel(), np.zeros(gx.size)], axis=1).astype(np.float32)
+    seen = ~((gx.ravel() > x_wall - 0.5) & (np.abs(gy.ravel()) <= 4.0))
+    ground = np.stack([gx.ravel(), gy.ravel(), np.zeros(gx.size)], axis=1)[seen]
+    ground = ground.astype(np.float32)
     points = np.concatenate([wall, ground])
     return Frame(
         timestamp_us=t * 100_000,
@@ -57,6 +62,21 @@ def test_wall_ahead_is_occupied_and_the_road_to_it_free(params):
     assert grids.sgm[0, behind_row, col] == Cell.OCCLUDED
     assert stats.ground_fp == 0 and stats.ground_fn == 0
     assert not grids.rgm[1].any(), "a static wall seen twice from the same pose changes nothing"
+
+
+def test_ground_returns_free_open_ground_only_with_all_returns(params):
+    frames = [_wall_frame(0)]
+    spec = params.spec
+    side_row, side_col = spec.cell_of(5.0, 10.0)  # open ground beside the road
+    occupied = {}
+    for free_space in ("all_returns", "nonground_returns", "border_rays"):
+        options = dataclasses.replace(params, free_space=free_space)
+        grids, _ = segment_representations(_segment(frames), options)
+        expected = Cell.OCCLUDED if free_space == "nonground_returns" else Cell.FREE
+        assert grids.sgm[0, side_row, side_col] == expected, free_space
+        occupied[free_space] = grids.sgm[0] == Cell.OCCUPIED
+    np.testing.assert_array_equal(occupied["all_returns"], occupied["nonground_returns"])
+    np.testing.assert_array_equal(occupied["all_returns"], occupied["border_rays"])
 
 
 def test_nonfinite_points_are_dropped_and_counted(params, caplog):

@@ -99,8 +99,9 @@ def ablation(preprocessed):
 
 
 PREDICTORS = (
-    ("double_prong_predicted", "double_prong", "predicted"),
-    ("prednet", "prednet", "none"),
+    ("double_prong_predicted", "double_prong", "predicted", "implicit"),
+    ("prednet", "prednet", "none", "implicit"),
+    ("prednet_ego", "prednet", "none", "compensated"),
 )
 
 
@@ -116,10 +117,11 @@ def predictors(masks):
                     f"predictor.model={model}",
                     f"predictor.mask_source={mask}",
                     f"predictor.name={name}",
+                    f"predictor.ego_motion={ego_motion}",
                 ]
             )
         )
-        for name, model, mask in PREDICTORS
+        for name, model, mask, ego_motion in PREDICTORS
     }
 
 
@@ -127,7 +129,9 @@ def predictors(masks):
 def evaluated(predictors, segmenter, ablation):
     from dynocc.stages import evaluate
 
-    return evaluate.run(compose_conf([*TINY, "evaluate.models=[double_prong_predicted,prednet]"]))
+    return evaluate.run(
+        compose_conf([*TINY, "evaluate.models=[double_prong_predicted,prednet,prednet_ego]"])
+    )
 
 
 # ----------------------------------------------------------------------------- simulate
@@ -180,6 +184,17 @@ def test_preprocess_writes_store_manifest_metrics_and_figures(preprocessed, chec
     assert preprocessed["ground_recall"] == pytest.approx(0.99989, abs=1e-5)
     assert set(preprocessed["ms_per_frame"]) == {"ground", "sgm", "dynamic", "rgm", "eogm"}
     assert any((checkout / "plots/preprocess").glob("*.png"))
+
+    # The free-space options on one segment: every return frees more than obstacles alone,
+    # and the occupied cells do not depend on which returns free space.
+    compared = preprocessed["free_space_comparison"]["cell_fraction"]
+    assert preprocessed["free_space"] == "all_returns"
+    assert compared["all_returns"]["occluded"] < compared["nonground_returns"]["occluded"]
+    assert compared["all_returns"]["free"] > compared["nonground_returns"]["free"]
+    for option in ("nonground_returns", "border_rays"):
+        assert compared[option]["occupied"] == compared["all_returns"]["occupied"]
+    assert preprocessed["cell_fraction"]["occluded"] < compared["nonground_returns"]["occluded"]
+    assert (checkout / "plots/preprocess/free_space.png").stat().st_size > 10_000
 
 
 # ----------------------------------------------------------------------------- segmenter
@@ -258,7 +273,7 @@ def test_train_predictor_two_modes_checkpoints_and_one_parent(predictors, checko
     for the models of a run."""
     import torch
 
-    for name, _, _ in PREDICTORS:
+    for name, *_ in PREDICTORS:
         folder = checkout / "models/predictor" / name
         mode1 = torch.load(folder / "mode1.ckpt", weights_only=False)
         mode2 = torch.load(folder / "mode2.ckpt", weights_only=False)
@@ -313,6 +328,8 @@ def test_evaluate_writes_table_curves_report_and_figures(evaluated, checkout):
     assert list(saved) == [
         "double_prong_predicted",
         "prednet",
+        "prednet_ego",
+        "prednet_ego_planned",
         "last_frame",
         "constant_velocity_last_frame",
         "ego_compensated_last_frame",
@@ -325,9 +342,14 @@ def test_evaluate_writes_table_curves_report_and_figures(evaluated, checkout):
     )
     assert saved["last_frame"]["params_m"] == 0 and saved["prednet"]["params_m"] == 0.0028
     assert evaluated == saved
+    # One compensated model, two pose sources: the same weights, different rows; the residual
+    # head adds 2 x 4 x 9 + 2 = 74 parameters to PredNet's.
+    assert saved["prednet_ego"]["mse"] != saved["prednet_ego_planned"]["mse"]
+    assert saved["prednet_ego"]["params_m"] == saved["prednet_ego_planned"]["params_m"]
+    assert saved["prednet_ego"]["params_m"] == round((2806 + 74) / 1e6, 4)
     curves = json.loads((checkout / "plots/eval_by_horizon.json").read_text())
     steps = 2  # window 4, observed 2
-    assert len(curves) == 5 * steps
+    assert len(curves) == 7 * steps
     assert {tuple(sorted(r)) for r in curves} == {
         ("dynamic_mse", "image_similarity", "model", "mse", "seconds", "step")
     }
@@ -449,22 +471,26 @@ PINNED_SEGMENTER = {
     "recall_dynamic": 0.0,
 }
 PINNED_RGM_THRESHOLD = {
-    "iou_static": 0.98773,
+    "iou_static": 0.98569,
     "iou_dynamic": 0.0,
-    "iou_mean": 0.49387,
+    "iou_mean": 0.49284,
     "precision_dynamic": 0.0,
     "recall_dynamic": 0.0,
 }
 PINNED_SEGMENTER_PARAMETERS = 106786  # SalsaNext at width 0.125, 5 input channels
-PINNED_PREDICTOR_PARAMETERS = {"double_prong_predicted": 5612, "prednet": 2806}
+PINNED_PREDICTOR_PARAMETERS = {"double_prong_predicted": 5612, "prednet": 2806, "prednet_ego": 2880}
 PINNED_PREDICTOR_TEST_MSE = {
-    "double_prong_predicted": {"mode1": 0.10844, "mode2": 0.108335},
-    "prednet": {"mode1": 0.090401, "mode2": 0.08999},
+    "double_prong_predicted": {"mode1": 0.187125, "mode2": 0.186183},
+    "prednet": {"mode1": 0.153001, "mode2": 0.152225},
+    # Starts as the constant-velocity baseline (test MSE 0.0061078), learns a little.
+    "prednet_ego": {"mode1": 0.006108, "mode2": 0.006107},
 }
 PINNED_EVAL_MSE = {
-    "double_prong_predicted": 0.1083346,
-    "prednet": 0.0899904,
-    "last_frame": 0.0182616,
-    "constant_velocity_last_frame": 0.0117514,
-    "ego_compensated_last_frame": 0.0121061,
+    "double_prong_predicted": 0.1861827,
+    "prednet": 0.1522246,
+    "prednet_ego": 0.0061073,
+    "prednet_ego_planned": 0.0063233,
+    "last_frame": 0.0107295,
+    "constant_velocity_last_frame": 0.0061078,
+    "ego_compensated_last_frame": 0.006324,
 }

@@ -1,7 +1,9 @@
 """Frames of one segment -> the occupancy representations every model consumes.
 
 Per frame: drop non-finite returns, remove the ground, drop returns above the height limit,
-ray-trace the sensor grid map (SGM), and mark the ground-truth dynamic cells. Per segment:
+ray-trace the sensor grid map (SGM; which returns free space is ``free_space``, see
+:func:`dynocc.grids.raytrace.sensor_grid_map_from_returns`), and mark the ground-truth
+dynamic cells. Per segment:
 residual grid maps (RGM) for every configured offset and the evidential OGMs (recursive
 Dempster-Shafer filter from the segment's first frame, with ego-motion compensation).
 All grids follow the convention of :mod:`dynocc.grids`.
@@ -18,11 +20,11 @@ import numpy as np
 
 from dynocc.data.frame import Frame, Segment
 from dynocc.errors import FrameError
-from dynocc.grids import Cell, GridSpec
+from dynocc.grids import FREE_SPACE_OPTIONS, Cell, GridSpec
 from dynocc.grids.evidential import evidential_ogms
 from dynocc.grids.ground import height_filter, remove_ground
 from dynocc.grids.labels import dynamic_cell_mask, frame_point_is_dynamic
-from dynocc.grids.raytrace import ego_footprint_mask, sensor_grid_map
+from dynocc.grids.raytrace import ego_footprint_mask, sensor_grid_map_from_returns
 from dynocc.grids.rgm import residual_grid_maps
 from dynocc.store.grids import SegmentGrids, masses_to_float16
 
@@ -40,6 +42,7 @@ class RepresentationParams:
     ego_x_m: tuple[float, float]
     ego_y_m: tuple[float, float]
     ground_method: str
+    free_space: str
     rgm_offsets: list[int]
     rgm_tolerance_cells: int
     alpha: float
@@ -113,6 +116,50 @@ def _drop_nonfinite(frame: Frame) -> tuple[Frame, int]:
     )
 
 
+def _split_returns(points: np.ndarray, params: RepresentationParams):
+    """``(is_ground, is_obstacle)`` (N,) bool: ground returns, and the non-ground returns
+    under the height limit (the ones that occupy cells)."""
+    is_ground = remove_ground(points, params.ground_method)
+    return is_ground, ~is_ground & height_filter(points, params.max_point_height_m)
+
+
+def free_space_comparison(
+    segment: Segment, params: RepresentationParams, frame_index: int
+) -> tuple[dict[str, dict[str, float]], dict[str, np.ndarray]]:
+    """The SGM of every ``preprocess.free_space`` option over one segment.
+
+    Returns the cell-class fractions per option over all frames of ``segment`` and the
+    ``(H, W)`` SGM of each option at ``frame_index`` (clipped to the segment), for the
+    figure that compares them.
+    """
+    spec = params.spec
+    ego_mask = ego_footprint_mask(spec, tuple(params.ego_x_m), tuple(params.ego_y_m))
+    counts = {option: np.zeros(len(Cell), np.int64) for option in FREE_SPACE_OPTIONS}
+    shown: dict[str, np.ndarray] = {}
+    last = min(max(frame_index, 0), segment.num_frames - 1)
+    for index, frame in enumerate(segment):
+        frame, _ = _drop_nonfinite(frame)
+        is_ground, keep = _split_returns(frame.points, params)
+        for option in FREE_SPACE_OPTIONS:
+            sgm = sensor_grid_map_from_returns(
+                frame.points,
+                keep,
+                is_ground,
+                frame.sensor_origin[:2],
+                spec,
+                ego_mask,
+                free_space=option,
+            )
+            counts[option] += np.bincount(sgm.ravel(), minlength=len(Cell))
+            if index == last:
+                shown[option] = sgm
+    fractions = {
+        option: {c.name.lower(): round(float(n[c] / max(n.sum(), 1)), 5) for c in Cell}
+        for option, n in counts.items()
+    }
+    return fractions, shown
+
+
 def segment_representations(
     segment: Segment, params: RepresentationParams
 ) -> tuple[SegmentGrids, SegmentStats]:
@@ -138,8 +185,7 @@ def segment_representations(
         points = frame.points
 
         started = time.perf_counter()
-        is_ground = remove_ground(points, params.ground_method)
-        keep = ~is_ground & height_filter(points, params.max_point_height_m)
+        is_ground, keep = _split_returns(points, params)
         stats.seconds["ground"] += time.perf_counter() - started
         if frame.ground is not None:
             in_grid = (np.abs(points[:, 0]) < half) & (np.abs(points[:, 1]) < half)
@@ -149,8 +195,15 @@ def segment_representations(
             stats.ground_fn += int((truth & ~guess).sum())
 
         started = time.perf_counter()
-        obstacles = points[keep]
-        sgm = sensor_grid_map(obstacles[:, :2], frame.sensor_origin[:2], spec, ego_mask)
+        sgm = sensor_grid_map_from_returns(
+            points,
+            keep,
+            is_ground,
+            frame.sensor_origin[:2],
+            spec,
+            ego_mask,
+            free_space=params.free_space,
+        )
         stats.seconds["sgm"] += time.perf_counter() - started
 
         started = time.perf_counter()
@@ -163,7 +216,8 @@ def segment_representations(
             other_threshold_mps=params.dynamic_other_mps,
             enlarge_m=params.box_enlarge_m,
         )
-        mask = dynamic_cell_mask(obstacles, point_dynamic[keep], sgm, spec)
+        # Only the returns the SGM occupied with count (the same cells as points[keep]).
+        mask = dynamic_cell_mask(points, point_dynamic & keep, sgm, spec)
         stats.seconds["dynamic"] += time.perf_counter() - started
 
         sgms.append(sgm)

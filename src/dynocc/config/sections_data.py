@@ -14,6 +14,7 @@ from dynocc.grids import (
     DYNAMIC_VEHICLE_MPS,
     EGO_FOOTPRINT_X_M,
     EGO_FOOTPRINT_Y_M,
+    FREE_SPACE_OPTIONS,
 )
 
 
@@ -156,6 +157,7 @@ class PreprocessConfig:
     out_dir: str = "${paths.grids}"
     num_workers: int = 2
     ground_method: str = "mrf"
+    free_space: str = "all_returns"
     rgm_offsets: list[int] = field(default_factory=lambda: [1, 2, 5])
     rgm_tolerance_cells: int = 1
     alpha: float = 0.9
@@ -177,6 +179,12 @@ class PreprocessConfig:
             "preprocess.ground_method",
             self.ground_method,
             "'mrf' or 'rings'",
+        )
+        _require(
+            self.free_space in FREE_SPACE_OPTIONS,
+            "preprocess.free_space",
+            self.free_space,
+            " | ".join(FREE_SPACE_OPTIONS),
         )
         offsets = list(self.rgm_offsets)
         _require(

@@ -9,6 +9,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from dynocc.config.checks import require as _require
+from dynocc.ego_motion import EGO_MOTION_MODES, FUTURE_POSE_SOURCES
 from dynocc.metrics.baselines import BASELINE_KINDS
 from dynocc.metrics.similarity import MISSING_RULES
 from dynocc.store.masks import MASK_SOURCES
@@ -122,6 +123,7 @@ class PredictorEntryConfig:
 
     model: str = "double_prong"
     mask_source: str = "none"
+    ego_motion: str = "implicit"
 
     def validate_entry(self, name: str) -> None:
         """The mask source; the family is checked against the registry by the stages that
@@ -133,15 +135,30 @@ class PredictorEntryConfig:
             self.mask_source,
             f"one of {list(MASK_SOURCES)}",
         )
+        _require(
+            self.ego_motion in EGO_MOTION_MODES,
+            f"predictors.{name}.ego_motion",
+            self.ego_motion,
+            f"one of {list(EGO_MOTION_MODES)}",
+        )
 
 
+def _entry(model: str, mask_source: str, ego_motion: str) -> dict[str, str]:
+    return {"model": model, "mask_source": mask_source, "ego_motion": ego_motion}
+
+
+# The demo's table: the paper's implicit setting for the double prong and PredNet, and
+# every family with the ego motion compensated (evaluated with constant-velocity and with
+# recorded future poses; ``conf/config.yaml`` holds the same).
 DEFAULT_PREDICTORS = {
-    "double_prong_predicted": {"model": "double_prong", "mask_source": "predicted"},
-    "double_prong_gt": {"model": "double_prong", "mask_source": "gt"},
-    "double_prong_none": {"model": "double_prong", "mask_source": "none"},
-    "prednet": {"model": "prednet", "mask_source": "none"},
-    "predrnnpp": {"model": "predrnnpp", "mask_source": "none"},
-    "mim": {"model": "mim", "mask_source": "none"},
+    "double_prong_predicted": _entry("double_prong", "predicted", "implicit"),
+    "prednet": _entry("prednet", "none", "implicit"),
+    "double_prong_predicted_ego": _entry("double_prong", "predicted", "compensated"),
+    "double_prong_gt_ego": _entry("double_prong", "gt", "compensated"),
+    "double_prong_none_ego": _entry("double_prong", "none", "compensated"),
+    "prednet_ego": _entry("prednet", "none", "compensated"),
+    "predrnnpp_ego": _entry("predrnnpp", "none", "compensated"),
+    "mim_ego": _entry("mim", "none", "compensated"),
 }
 
 
@@ -154,6 +171,8 @@ class PredictorConfig:
     masks_dir: str = "${paths.masks}"
     model: str = "double_prong"
     mask_source: str = "predicted"
+    ego_motion: str = "implicit"
+    future_poses: str = "constant_velocity"
     name: str = "double_prong_predicted"
     checkpoint_root: str = "${paths.models}/predictor"
     metrics_dir: str = "${paths.metrics}/predictor"
@@ -185,6 +204,18 @@ class PredictorConfig:
             "predictor.mask_source",
             self.mask_source,
             f"one of {list(MASK_SOURCES)}",
+        )
+        _require(
+            self.ego_motion in EGO_MOTION_MODES,
+            "predictor.ego_motion",
+            self.ego_motion,
+            f"one of {list(EGO_MOTION_MODES)}",
+        )
+        _require(
+            self.future_poses in FUTURE_POSE_SOURCES,
+            "predictor.future_poses",
+            self.future_poses,
+            f"one of {list(FUTURE_POSE_SOURCES)}",
         )
         _require(
             bool(self.name) and "/" not in self.name,

@@ -31,6 +31,10 @@ EGO_FOOTPRINT_Y_M = (-1.0, 1.0)
 DYNAMIC_VEHICLE_MPS = 5.0 / 3.6
 DYNAMIC_OTHER_MPS = 3.0 / 3.6
 
+# Which returns free space in the SGM (``preprocess.free_space``; see
+# :func:`dynocc.grids.raytrace.sensor_grid_map_from_returns`).
+FREE_SPACE_OPTIONS = ("all_returns", "nonground_returns", "border_rays")
+
 
 class Cell(IntEnum):
     """Sensor grid map (SGM) classes, stored as uint8."""
@@ -73,6 +77,7 @@ class GridSpec:
 
 __all__ = [
     "DYNAMIC_OTHER_MPS",
+    "FREE_SPACE_OPTIONS",
     "DYNAMIC_VEHICLE_MPS",
     "EGO_FOOTPRINT_X_M",
     "EGO_FOOTPRINT_Y_M",

@@ -61,7 +61,7 @@ from functools import lru_cache
 import numpy as np
 from numba import njit
 
-from dynocc.grids import EGO_FOOTPRINT_X_M, EGO_FOOTPRINT_Y_M, Cell, GridSpec
+from dynocc.grids import EGO_FOOTPRINT_X_M, EGO_FOOTPRINT_Y_M, FREE_SPACE_OPTIONS, Cell, GridSpec
 
 
 def ego_footprint_mask(
@@ -84,15 +84,20 @@ def sensor_grid_map(
     spec: GridSpec,
     ego_mask: np.ndarray | None = None,
     *,
+    free_points_xy: np.ndarray | None = None,
     method: str = "wedges",
 ) -> np.ndarray:
     """``(H, W)`` uint8 SGM of ``Cell`` values from the returns ``points_xy``.
 
     Args:
-        points_xy: ``(N, 2)`` x, y of the returns in the vehicle frame, metres. The caller
-            has already removed ground returns and returns above 3 m. Returns outside the
-            grid free the cells up to the grid border and occupy nothing; non-finite rows
-            are ignored.
+        points_xy: ``(N, 2)`` x, y of the occupying returns in the vehicle frame, metres:
+            the caller has already removed ground returns and returns above 3 m. Each frees
+            the cells its ray crosses and occupies its own cell. Returns outside the grid
+            free the cells up to the grid border and occupy nothing; non-finite rows are
+            ignored.
+        free_points_xy: optional ``(M, 2)`` returns, same frame and units, that free the
+            cells their rays cross *and their own cell* but occupy nothing: the ground
+            returns under ``free_space="all_returns"``. Occupied still wins.
         sensor_xy: ``(2,)`` x, y of the sensor origin in the vehicle frame, metres; must lie
             inside the grid.
         spec: grid geometry.
@@ -104,22 +109,42 @@ def sensor_grid_map(
     points = np.asarray(points_xy, dtype=np.float64)
     if points.ndim != 2 or points.shape[1] != 2:
         raise ValueError(f"points_xy must be (N, 2), got {points.shape}")
+    sensor_u, sensor_v = _sensor_uv(sensor_xy, spec)
+    role = np.full(points.shape[0], _OCCUPY)
+    if free_points_xy is not None:
+        freeing = np.asarray(free_points_xy, dtype=np.float64)
+        if freeing.ndim != 2 or freeing.shape[1] != 2:
+            raise ValueError(f"free_points_xy must be (M, 2), got {freeing.shape}")
+        points = np.concatenate([points, freeing])
+        role = np.concatenate([role, np.full(freeing.shape[0], _FREE_ONLY)])
+    grid = _trace(np.ascontiguousarray(points), role, sensor_u, sensor_v, spec, method)
+    return _apply_ego(grid, ego_mask, spec)
+
+
+def _sensor_uv(sensor_xy, spec: GridSpec) -> tuple[float, float]:
+    """Continuous grid coordinates of the sensor: the same arithmetic as
+    ``GridSpec.cell_of``, so floor() gives the very same cells."""
     sensor = np.asarray(sensor_xy, dtype=np.float64).reshape(2)
     half, res, size = float(spec.half_extent_m), float(spec.resolution_m), spec.size
-    # The same arithmetic as GridSpec.cell_of, so floor() gives the very same cells.
     sensor_u = float((half - sensor[0]) / res)
     sensor_v = float((half - sensor[1]) / res)
     if not (0.0 <= sensor_u < size and 0.0 <= sensor_v < size):
         raise ValueError(f"sensor {sensor.tolist()} lies outside the grid")
-    points = np.ascontiguousarray(points)
+    return sensor_u, sensor_v
 
+
+def _trace(points, role, sensor_u, sensor_v, spec: GridSpec, method: str) -> np.ndarray:
+    """Run one kernel: ``points`` (N, >= 2) C-contiguous, ``role`` (N,) uint8."""
+    half, res, size = float(spec.half_extent_m), float(spec.resolution_m), spec.size
     if method == "wedges":
         tables = _wedge_tables(sensor_u, sensor_v, size)
-        grid = _trace_rays_wedges(points, half, res, sensor_u, sensor_v, size, *tables)
-    elif method == "traversal":
-        grid = _trace_rays_traversal(points, half, res, sensor_u, sensor_v, size)
-    else:
-        raise ValueError(f"unknown method {method!r}: 'wedges' or 'traversal'")
+        return _trace_rays_wedges(points, role, half, res, sensor_u, sensor_v, size, *tables)
+    if method == "traversal":
+        return _trace_rays_traversal(points, role, half, res, sensor_u, sensor_v, size)
+    raise ValueError(f"unknown method {method!r}: 'wedges' or 'traversal'")
+
+
+def _apply_ego(grid: np.ndarray, ego_mask, spec: GridSpec) -> np.ndarray:
     if ego_mask is not None:
         ego_mask = np.asarray(ego_mask, dtype=bool)
         if ego_mask.shape != spec.shape:
@@ -134,9 +159,36 @@ _COLLINEAR_TOLERANCE = 1e-12
 _OCCLUDED = np.uint8(Cell.OCCLUDED)
 _FREE = np.uint8(Cell.FREE)
 _OCCUPIED = np.uint8(Cell.OCCUPIED)
+# What a return does in the kernels (their ``role`` array).
+_SKIP = np.uint8(0)
+_OCCUPY = np.uint8(1)
+_FREE_ONLY = np.uint8(2)
 
 
 # --------------------------------------------------------------------------- traversal
+
+
+@njit(cache=True, inline="always")
+def _traversal_start(i0, j0, sensor_u, sensor_v, du, dv):
+    """Start of an Amanatides-Woo walk from the sensor (cell ``(i0, j0)``) along
+    ``(du, dv)``: the first cell ``(i, j)`` (the lower neighbour when the sensor sits on a
+    boundary and the ray heads down), then per axis the step, the ray parameter of the first
+    boundary crossing and the parameter between crossings."""
+    i = i0 - 1 if (du < 0.0 and sensor_u == i0) else i0
+    j = j0 - 1 if (dv < 0.0 and sensor_v == j0) else j0
+    if du > 0.0:
+        step_i, t_max_u, t_delta_u = 1, (i + 1 - sensor_u) / du, 1.0 / du
+    elif du < 0.0:
+        step_i, t_max_u, t_delta_u = -1, (i - sensor_u) / du, -1.0 / du
+    else:
+        step_i, t_max_u, t_delta_u = 0, _NEVER, _NEVER
+    if dv > 0.0:
+        step_j, t_max_v, t_delta_v = 1, (j + 1 - sensor_v) / dv, 1.0 / dv
+    elif dv < 0.0:
+        step_j, t_max_v, t_delta_v = -1, (j - sensor_v) / dv, -1.0 / dv
+    else:
+        step_j, t_max_v, t_delta_v = 0, _NEVER, _NEVER
+    return i, j, step_i, t_max_u, t_delta_u, step_j, t_max_v, t_delta_v
 
 
 @njit(cache=True)
@@ -172,20 +224,9 @@ def _walk_ray(free, size, sensor_u, sensor_v, point_u, point_v):
         return i0 * size + j0
     free[i0 * size + j0] = 1
 
-    i = i0 - 1 if (du < 0.0 and sensor_u == i0) else i0
-    j = j0 - 1 if (dv < 0.0 and sensor_v == j0) else j0
-    if du > 0.0:
-        step_i, t_max_u, t_delta_u = 1, (i + 1 - sensor_u) / du, 1.0 / du
-    elif du < 0.0:
-        step_i, t_max_u, t_delta_u = -1, (i - sensor_u) / du, -1.0 / du
-    else:
-        step_i, t_max_u, t_delta_u = 0, _NEVER, _NEVER
-    if dv > 0.0:
-        step_j, t_max_v, t_delta_v = 1, (j + 1 - sensor_v) / dv, 1.0 / dv
-    elif dv < 0.0:
-        step_j, t_max_v, t_delta_v = -1, (j - sensor_v) / dv, -1.0 / dv
-    else:
-        step_j, t_max_v, t_delta_v = 0, _NEVER, _NEVER
+    i, j, step_i, t_max_u, t_delta_u, step_j, t_max_v, t_delta_v = _traversal_start(
+        i0, j0, sensor_u, sensor_v, du, dv
+    )
     if i < 0 or j < 0:
         return -1
 
@@ -222,20 +263,27 @@ def _merge(free, occupied, size):
 
 
 @njit(cache=True)
-def _trace_rays_traversal(points, half, res, sensor_u, sensor_v, size):
+def _trace_rays_traversal(points, role, half, res, sensor_u, sensor_v, size):
     """Reference SGM: one Amanatides-Woo walk per return; ``(size, size)`` uint8.
 
-    ``points`` (N, 2) x, y in metres; grid coordinates as in ``GridSpec.cell_of``."""
+    ``points`` (N, >= 2) x, y in metres; grid coordinates as in ``GridSpec.cell_of``.
+    ``role`` (N,) uint8: ``_OCCUPY`` returns occupy their cell, ``_FREE_ONLY`` ones free
+    it, ``_SKIP`` ones are ignored."""
     free = np.zeros(size * size, np.uint8)
     occupied = np.zeros(size * size, np.uint8)
     for n in range(points.shape[0]):
+        if role[n] == _SKIP:
+            continue
         u = (half - points[n, 0]) / res
         v = (half - points[n, 1]) / res
         if not (math.isfinite(u) and math.isfinite(v)):
             continue
         hit = _walk_ray(free, size, sensor_u, sensor_v, u, v)
         if hit >= 0:
-            occupied[hit] = 1
+            if role[n] == _OCCUPY:
+                occupied[hit] = 1
+            else:
+                free[hit] = 1
     return _merge(free, occupied, size)
 
 
@@ -351,9 +399,22 @@ def _range_max(table, log2, lo, hi):
 
 @njit(cache=True)
 def _trace_rays_wedges(
-    points, half, res, sensor_u, sensor_v, size, vertex_angle, bucket_start, ranges, manhattan
+    points,
+    role,
+    half,
+    res,
+    sensor_u,
+    sensor_v,
+    size,
+    vertex_angle,
+    bucket_start,
+    ranges,
+    manhattan,
 ):
-    """Wedge-method SGM (module docstring); same result as ``_trace_rays_traversal``."""
+    """Wedge-method SGM (module docstring); same result as ``_trace_rays_traversal``.
+
+    ``role`` as in ``_trace_rays_traversal``; a freeing return's wedge reaches one cell
+    farther than the return's Manhattan distance, so that its own cell is freed."""
     n_vertices = vertex_angle.shape[0]
     n_buckets = bucket_start.shape[0] - 1
     bucket_scale = n_buckets / 4.0
@@ -373,6 +434,8 @@ def _trace_rays_wedges(
     occupied = np.zeros(size * size + 1, np.uint8)  # the last slot takes returns off the grid
     sensor_cell_free = False
     for n in range(points.shape[0]):
+        if role[n] == _SKIP:
+            continue
         u = (half - points[n, 0]) / res  # the arithmetic of GridSpec.cell_of
         v = (half - points[n, 1]) / res
         if not (math.isfinite(u) and math.isfinite(v)):
@@ -382,13 +445,17 @@ def _trace_rays_wedges(
         row = min(max(np.floor(u), -1.0), float(size))
         column = min(max(np.floor(v), -1.0), float(size))
         inside = (row >= 0.0) & (row < size) & (column >= 0.0) & (column < size)
+        occupies = role[n] == _OCCUPY
         i1 = int(row)
         j1 = int(column)
-        occupied[i1 * size + j1 if inside else size * size] = 1
+        occupied[i1 * size + j1 if inside and occupies else size * size] = 1
         distance = abs(i1 - i0) + abs(j1 - j0) if inside else beyond
         if distance == 0:
+            # A return in the sensor's own cell frees it only if it is a freeing return.
+            sensor_cell_free = sensor_cell_free or not occupies
             continue
         sensor_cell_free = True
+        reach = distance if occupies or not inside else distance + 1
         angle = _diamond_angle(u - sensor_u, v - sensor_v)
         k = bucket_start[min(int(angle * bucket_scale), n_buckets - 1)]
         while k > 0 and vertex_angle[k - 1] >= angle:
@@ -400,10 +467,12 @@ def _trace_rays_wedges(
         above = vertex_angle[k] if k < n_vertices else vertex_angle[0] + 4.0
         below = vertex_angle[k - 1] if k > 0 else vertex_angle[n_vertices - 1] - 4.0
         if above - angle <= _COLLINEAR_TOLERANCE or angle - below <= _COLLINEAR_TOLERANCE:
-            _walk_ray(free, size, sensor_u, sensor_v, u, v)
+            hit = _walk_ray(free, size, sensor_u, sensor_v, u, v)
+            if hit >= 0 and not occupies:
+                free[hit] = 1
             continue
         wedge = k - 1 if k > 0 else n_vertices - 1
-        table[0, wedge] = max(table[0, wedge], distance)
+        table[0, wedge] = max(table[0, wedge], reach)
 
     for level in range(1, levels):
         stride = 1 << (level - 1)
@@ -427,4 +496,136 @@ def _trace_rays_wedges(
     return _merge(free, occupied[: size * size], size)
 
 
-__all__ = ["ego_footprint_mask", "sensor_grid_map"]
+# --------------------------------------------------------------------------- border rays
+
+
+@njit(cache=True)
+def _walk_until_occupied(free, occupied, size, sensor_u, sensor_v, target_u, target_v):
+    """Amanatides-Woo walk from the sensor to an in-grid target point, setting ``free``
+    (flat) on every cell after the sensor's until the first ``occupied`` cell (excluded)
+    or the target's cell (included). Same stepping and tie rule as ``_walk_ray``."""
+    i0 = int(math.floor(sensor_u))
+    j0 = int(math.floor(sensor_v))
+    i1 = int(math.floor(target_u))
+    j1 = int(math.floor(target_v))
+    du = target_u - sensor_u
+    dv = target_v - sensor_v
+    i, j, step_i, t_max_u, t_delta_u, step_j, t_max_v, t_delta_v = _traversal_start(
+        i0, j0, sensor_u, sensor_v, du, dv
+    )
+    if i < 0 or j < 0 or occupied[i * size + j]:
+        return
+    free[i * size + j] = 1  # (the sensor's cell, or the one beside it the ray starts in)
+    left_i = abs(i1 - i)
+    left_j = abs(j1 - j)
+    while left_i + left_j > 0:
+        if left_j == 0 or (left_i > 0 and t_max_u <= t_max_v):
+            i += step_i
+            t_max_u += t_delta_u
+            left_i -= 1
+        else:
+            j += step_j
+            t_max_v += t_delta_v
+            left_j -= 1
+        if i < 0 or i >= size or j < 0 or j >= size or occupied[i * size + j]:
+            return
+        free[i * size + j] = 1
+
+
+@njit(cache=True)
+def _trace_border_rays(occupied, size, sensor_u, sensor_v):
+    """Free flags (flat) of the border-ray SGM: one ray from the sensor to the centre of
+    every border cell, free up to the first occupied cell (a return in the sensor's own
+    cell blocks nothing: the rays start there)."""
+    free = np.zeros(size * size, np.uint8)
+    i0 = int(math.floor(sensor_u))
+    j0 = int(math.floor(sensor_v))
+    free[i0 * size + j0] = 1
+    for k in range(size):
+        for i, j in ((0, k), (size - 1, k), (k, 0), (k, size - 1)):
+            _walk_until_occupied(free, occupied, size, sensor_u, sensor_v, i + 0.5, j + 0.5)
+    return free
+
+
+def border_ray_grid_map(
+    points_xy: np.ndarray,
+    sensor_xy: np.ndarray,
+    spec: GridSpec,
+    ego_mask: np.ndarray | None = None,
+) -> np.ndarray:
+    """``(H, W)`` uint8 SGM the predecessors' way (``free_space="border_rays"``).
+
+    The returns ``points_xy`` (``(N, 2)``, vehicle frame, metres; non-ground, under the
+    height limit) occupy their cells; then one ray from the sensor ``sensor_xy`` to the
+    centre of every border cell frees the cells it crosses up to the first occupied cell.
+    Everything else stays occluded, then ``ego_mask`` cells become ``Cell.EGO``. The
+    predecessor sampled each ray every 0.01 * res and looked the cells up, which can skip a
+    cell at a corner; the exact traversal here does not.
+    """
+    points = np.asarray(points_xy, dtype=np.float64)
+    if points.ndim != 2 or points.shape[1] != 2:
+        raise ValueError(f"points_xy must be (N, 2), got {points.shape}")
+    sensor = np.asarray(sensor_xy, dtype=np.float64).reshape(2)
+    half, res, size = float(spec.half_extent_m), float(spec.resolution_m), spec.size
+    sensor_u = float((half - sensor[0]) / res)
+    sensor_v = float((half - sensor[1]) / res)
+    if not (0.0 <= sensor_u < size and 0.0 <= sensor_v < size):
+        raise ValueError(f"sensor {sensor.tolist()} lies outside the grid")
+    rows, cols = spec.cell_of(points[:, 0], points[:, 1])
+    inside = (rows >= 0) & (rows < size) & (cols >= 0) & (cols < size)
+    occupied = np.zeros(size * size, np.uint8)
+    occupied[rows[inside] * size + cols[inside]] = 1
+    free = _trace_border_rays(occupied, size, sensor_u, sensor_v)
+    grid = _merge(free, occupied, size)
+    if ego_mask is not None:
+        grid[np.asarray(ego_mask, dtype=bool)] = Cell.EGO
+    return grid
+
+
+def sensor_grid_map_from_returns(
+    points: np.ndarray,
+    is_obstacle: np.ndarray,
+    is_ground: np.ndarray,
+    sensor_xy: np.ndarray,
+    spec: GridSpec,
+    ego_mask: np.ndarray | None = None,
+    *,
+    free_space: str = "all_returns",
+) -> np.ndarray:
+    """``(H, W)`` uint8 SGM from one sweep whose returns are flagged obstacle or ground.
+
+    ``points`` ``(N, >= 2)``: x, y (then anything) in the vehicle frame, metres, finite.
+    ``is_obstacle`` / ``is_ground`` ``(N,)`` bool: the non-ground returns under the height
+    limit, and the ground returns (a return may be neither, e.g. above the limit: it is
+    ignored). ``free_space`` says which returns free space:
+
+    * ``"all_returns"``: every flagged return frees the cells its ray crosses; a ground
+      return also frees its own cell; obstacle returns occupy theirs; occupied wins.
+    * ``"nonground_returns"``: only the obstacle returns trace rays.
+    * ``"border_rays"``: the predecessors' grid, :func:`border_ray_grid_map`.
+
+    The flags select the returns inside the kernel: no copy of the sweep is made.
+    """
+    if free_space == "border_rays":
+        points = np.asarray(points)
+        return border_ray_grid_map(points[is_obstacle, :2], sensor_xy, spec, ego_mask)
+    if free_space not in FREE_SPACE_OPTIONS:
+        raise ValueError(f"unknown free_space {free_space!r}: one of {FREE_SPACE_OPTIONS}")
+    points = np.ascontiguousarray(points)
+    if points.ndim != 2 or points.shape[1] < 2:
+        raise ValueError(f"points must be (N, >= 2), got {points.shape}")
+    role = np.asarray(is_obstacle, dtype=np.uint8) * _OCCUPY
+    if free_space == "all_returns":
+        role = np.where(np.asarray(is_ground, bool) & (role == _SKIP), _FREE_ONLY, role)
+    sensor_u, sensor_v = _sensor_uv(sensor_xy, spec)
+    grid = _trace(points, role.astype(np.uint8), sensor_u, sensor_v, spec, "wedges")
+    return _apply_ego(grid, ego_mask, spec)
+
+
+__all__ = [
+    "FREE_SPACE_OPTIONS",
+    "border_ray_grid_map",
+    "ego_footprint_mask",
+    "sensor_grid_map",
+    "sensor_grid_map_from_returns",
+]

@@ -25,6 +25,15 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from dynocc.grids import EGO_FOOTPRINT_X_M, EGO_FOOTPRINT_Y_M
+from dynocc.lit.ego_frame import (
+    EGO_MOTION_MODES,
+    FUTURE_POSE_SOURCES,
+    ResidualMassHead,
+    from_reference_frame,
+    future_poses,
+    to_reference_frame,
+)
 from dynocc.lit.forecasters import ForecasterFamily, family_class, family_names
 from dynocc.lit.forecasting import OccupancyForecaster
 
@@ -51,6 +60,17 @@ class PredictorModule(OccupancyForecaster):
         mask_source: the mask source the model was trained with (``gt``, ``predicted``,
             ``none``; None for a family that reads no mask): recorded so that evaluation
             feeds the same.
+        ego_motion: ``"implicit"`` (the paper: every frame in its own vehicle frame) or
+            ``"compensated"`` (:mod:`dynocc.lit.ego_frame`: the family's network sees and
+            predicts the window in the vehicle frame of the last observed frame, through a
+            zero-initialised :class:`ResidualMassHead`, and the predictions are warped into
+            each future vehicle frame).
+        future_poses: where a compensated model takes the future poses from when it
+            predicts: ``"constant_velocity"`` (the observed poses only) or ``"recorded"``
+            (the window's poses: a planner's motion). :attr:`future_pose_source` changes it
+            without retraining.
+        resolution_m, ego_x_m, ego_y_m: the grid resolution (metres per cell) and the ego
+            footprint (vehicle frame, metres) of the compensated warps.
 
     Gradient clipping is the Trainer's (``gradient_clip_val``).
     """
@@ -69,6 +89,11 @@ class PredictorModule(OccupancyForecaster):
         seed: int = 0,
         log_figures: bool = True,
         mask_source: str | None = None,
+        ego_motion: str = "implicit",
+        future_poses: str = "constant_velocity",
+        resolution_m: float = 1.0 / 3.0,
+        ego_x_m: tuple[float, float] = EGO_FOOTPRINT_X_M,
+        ego_y_m: tuple[float, float] = EGO_FOOTPRINT_Y_M,
     ):
         super().__init__()
         if model_name not in family_names():
@@ -77,17 +102,34 @@ class PredictorModule(OccupancyForecaster):
             raise ValueError(f"mode must be 1 or 2, got {mode}")
         if observed < 1:
             raise ValueError(f"observed must be >= 1, got {observed}")
+        if ego_motion not in EGO_MOTION_MODES:
+            raise ValueError(f"ego_motion must be one of {EGO_MOTION_MODES}, got {ego_motion!r}")
+        if future_poses not in FUTURE_POSE_SOURCES:
+            raise ValueError(
+                f"future_poses must be one of {FUTURE_POSE_SOURCES}, got {future_poses!r}"
+            )
         model_kwargs = dict(model_kwargs or {})
         self.save_hyperparameters()
         self.hparams["model_kwargs"] = model_kwargs
         self.family: ForecasterFamily = family_class(model_name)(self.hparams)
         self.model = self.family.build_network(**model_kwargs)
+        self.residual_head = ResidualMassHead() if ego_motion == "compensated" else None
+        self.future_pose_source = future_poses
+        self._ego_masks: dict[int, torch.Tensor] = {}
         self._example: dict[str, np.ndarray] | None = None
 
     @property
+    def compensated(self) -> bool:
+        """Whether the model predicts in the fixed frame of the last observed frame."""
+        return self.residual_head is not None
+
+    @property
     def parameter_count(self) -> int:
-        """Trainable parameters of the network."""
-        return self.family.parameter_count(self.model)
+        """Trainable parameters of the network (and of the residual head, if any)."""
+        head = 0
+        if self.residual_head is not None:
+            head = sum(p.numel() for p in self.residual_head.parameters() if p.requires_grad)
+        return self.family.parameter_count(self.model) + head
 
     def on_save_checkpoint(self, checkpoint: dict) -> None:
         checkpoint["parameter_count"] = self.parameter_count
@@ -97,23 +139,87 @@ class PredictorModule(OccupancyForecaster):
         ``PredictorModule`` checkpoint (e.g. mode 2 from mode 1)."""
         if not isinstance(source, dict):
             checkpoint = torch.load(source, map_location="cpu", weights_only=False)
+            state = checkpoint["state_dict"]
             source = {
-                k.removeprefix("model."): v
-                for k, v in checkpoint["state_dict"].items()
-                if k.startswith("model.")
+                k.removeprefix("model."): v for k, v in state.items() if k.startswith("model.")
             }
+            head = {
+                k.removeprefix("residual_head."): v
+                for k, v in state.items()
+                if k.startswith("residual_head.")
+            }
+            if self.residual_head is not None and head:
+                self.residual_head.load_state_dict(head)
         self.model.load_state_dict(source)
 
     # -- forward
 
+    def network_batch(self, batch: dict) -> dict:
+        """The batch the family's network sees: ``batch`` itself (implicit), or its masses
+        and masks warped into the vehicle frame of frame ``observed - 1`` with the recorded
+        poses (compensated; the dataset's ``fixed_*`` tensors when it made them, which it
+        does before cropping)."""
+        if not self.compensated:
+            return batch
+        if "fixed_masses" in batch:
+            fixed = {key: batch[f"fixed_{key}"] for key in ("masses", "mask", "true_mask")}
+        else:
+            reference, res = int(self.hparams.observed) - 1, float(self.hparams.resolution_m)
+            poses = batch["poses"]
+            fixed = {"masses": to_reference_frame(batch["masses"], poses, reference, res)}
+            for key in ("mask", "true_mask"):
+                fixed[key] = to_reference_frame(batch[key], poses, reference, res, "nearest")
+        return {**batch, **fixed}
+
+    def residual_output(
+        self, predicted: torch.Tensor, batch: dict, first: int, observed: int
+    ) -> torch.Tensor:
+        """A family's raw prediction ``(B, F, 2, H, W)`` of frames ``first .. first+F-1`` as
+        the model's output: unchanged (implicit), or through the residual head over the
+        latest real frame the network has seen, ``masses[min(t - 1, observed - 1)]`` of the
+        network batch (compensated)."""
+        if self.residual_head is None:
+            return predicted
+        frames = torch.arange(first, first + predicted.shape[1], device=predicted.device)
+        base = batch["masses"][:, (frames - 1).clamp(max=observed - 1)]
+        return self.residual_head(predicted, base)
+
+    def _ego_mask(self, size: int) -> torch.Tensor:
+        if size not in self._ego_masks:
+            from dynocc.grids import GridSpec
+            from dynocc.grids.raytrace import ego_footprint_mask
+
+            spec = GridSpec(size=size, resolution_m=float(self.hparams.resolution_m))
+            mask = ego_footprint_mask(
+                spec, tuple(self.hparams.ego_x_m), tuple(self.hparams.ego_y_m)
+            )
+            self._ego_masks[size] = torch.from_numpy(mask)
+        return self._ego_masks[size]
+
     def predict_future(self, batch: dict) -> torch.Tensor:
-        """``(B, T - observed, 2, H, W)`` predicted masses of frames ``observed .. T-1``,
-        free-running after ``observed`` frames (frames ``>= observed`` are never read)."""
-        return self.family.predict_future(self, batch)
+        """``(B, T - observed, 2, H, W)`` predicted masses of frames ``observed .. T-1`` in
+        their own vehicle frames, free-running after ``observed`` frames (frames
+        ``>= observed`` and, with ``future_pose_source="constant_velocity"``, their poses
+        are never read)."""
+        if not self.compensated:
+            return self.family.predict_future(self, batch)
+        k = int(self.hparams.observed)
+        predicted = self.family.predict_future(self, self.network_batch(batch))
+        poses = future_poses(batch["poses"], k, self.future_pose_source)
+        return from_reference_frame(
+            predicted,
+            poses,
+            k,
+            float(self.hparams.resolution_m),
+            self._ego_mask(predicted.shape[-1]),
+            batch["masses"][:, k - 1],
+        )
 
     def compute_loss(self, batch: dict, training: bool = False) -> tuple[torch.Tensor, dict]:
-        """``(loss, parts)`` of the mode (the family's). ``training``: a family may use
-        scheduled sampling in mode 2; otherwise it never teacher-forces."""
+        """``(loss, parts)`` of the mode (the family's, on :meth:`network_batch`: in the
+        fixed frame for a compensated model). ``training``: a family may use scheduled
+        sampling in mode 2; otherwise it never teacher-forces."""
+        batch = self.network_batch(batch)
         if self.hparams.mode == 1:
             return self.family.mode1_loss(self, batch)
         return self.family.mode2_loss(self, batch, training)

@@ -11,6 +11,10 @@ Items (one item = one window of ``T`` consecutive frames of one segment)
     * ``poses (T, 4, 4)`` float64: world-from-vehicle poses of the frames (the ego-motion
       compensated baseline uses them).
     * ``segment`` (str, the segment name) and ``start`` (int, first frame of the window).
+    * With ``reference_frame`` set (compensated ego motion): ``fixed_masses``,
+      ``fixed_mask``, ``fixed_true_mask``, the same warped into the vehicle frame of the
+      window's frame ``reference_frame`` (:func:`dynocc.lit.ego_frame.to_reference_frame`,
+      recorded poses), computed on the whole grid before any crop.
 
 Windows start every ``stride`` frames (default 1 for ``train``, ``window`` for ``val`` /
 ``test``: non-overlapping evaluation windows, as the paper's metrics).
@@ -26,6 +30,7 @@ import torch
 from torch.utils.data import Dataset
 
 from dynocc.lit.data import SplitDataModule
+from dynocc.lit.ego_frame import to_reference_frame
 from dynocc.store.datasets import SegmentCache, frames_with_dynamic, seeded_subset, split_segments
 from dynocc.store.grids import read_segment_grids
 from dynocc.store.masks import MASK_SOURCES, read_segment_masks
@@ -50,6 +55,9 @@ class SequenceDataset(Dataset):
             crop for every frame and channel; drawn from torch's global generator, so seeded
             runs repeat). None: the whole grid. The networks are convolutional, so a model
             trained on crops runs on the whole grid.
+        reference_frame: add the ``fixed_*`` tensors in the vehicle frame of this frame of
+            the window (``observed - 1``); None: do not.
+        resolution_m: grid resolution of those warps, metres per cell.
     """
 
     def __init__(
@@ -65,6 +73,8 @@ class SequenceDataset(Dataset):
         seed: int = 0,
         cache_size: int = 4,
         crop_cells: int | None = None,
+        reference_frame: int | None = None,
+        resolution_m: float = 1.0 / 3.0,
     ):
         mask_source = mask_source or "none"  # None: the model reads no mask
         if mask_source not in MASK_SOURCES:
@@ -84,6 +94,12 @@ class SequenceDataset(Dataset):
         self.mask_source = mask_source
         self.masks_dir = None if masks_dir is None else Path(masks_dir)
         self.crop_cells = None if crop_cells is None else int(crop_cells)
+        if reference_frame is not None and not 0 <= reference_frame < self.window:
+            raise ValueError(
+                f"reference_frame must be in [0, {self.window}), got {reference_frame}"
+            )
+        self.reference_frame = reference_frame
+        self.resolution_m = float(resolution_m)
         entries, self.files, self.names = split_segments(self.store_dir, split)
         index: list[tuple[int, int]] = []
         for segment, (entry, path) in enumerate(zip(entries, self.files)):
@@ -126,11 +142,24 @@ class SequenceDataset(Dataset):
             top = int(torch.randint(0, height - self.crop_cells + 1, ()))
             left = int(torch.randint(0, width - self.crop_cells + 1, ()))
             rows, cols = slice(top, top + self.crop_cells), slice(left, left + self.crop_cells)
+        window = {
+            "masses": torch.from_numpy(eogm[frames].astype(np.float32)),
+            "mask": torch.from_numpy(mask[frames, None].astype(np.float32)),
+            "true_mask": torch.from_numpy(true_mask[frames, None].astype(np.float32)),
+        }
+        window_poses = torch.from_numpy(np.ascontiguousarray(poses[frames], dtype=np.float64))
+        if self.reference_frame is not None:
+            for key in ("masses", "mask", "true_mask"):
+                window[f"fixed_{key}"] = to_reference_frame(
+                    window[key][None],
+                    window_poses[None],
+                    self.reference_frame,
+                    self.resolution_m,
+                    "bilinear" if key == "masses" else "nearest",
+                )[0]
         return {
-            "masses": torch.from_numpy(eogm[frames, :, rows, cols].astype(np.float32)),
-            "mask": torch.from_numpy(mask[frames, None, rows, cols].astype(np.float32)),
-            "true_mask": torch.from_numpy(true_mask[frames, None, rows, cols].astype(np.float32)),
-            "poses": torch.from_numpy(np.ascontiguousarray(poses[frames], dtype=np.float64)),
+            **{key: value[..., rows, cols].contiguous() for key, value in window.items()},
+            "poses": window_poses,
             "segment": self.names[segment],
             "start": start,
         }
@@ -141,7 +170,8 @@ class PredictorDataModule(SplitDataModule):
 
     ``require_dynamic``, ``max_windows`` and ``train_crop_cells`` apply to the training split
     only (evaluation uses whole grids of every non-overlapping window, or a seeded subset of
-    ``max_eval_windows``); ``train_stride`` None gives 1 for train.
+    ``max_eval_windows``); ``train_stride`` None gives 1 for train. ``reference_frame``:
+    the ``fixed_*`` tensors of a compensated model (see :class:`SequenceDataset`).
     """
 
     def __init__(
@@ -158,9 +188,13 @@ class PredictorDataModule(SplitDataModule):
         train_crop_cells: int | None = None,
         num_workers: int = 0,
         seed: int = 0,
+        reference_frame: int | None = None,
+        resolution_m: float = 1.0 / 3.0,
     ):
         super().__init__()
         self.train_crop_cells = train_crop_cells
+        self.reference_frame = reference_frame
+        self.resolution_m = resolution_m
         self.store_dir = Path(store_dir)
         self.window = window
         self.batch_size = batch_size
@@ -188,6 +222,8 @@ class PredictorDataModule(SplitDataModule):
                 max_windows=self.max_windows if train else self.max_eval_windows,
                 seed=self.seed,
                 crop_cells=self.train_crop_cells if train else None,
+                reference_frame=self.reference_frame,
+                resolution_m=self.resolution_m,
             )
         return self.datasets[split]
 

@@ -17,6 +17,7 @@ from typing import Any
 
 _EXPORTS = {
     "LABELS": "tables",
+    "model_label": "tables",
     "PAPER": "tables",
     "paper_table": "tables",
     "prediction_table": "tables",

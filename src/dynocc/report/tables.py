@@ -1,7 +1,7 @@
 """The Markdown tables of ``reports/results.md``: the models' table, the paper's, segmentation.
 
 :data:`LABELS` names each model of ``evaluate.models`` / ``evaluate.baselines`` in the
-tables; :data:`PAPER` is the paper's table, shown beside the measured one.
+tables (:func:`model_label`, which also names the ``_ego`` / ``_ego_planned`` rows); :data:`PAPER` is the paper's table, shown beside the measured one.
 """
 
 from __future__ import annotations
@@ -20,6 +20,24 @@ LABELS = {
     "constant_velocity_last_frame": "last frame moved by the extrapolated ego motion (constant velocity)",
     "ego_compensated_last_frame": "last frame moved by the recorded future ego motion",
 }
+
+# Suffixes of the compensated models' rows (``predictors.<name>.ego_motion: compensated``).
+EGO_SUFFIXES = {
+    "_ego_planned": "ego motion compensated, recorded future poses",
+    "_ego": "ego motion compensated, constant-velocity future poses",
+}
+
+
+def model_label(name: str) -> str:
+    """The table label of a model or baseline: :data:`LABELS`, with the ego-motion setting
+    of a compensated model's row (``<entry>_ego`` / ``<entry>_ego_planned``) appended."""
+    if name in LABELS:
+        return LABELS[name]
+    for suffix, setting in EGO_SUFFIXES.items():
+        if name.endswith(suffix) and name.removesuffix(suffix) in LABELS:
+            return f"{LABELS[name.removesuffix(suffix)]}; {setting}"
+    return name
+
 
 # The paper's Table (Waymo, averaged over the 15-step horizon): params (M), MSE x1e-2,
 # dynamic MSE x1e-3, Image Similarity; see ``docs/method.md``, "Metrics".
@@ -66,7 +84,7 @@ def prediction_table(results: dict) -> str:
         ]
         params = f"{r['params_m']:.3f}" if r["params_m"] else "0"
         lines.append(
-            f"| {LABELS.get(name, name)} | {params} | {' | '.join(cells)} | {r['latency_ms']:.1f} |"
+            f"| {model_label(name)} | {params} | {' | '.join(cells)} | {r['latency_ms']:.1f} |"
         )
     return "\n".join(lines)
 

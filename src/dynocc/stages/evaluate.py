@@ -5,7 +5,9 @@ baseline of ``evaluate.baselines`` through ``Trainer.test`` on the non-overlappi
 windows (``predictor.window`` frames, ``predictor.observed`` observed), with
 :class:`dynocc.metrics.OccupancyPredictionMetrics`. A double prong is fed the mask source
 it was trained with (recorded in its checkpoint); a model that reads no mask, and each
-baseline, gets none. ``evaluate.models`` defaults to every entry of ``predictors``. The
+baseline, gets none. A model trained with ``ego_motion: compensated`` is evaluated twice
+without retraining: with constant-velocity future poses as ``<name>`` and with the recorded
+ones as ``<name>_planned``. ``evaluate.models`` defaults to every entry of ``predictors``. The
 Image Similarity counts missing classes by ``evaluate.image_similarity_rule`` (default
 ``reference``, the paper's code; see :mod:`dynocc.metrics.similarity`). Writes:
 
@@ -40,6 +42,7 @@ from omegaconf import DictConfig
 
 from dynocc import io
 from dynocc.config import validate_config
+from dynocc.ego_motion import PLANNED_SUFFIX
 from dynocc.errors import ConfigError
 from dynocc.lit.forecasters import check_families
 from dynocc.lit.forecasting import OccupancyForecaster, TrivialForecaster
@@ -156,10 +159,17 @@ def run(
     example = _first_item(reference, example_index)
     examples["ground truth"] = example["masses"][0].numpy()
 
-    entries: list[tuple[str, OccupancyForecaster, str | None, int]] = []
+    # (name, module, mask source, parameters, future pose source of a compensated model)
+    entries: list[tuple[str, OccupancyForecaster, str | None, int, str | None]] = []
     for name in ev.models:
         module, mask_source = _load_model(cfg, name)
-        entries.append((name, module, mask_source, module.parameter_count))
+        if module.compensated:  # the same weights under both pose sources
+            entries.append((name, module, mask_source, module.parameter_count, "constant_velocity"))
+            entries.append(
+                (name + PLANNED_SUFFIX, module, mask_source, module.parameter_count, "recorded")
+            )
+        else:
+            entries.append((name, module, mask_source, module.parameter_count, None))
     for name in ev.baselines:
         module = TrivialForecaster(
             name,
@@ -168,7 +178,7 @@ def run(
             ego_x_m=tuple(cfg.grid.ego_footprint_x_m),
             ego_y_m=tuple(cfg.grid.ego_footprint_y_m),
         )
-        entries.append((name, module, None, 0))
+        entries.append((name, module, None, 0, None))
 
     with tracked_run(
         cfg,
@@ -181,7 +191,9 @@ def run(
             "observed": observed,
         },
     ) as tracker:
-        for name, module, mask_source, params in entries:
+        for name, module, mask_source, params, pose_source in entries:
+            if pose_source is not None:
+                module.future_pose_source = pose_source
             module.test_metrics.missing_rule = ev.image_similarity_rule
             datamodule = datamodule_for(mask_source)
             trainer.test(module, datamodule=datamodule, verbose=False)

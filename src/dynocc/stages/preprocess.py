@@ -4,7 +4,9 @@ Outputs (under ``preprocess.out_dir``, default ``data/grids``):
     segments/<name>.npz   every grid of one segment (``dynocc.store.grids.SegmentGrids``)
     manifest.json         segments, frame counts, train / val / test assignment
 and ``metrics/preprocess.json`` and one figure per split, ``plots/preprocess/<split>.png``
-(SGM, RGM, eOGM and dynamic mask in the paper's colours), also logged to MLflow.
+(SGM, RGM, eOGM and dynamic mask in the paper's colours), also logged to MLflow. The metrics
+and ``plots/preprocess/free_space.png`` also compare the three ``preprocess.free_space``
+options (cell fractions over the test split's figure segment, and one frame of it).
 
 Parallel over segments (``preprocess.num_workers`` processes) and resumable: a segment
 file is written atomically, carries the fingerprint of the configuration that made it,
@@ -34,6 +36,7 @@ from dynocc.grids import GridSpec
 from dynocc.representations import (
     STEPS,
     RepresentationParams,
+    free_space_comparison,
     segment_representations,
 )
 from dynocc.stages import tracked_run
@@ -55,6 +58,7 @@ def representation_params(cfg: DictConfig) -> RepresentationParams:
         ego_x_m=tuple(cfg.grid.ego_footprint_x_m),
         ego_y_m=tuple(cfg.grid.ego_footprint_y_m),
         ground_method=pre.ground_method,
+        free_space=pre.free_space,
         rgm_offsets=list(pre.rgm_offsets),
         rgm_tolerance_cells=pre.rgm_tolerance_cells,
         alpha=pre.alpha,
@@ -154,6 +158,14 @@ def run(
         )
         all_stats = [store.read_attrs(paths[s.name])["stats"] for s in good]
         metrics = summarise(all_stats, wall_s, len(todo) - len(failed), failed)
+        metrics["free_space"] = params.free_space
+        shown = _free_space_segment(entries, good)
+        fractions, sgms = free_space_comparison(shown, params, cfg.preprocess.figure_frame)
+        metrics["free_space_comparison"] = {
+            "segment": shown.name,
+            "frames": shown.num_frames,
+            "cell_fraction": fractions,
+        }
         io.write_json(metrics_path, metrics)
         tracker.log_metrics(_flat_numbers(metrics))
         tracker.log_artifact(metrics_path)
@@ -166,7 +178,49 @@ def run(
                 paths[names[0]], split, cfg.preprocess.figure_frame, figure_path, params
             )
             tracker.log_artifact(figure_path, "figures")
+        figure_path = figure_dir / "free_space.png"
+        _write_free_space_figure(
+            sgms, fractions, shown.name, cfg.preprocess.figure_frame, figure_path, params
+        )
+        tracker.log_artifact(figure_path, "figures")
     return metrics
+
+
+def _free_space_segment(entries: list[dict], good: list[Segment]) -> Segment:
+    """The segment of the free-space comparison: the test split's figure segment."""
+    by_name = {s.name: s for s in good}
+    test = [e["name"] for e in entries if e["split"] == "test"]
+    return by_name[test[0]] if test else good[0]
+
+
+def _write_free_space_figure(
+    sgms: dict[str, np.ndarray],
+    fractions: dict[str, dict[str, float]],
+    segment: str,
+    frame: int,
+    out: Path,
+    params: RepresentationParams,
+) -> None:
+    """``plots/preprocess/free_space.png``: one frame's SGM under every free-space option."""
+    import matplotlib.pyplot as plt
+
+    from dynocc.viz.grids import grid_panels, sgm_rgb
+
+    panels = [
+        (
+            f"{option}: {100 * fractions[option]['free']:.0f} % free, "
+            f"{100 * fractions[option]['occluded']:.0f} % occluded",
+            sgm_rgb(sgm),
+        )
+        for option, sgm in sgms.items()
+    ]
+    figure = grid_panels(
+        panels,
+        title=f"preprocess.free_space on {segment}, frame {frame} (fractions: whole segment)",
+        extent_m=params.spec.half_extent_m,
+    )
+    io.save_figure(out, figure)
+    plt.close(figure)
 
 
 def summarise(

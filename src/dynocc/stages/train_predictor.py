@@ -4,7 +4,11 @@
 ``prednet``, ``predrnnpp``, ``mim`` or a plug-in; network sizes under
 ``predictor.networks.<model>``), ``predictor.mask_source`` the mask that splits the inputs of
 a family that reads masks (``gt``, ``predicted`` = the ``generate_masks`` output, ``none``);
-for the others it does not apply (recorded as null). ``predictor.name`` names the outputs:
+for the others it does not apply (recorded as null). ``predictor.ego_motion`` is ``implicit``
+(the paper's) or ``compensated`` (:mod:`dynocc.lit.ego_frame`; the training losses are then
+in the vehicle frame of the last observed frame, with recorded poses; the validation and
+test MSE in the future vehicle frames with ``predictor.future_poses``).
+``predictor.name`` names the outputs:
 
     <checkpoint_root>/<name>/mode1.ckpt   best mode-1 (t+1, teacher forcing) weights
     <checkpoint_root>/<name>/mode2.ckpt   best mode-2 (recursive) weights, from mode 1
@@ -47,7 +51,7 @@ from dynocc.tracking import SweepContext
 log = logging.getLogger(__name__)
 
 # Keys that differ between the models of one pipeline run (not part of the parent key).
-VARIANT_KEYS = ("model", "mask_source", "name")
+VARIANT_KEYS = ("model", "mask_source", "ego_motion", "name")
 
 
 def predictor_sweep(cfg: DictConfig) -> SweepContext:
@@ -96,6 +100,8 @@ def build_datamodule(cfg: DictConfig) -> PredictorDataModule:
         train_crop_cells=pred.train_crop_cells,
         num_workers=pred.num_workers,
         seed=cfg.seed,
+        reference_frame=pred.observed - 1 if pred.ego_motion == "compensated" else None,
+        resolution_m=cfg.grid.resolution_m,
     )
 
 
@@ -114,6 +120,11 @@ def build_module(cfg: DictConfig, mode: int) -> PredictorModule:
         ss_steps=pred.ss_steps,
         seed=cfg.seed,
         mask_source=mask_source(cfg),
+        ego_motion=pred.ego_motion,
+        future_poses=pred.future_poses,
+        resolution_m=cfg.grid.resolution_m,
+        ego_x_m=tuple(cfg.grid.ego_footprint_x_m),
+        ego_y_m=tuple(cfg.grid.ego_footprint_y_m),
     )
 
 
@@ -205,6 +216,7 @@ def run(
         source = mask_source(cfg)
         if source is not None:
             tracker.set_tag("dynocc.mask_source", source)
+        tracker.set_tag("dynocc.ego_motion", pred.ego_motion)
         parameters = build_module(cfg, 1).parameter_count
         tracker.log_params({"model.parameters": parameters})
         mode1, val1, seconds1 = _train_mode(
@@ -224,6 +236,7 @@ def run(
             "name": pred.name,
             "model": pred.model,
             "mask_source": source,
+            "ego_motion": pred.ego_motion,
             "parameters": parameters,
             "params_m": round(parameters / 1e6, 4),
             "train_windows": len(datamodule.dataset("train")),

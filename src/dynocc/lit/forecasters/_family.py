@@ -49,7 +49,11 @@ class ForecasterFamily:
 
     def predict_future(self, module: Any, batch: Batch) -> torch.Tensor:
         """``(B, T - observed, 2, H, W)`` masses of frames ``observed .. T-1``, free-running
-        after ``observed`` frames (frames ``>= observed`` of the batch are never read)."""
+        after ``observed`` frames (frames ``>= observed`` of the batch are never read).
+
+        A family passes every prediction it returns or scores through
+        ``module.residual_output(predicted, batch, first, observed)`` (identity for the
+        paper's implicit ego motion; the residual head of ``ego_motion: compensated``)."""
         raise NotImplementedError
 
     def mode1_loss(self, module: Any, batch: Batch) -> tuple[torch.Tensor, LossParts]:

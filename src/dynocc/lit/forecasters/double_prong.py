@@ -27,7 +27,8 @@ class DoubleProngFamily(ForecasterFamily):
 
     def predict_future(self, module, batch: Batch) -> torch.Tensor:
         k = int(self.hparams.observed)
-        return module.model(batch["masses"], batch["mask"], observed=k)["fused"][:, k:]
+        fused = module.model(batch["masses"], batch["mask"], observed=k)["fused"][:, k:]
+        return module.residual_output(fused, batch, k, k)
 
     def mode1_loss(self, module, batch: Batch) -> tuple[torch.Tensor, LossParts]:
         out = module.model(batch["masses"], batch["mask"], observed=None)
@@ -41,7 +42,8 @@ class DoubleProngFamily(ForecasterFamily):
         masses, k = batch["masses"], int(self.hparams.observed)
         target = masses[:, 1:]
         out = module.model(masses, batch["mask"], observed=k)
-        parts = {"full": (out["fused"][:, 1:] - target).abs().mean()}
+        fused = module.residual_output(out["fused"][:, 1:], batch, 1, k)
+        parts = {"full": (fused - target).abs().mean()}
         dynamic_target = target * batch["true_mask"][:, 1:]
         parts["dynamic"] = (out["dynamic"][:, 1:] - dynamic_target).abs().mean()
         return self.hparams.full_weight * parts["full"] + parts["dynamic"], parts

@@ -35,15 +35,17 @@ class PredNetFamily(ForecasterFamily):
 
     def predict_future(self, module, batch: Batch) -> torch.Tensor:
         k = int(self.hparams.observed)
-        return module.model(batch["masses"], observed=k)["predictions"][:, k:]
+        predictions = module.model(batch["masses"], observed=k)["predictions"][:, k:]
+        return module.residual_output(predictions, batch, k, k)
 
     def mode1_loss(self, module, batch: Batch) -> tuple[torch.Tensor, LossParts]:
         return weighted_layer0_loss(module.model(batch["masses"], observed=None)["errors"]), {}
 
     def mode2_loss(self, module, batch: Batch, training: bool) -> tuple[torch.Tensor, LossParts]:
         masses, k = batch["masses"], int(self.hparams.observed)
-        predictions = module.model(masses, observed=k)["predictions"]
-        return (predictions[:, 1:] - masses[:, 1:]).abs().mean(), {}
+        predictions = module.model(masses, observed=k)["predictions"][:, 1:]
+        predictions = module.residual_output(predictions, batch, 1, k)
+        return (predictions - masses[:, 1:]).abs().mean(), {}
 
 
 __all__ = ["PredNetFamily", "time_weights", "weighted_layer0_loss"]

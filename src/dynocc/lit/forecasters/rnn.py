@@ -42,11 +42,15 @@ class RecurrentFamily(ForecasterFamily):
 
     def predict_future(self, module, batch: Batch) -> torch.Tensor:
         k = int(self.hparams.observed)
-        return module.model(batch["masses"], k, None)[:, k - 1 :]
+        return module.residual_output(
+            module.model(batch["masses"], k, None)[:, k - 1 :], batch, k, k
+        )
 
     def mode1_loss(self, module, batch: Batch) -> tuple[torch.Tensor, LossParts]:
         masses = batch["masses"]
-        predictions = module.model(masses, masses.shape[1] - 1, None)
+        observed = masses.shape[1] - 1
+        predictions = module.model(masses, observed, None)
+        predictions = module.residual_output(predictions, batch, 1, observed)
         return (predictions - masses[:, 1:]).pow(2).mean(), {}
 
     def mode2_loss(self, module, batch: Batch, training: bool) -> tuple[torch.Tensor, LossParts]:
@@ -57,7 +61,7 @@ class RecurrentFamily(ForecasterFamily):
                 (masses.shape[0], masses.shape[1] - 1 - k), generator=self._ss_generator
             )
             mask = draws < self.teacher_forcing_probability(module)
-        predictions = module.model(masses, k, mask)
+        predictions = module.residual_output(module.model(masses, k, mask), batch, 1, k)
         return (predictions - masses[:, 1:]).pow(2).mean(), {}
 
     def training_logs(self, module) -> dict[str, float]:

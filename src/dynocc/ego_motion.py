@@ -1,0 +1,17 @@
+"""The names of the ego-motion settings of the predictors (torch-free, for the config).
+
+* ``EGO_MOTION_MODES``: ``predictor.ego_motion``; ``implicit`` (the paper: every frame in its
+  own vehicle frame) or ``compensated`` (the window in the vehicle frame of the last
+  observed frame; :mod:`dynocc.lit.ego_frame`).
+* ``FUTURE_POSE_SOURCES``: ``predictor.future_poses``, where a compensated model takes the
+  future poses from: ``constant_velocity`` (extrapolated from the observed poses) or
+  ``recorded`` (the dataset's, standing for a planner's intended motion).
+* ``PLANNED_SUFFIX``: ``evaluate`` reports a compensated model ``<name>`` twice, with
+  constant-velocity poses as ``<name>`` and with recorded poses as ``<name>_planned``.
+"""
+
+EGO_MOTION_MODES = ("implicit", "compensated")
+FUTURE_POSE_SOURCES = ("constant_velocity", "recorded")
+PLANNED_SUFFIX = "_planned"
+
+__all__ = ["EGO_MOTION_MODES", "FUTURE_POSE_SOURCES", "PLANNED_SUFFIX"]

@@ -1,0 +1,222 @@
+"""Ego motion made explicit for the predictors (``predictor.ego_motion: compensated``).
+
+In the paper's setting (``implicit``) every eOGM of a window is seen in its own vehicle
+frame, so a network must learn the ego's motion from the data. ``compensated`` instead:
+
+1. warps every frame of the window into the vehicle frame of the last observed frame
+   ``k - 1`` (:func:`to_reference_frame`, recorded poses: they are known for observed frames,
+   and training may use them for the targets too);
+2. lets the network predict in that fixed frame, as a residual over the last observed grid
+   (:class:`ResidualMassHead`, zero-initialised: an untrained model is the static world);
+3. warps each predicted frame ``t`` into its own future vehicle frame
+   (:func:`from_reference_frame`) with future poses from :func:`future_poses`:
+   ``constant_velocity`` (extrapolated from the observed poses only; the fair setting) or
+   ``recorded`` (the dataset's poses, standing for a planner's intended motion).
+
+The warps are differentiable (``torch.nn.functional.grid_sample``) and follow
+:mod:`dynocc.grids.warp` exactly: vehicle frame x forward, y left, metres; row
+``u = (half - x) / res``, column ``v = (half - y) / res``; inverse mapping of the target
+cell centres; bilinear between source cell centres with vacuous (zero) mass outside the
+grid, or nearest cell for masks. Tests compare them with ``grids.warp.warp_masses``.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from dynocc.ego_motion import EGO_MOTION_MODES, FUTURE_POSE_SOURCES
+
+
+def relative_se2(pose_from: torch.Tensor, pose_to: torch.Tensor) -> torch.Tensor:
+    """``(..., 3, 3)`` float64 SE(2) transforms taking vehicle-frame points of ``pose_from``
+    to ``pose_to`` (both ``(..., 4, 4)`` world-from-vehicle, metres); the projection on the
+    ground plane of :func:`dynocc.grids.warp.relative_se2` (yaw
+    ``atan2(R10 - R01, R00 + R11)`` of the relative rotation)."""
+    pose_from = pose_from.to(torch.float64)
+    pose_to = pose_to.to(torch.float64)
+    rotation_to_t = pose_to[..., :3, :3].transpose(-1, -2)
+    rotation = rotation_to_t @ pose_from[..., :3, :3]
+    translation = (rotation_to_t @ (pose_from[..., :3, 3] - pose_to[..., :3, 3])[..., None])[..., 0]
+    yaw = torch.atan2(
+        rotation[..., 1, 0] - rotation[..., 0, 1], rotation[..., 0, 0] + rotation[..., 1, 1]
+    )
+    out = torch.zeros((*yaw.shape, 3, 3), dtype=torch.float64, device=yaw.device)
+    out[..., 0, 0] = torch.cos(yaw)
+    out[..., 0, 1] = -torch.sin(yaw)
+    out[..., 1, 0] = torch.sin(yaw)
+    out[..., 1, 1] = torch.cos(yaw)
+    out[..., 0, 2] = translation[..., 0]
+    out[..., 1, 2] = translation[..., 1]
+    out[..., 2, 2] = 1.0
+    return out
+
+
+def warp(
+    grids: torch.Tensor,
+    transform_to_from: torch.Tensor,
+    resolution_m: float,
+    mode: str = "bilinear",
+) -> torch.Tensor:
+    """Warp ``grids (N, C, H, W)`` (square, :mod:`dynocc.grids` convention) by the SE(2)
+    ``transform_to_from (N, 3, 3)`` (source vehicle frame to target, metres) into the target
+    frame; ``(N, C, H, W)`` of the input's dtype.
+
+    ``mode="bilinear"``: :func:`dynocc.grids.warp.warp_masses` (bilinear, vacuous outside);
+    ``"nearest"``: the source cell containing each target centre (for 0/1 masks), 0 outside.
+    """
+    if grids.ndim != 4 or grids.shape[-1] != grids.shape[-2]:
+        raise ValueError(f"grids must be (N, C, H, H), got {tuple(grids.shape)}")
+    if transform_to_from.shape != (grids.shape[0], 3, 3):
+        raise ValueError(
+            f"transform_to_from must be ({grids.shape[0]}, 3, 3), got {tuple(transform_to_from.shape)}"
+        )
+    size = grids.shape[-1]
+    half = size * resolution_m / 2.0
+    centres = (
+        half - (torch.arange(size, dtype=torch.float64, device=grids.device) + 0.5) * resolution_m
+    )
+    x, y = torch.meshgrid(centres, centres, indexing="ij")  # (H, W) target cell centres
+    t = transform_to_from.to(device=grids.device, dtype=torch.float64)
+    rotation_inv = t[:, :2, :2].transpose(-1, -2)
+    offset = -(rotation_inv @ t[:, :2, 2:3])[..., 0]  # (N, 2)
+    xs = rotation_inv[:, 0, 0, None, None] * x + rotation_inv[:, 0, 1, None, None] * y
+    ys = rotation_inv[:, 1, 0, None, None] * x + rotation_inv[:, 1, 1, None, None] * y
+    xs = xs + offset[:, 0, None, None]
+    ys = ys + offset[:, 1, None, None]
+    u = (half - xs) / resolution_m  # rows, continuous (cell k spans [k, k + 1))
+    v = (half - ys) / resolution_m
+    if mode == "nearest":  # the floor rule of GridSpec.cell_of, not grid_sample's rounding
+        u, v = torch.floor(u) + 0.5, torch.floor(v) + 0.5
+    # align_corners=False: pixel k's centre sits at normalised (2k + 1) / size - 1.
+    sample = torch.stack([2.0 * v / size - 1.0, 2.0 * u / size - 1.0], dim=-1)
+    out = F.grid_sample(
+        grids,
+        sample.to(grids.dtype),
+        mode="bilinear" if mode == "bilinear" else "nearest",
+        padding_mode="zeros",
+        align_corners=False,
+    )
+    return out
+
+
+def _frames_warp(frames: torch.Tensor, transforms: torch.Tensor, resolution_m: float, mode: str):
+    batch, length = frames.shape[:2]
+    flat = warp(
+        frames.reshape(batch * length, *frames.shape[2:]),
+        transforms.reshape(batch * length, 3, 3),
+        resolution_m,
+        mode,
+    )
+    return flat.reshape(frames.shape)
+
+
+def to_reference_frame(
+    frames: torch.Tensor,
+    poses: torch.Tensor,
+    reference: int,
+    resolution_m: float,
+    mode: str = "bilinear",
+) -> torch.Tensor:
+    """``frames (B, T, C, H, W)`` of a window, each in its own vehicle frame, warped into the
+    vehicle frame of frame ``reference`` with ``poses (B, T, 4, 4)``; same shape."""
+    transforms = relative_se2(poses, poses[:, reference : reference + 1].expand_as(poses))
+    return _frames_warp(frames, transforms, resolution_m, mode)
+
+
+def future_poses(poses: torch.Tensor, observed: int, source: str) -> torch.Tensor:
+    """``(B, T, 4, 4)`` float64 poses of a window whose future ones come from ``source``.
+
+    ``"recorded"``: the window's own poses. ``"constant_velocity"``: the observed poses, then
+    the motion between the last two observed frames repeated,
+    ``P[k-1+n] = P[k-1] @ (inverse(P[k-2]) @ P[k-1])^n`` (as
+    :func:`dynocc.metrics.baselines.constant_velocity_poses`; standing still with one
+    observed frame). Only the first ``observed`` poses are read then.
+    """
+    if source not in FUTURE_POSE_SOURCES:
+        raise ValueError(f"future pose source must be one of {FUTURE_POSE_SOURCES}, got {source!r}")
+    poses = poses.to(torch.float64)
+    if source == "recorded":
+        return poses
+    k = int(observed)
+    if k < 2:
+        step = torch.eye(4, dtype=torch.float64, device=poses.device).expand(poses.shape[0], 4, 4)
+    else:
+        step = torch.linalg.inv(poses[:, k - 2]) @ poses[:, k - 1]
+    extrapolated = [poses[:, t] for t in range(k)]
+    for _ in range(k, poses.shape[1]):
+        extrapolated.append(extrapolated[-1] @ step)
+    return torch.stack(extrapolated, dim=1)
+
+
+def from_reference_frame(
+    predicted: torch.Tensor,
+    poses: torch.Tensor,
+    observed: int,
+    resolution_m: float,
+    ego_mask: torch.Tensor | None = None,
+    last_observed: torch.Tensor | None = None,
+) -> torch.Tensor:
+    """Predictions ``(B, T - observed, C, H, W)`` in the vehicle frame of frame
+    ``observed - 1`` warped into the vehicle frame of each future frame ``observed .. T-1``
+    with ``poses (B, T, 4, 4)`` (e.g. :func:`future_poses`).
+
+    ``ego_mask (H, W)`` bool and ``last_observed (B, C, H, W)`` given: the footprint cells
+    are vacuous before the warp (where the ego was is no observation) and every future
+    frame's footprint takes the last observed frame's masses (the ego is always there), as
+    :func:`dynocc.metrics.baselines.ego_compensated_last_frame` does.
+    """
+    k = int(observed)
+    reference = poses[:, k - 1 : k].expand(-1, predicted.shape[1], -1, -1)
+    transforms = relative_se2(reference, poses[:, k:])
+    mask = None if ego_mask is None or last_observed is None else ego_mask.to(predicted.device)
+    if mask is not None:
+        predicted = torch.where(mask, torch.zeros((), dtype=predicted.dtype), predicted)
+    out = _frames_warp(predicted, transforms, resolution_m, "bilinear")
+    if mask is not None:
+        out = torch.where(mask, last_observed[:, None].to(out.dtype), out)
+    return out
+
+
+def valid_masses(masses: torch.Tensor, channel_dim: int = -3) -> torch.Tensor:
+    """Project ``(..., 2, H, W)`` masses onto the valid set (each in [0, 1], ``m_O + m_F <=
+    1``): clamp, then scale a pair whose sum exceeds 1 down onto the simplex face."""
+    clamped = masses.clamp(0.0, 1.0)
+    total = clamped.sum(dim=channel_dim, keepdim=True)
+    return clamped / total.clamp(min=1.0)
+
+
+class ResidualMassHead(nn.Module):
+    """The output layer of a compensated predictor: ``valid_masses(base + conv([raw, base]))``.
+
+    ``raw (B, F, 2, H, W)`` the family network's prediction, ``base`` the static-world
+    prediction of the same frames (the latest real frame the network has seen, in the fixed
+    frame). A 3 x 3 convolution over both gives the residual; its weights and bias start at
+    zero, so an untrained model returns ``base``: the static-world baseline.
+    """
+
+    def __init__(self, channels: int = 2, kernel_size: int = 3) -> None:
+        super().__init__()
+        self.conv = nn.Conv2d(2 * channels, channels, kernel_size, padding=kernel_size // 2)
+        nn.init.zeros_(self.conv.weight)
+        nn.init.zeros_(self.conv.bias)
+
+    def forward(self, raw: torch.Tensor, base: torch.Tensor) -> torch.Tensor:
+        batch, frames = raw.shape[:2]
+        features = torch.cat([raw, base.to(raw.dtype)], dim=2).flatten(0, 1)
+        residual = self.conv(features).reshape(raw.shape)
+        return valid_masses(base.to(residual.dtype) + residual)
+
+
+__all__ = [
+    "EGO_MOTION_MODES",
+    "FUTURE_POSE_SOURCES",
+    "ResidualMassHead",
+    "from_reference_frame",
+    "future_poses",
+    "relative_se2",
+    "to_reference_frame",
+    "valid_masses",
+    "warp",
+]

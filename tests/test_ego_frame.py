@@ -1,0 +1,176 @@
+"""Ego motion made explicit: torch warps against the numpy ones, and the compensated
+predictors' static-world start."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from dynocc.grids import GridSpec
+from dynocc.grids.raytrace import ego_footprint_mask
+from dynocc.grids.warp import relative_se2 as relative_se2_numpy
+from dynocc.grids.warp import se2_matrix, warp_classes, warp_masses
+from dynocc.lit.ego_frame import (
+    ResidualMassHead,
+    future_poses,
+    relative_se2,
+    to_reference_frame,
+    valid_masses,
+    warp,
+)
+from dynocc.lit.predictor import PredictorModule
+from dynocc.metrics.baselines import (
+    constant_velocity_last_frame,
+    constant_velocity_poses,
+    ego_compensated_last_frame,
+)
+
+SPEC = GridSpec(size=64)
+SMALL_NETWORKS = {
+    "double_prong": {"static_stack": [2, 4], "dynamic_stack": [2, 4]},
+    "prednet": {"stack_sizes": [2, 4]},
+    "predrnnpp": {"num_hidden": [4, 4], "patch_size": 4},
+    "mim": {"num_hidden": [4, 4], "patch_size": 4},
+}
+
+
+def _pose(x: float, y: float, yaw: float, z: float = 0.0, pitch: float = 0.0) -> np.ndarray:
+    c, s, cp, sp = np.cos(yaw), np.sin(yaw), np.cos(pitch), np.sin(pitch)
+    yaw_m = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+    pitch_m = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
+    pose = np.eye(4)
+    pose[:3, :3] = yaw_m @ pitch_m
+    pose[:3, 3] = [x, y, z]
+    return pose
+
+
+def _masses(rng, shape) -> np.ndarray:
+    raw = rng.random((*shape[:-3], 2, *shape[-2:]))
+    return (raw / np.maximum(raw.sum(axis=-3, keepdims=True), 1.0) * 0.95).astype(np.float32)
+
+
+def _window(rng, batch=2, length=8, size=64):
+    """Masses and a curving, accelerating drive of each window (world-from-vehicle)."""
+    masses = _masses(rng, (batch, length, 2, size, size))
+    poses = np.stack(
+        [
+            np.stack(
+                [_pose(1.2 * t + b, 0.15 * t * t, 0.04 * t + 0.01 * t * t) for t in range(length)]
+            )
+            for b in range(batch)
+        ]
+    )
+    return masses, poses
+
+
+def test_torch_warp_matches_the_numpy_warps():
+    rng = np.random.default_rng(0)
+    masses = _masses(rng, (2, 64, 64)).astype(np.float64)
+    for transform in (se2_matrix(1.3, -0.7, 0.1), se2_matrix(-4.0, 2.5, -0.6)):
+        expected = warp_masses(masses, transform, SPEC)
+        got = warp(torch.tensor(masses[None]), torch.tensor(transform[None]), SPEC.resolution_m)
+        np.testing.assert_allclose(got[0].numpy(), expected, atol=1e-12)
+        # Nearest cell, for 0/1 masks: the class warp's floor rule (fill 0).
+        classes = (rng.random((64, 64)) < 0.3).astype(np.uint8)
+        expected = warp_classes(classes, transform, SPEC, fill=0)
+        got = warp(
+            torch.tensor(classes[None, None], dtype=torch.float32),
+            torch.tensor(transform[None]),
+            SPEC.resolution_m,
+            "nearest",
+        )
+        np.testing.assert_array_equal(got[0, 0].numpy(), expected)
+
+
+def test_relative_transforms_and_constant_velocity_poses_match_numpy():
+    a, b = _pose(3.0, 4.0, 0.3, z=1.0, pitch=0.02), _pose(5.0, 2.0, 0.5, pitch=-0.01)
+    np.testing.assert_allclose(
+        relative_se2(torch.tensor(a), torch.tensor(b)).numpy(), relative_se2_numpy(a, b), atol=1e-12
+    )
+    _, poses = _window(np.random.default_rng(1))
+    for observed in (1, 2, 4):
+        got = future_poses(torch.tensor(poses), observed, "constant_velocity").numpy()
+        np.testing.assert_allclose(got, constant_velocity_poses(poses, observed), atol=1e-9)
+        # Only the observed poses are read.
+        changed = poses.copy()
+        changed[:, observed:] = np.eye(4)
+        again = future_poses(torch.tensor(changed), observed, "constant_velocity").numpy()
+        np.testing.assert_allclose(again, got, atol=1e-12)
+    recorded = future_poses(torch.tensor(poses), 4, "recorded").numpy()
+    np.testing.assert_array_equal(recorded, poses)
+    with pytest.raises(ValueError, match="future pose source"):
+        future_poses(torch.tensor(poses), 4, "planner")
+
+
+def test_reference_frame_is_the_identity_for_its_own_frame_and_moves_the_others():
+    rng = np.random.default_rng(2)
+    masses, poses = _window(rng)
+    fixed = to_reference_frame(torch.tensor(masses), torch.tensor(poses), 3, SPEC.resolution_m)
+    np.testing.assert_allclose(fixed[:, 3].numpy(), masses[:, 3], atol=1e-5)
+    transform = relative_se2_numpy(poses[1, 0], poses[1, 3])
+    np.testing.assert_allclose(
+        fixed[1, 0].numpy(),
+        warp_masses(masses[1, 0].astype(np.float64), transform, SPEC),
+        atol=1e-5,
+    )
+
+
+@pytest.mark.parametrize("family", sorted(SMALL_NETWORKS))
+def test_untrained_compensated_model_is_the_static_world_baseline(family):
+    """The zero-initialised residual head: an untrained compensated model of every family
+    predicts the last observed grid moved by the future ego motion, exactly the
+    constant-velocity baseline (default poses) or the recorded-motion one."""
+    torch.manual_seed(0)
+    rng = np.random.default_rng(3)
+    masses, poses = _window(rng)
+    batch = {
+        "masses": torch.tensor(masses),
+        "mask": torch.tensor((rng.random((2, 8, 1, 64, 64)) < 0.05).astype(np.float32)),
+        "true_mask": torch.zeros(2, 8, 1, 64, 64),
+        "poses": torch.tensor(poses),
+    }
+    module = PredictorModule(
+        family, SMALL_NETWORKS[family], observed=4, ego_motion="compensated"
+    ).eval()
+    ego = ego_footprint_mask(SPEC)
+    with torch.no_grad():
+        planned_free = module.predict_future(batch).numpy()
+        module.future_pose_source = "recorded"
+        planned = module.predict_future(batch).numpy()
+    np.testing.assert_allclose(
+        planned_free, constant_velocity_last_frame(masses, poses, 4, ego_mask=ego), atol=1e-5
+    )
+    np.testing.assert_allclose(
+        planned, ego_compensated_last_frame(masses, poses, 4, ego_mask=ego), atol=1e-5
+    )
+    assert np.abs(planned - planned_free).max() > 0.1, "the two pose sources differ here"
+    # The implicit model of the same family is not the static world.
+    implicit = PredictorModule(family, SMALL_NETWORKS[family], observed=4).eval()
+    with torch.no_grad():
+        assert np.abs(implicit.predict_future(batch).numpy() - planned_free).max() > 0.05
+
+
+def test_residual_head_learns_and_keeps_masses_valid():
+    torch.manual_seed(0)
+    head = ResidualMassHead()
+    rng = np.random.default_rng(4)
+    raw = torch.tensor(_masses(rng, (2, 3, 2, 16, 16)), requires_grad=True)
+    base = torch.tensor(_masses(rng, (2, 3, 2, 16, 16)))
+    out = head(raw, base)
+    torch.testing.assert_close(out, base)  # zero-initialised: the static world
+    target = torch.tensor(_masses(rng, (2, 3, 2, 16, 16)))
+    optimiser = torch.optim.Adam(head.parameters(), lr=0.05)
+    first = None
+    for _ in range(30):
+        loss = (head(raw, base) - target).abs().mean()
+        first = first if first is not None else loss.item()
+        optimiser.zero_grad()
+        loss.backward()
+        optimiser.step()
+    assert loss.item() < first - 0.01
+    assert raw.grad is not None and raw.grad.abs().sum() > 0, "gradients reach the network"
+    out = head(raw, base).detach()
+    assert out.min() >= 0 and out.sum(dim=2).max() <= 1 + 1e-6
+    wild = valid_masses(torch.tensor([[[[1.5]], [[0.9]]], [[[-0.2]], [[0.4]]]]))
+    assert wild.min() >= 0 and wild.sum(dim=1).max() <= 1 + 1e-6
