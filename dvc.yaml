@@ -119,6 +119,7 @@ stages:
         segmenter.ablation_group=rgm_offsets
         segmenter.max_epochs=${segmenter_ablation.max_epochs}
         segmenter.max_frames_per_split=${segmenter_ablation.max_frames_per_split}
+        segmenter.width=${segmenter_ablation.width}
         segmenter.checkpoint_dir=models/segmenter_ablation/${key}
         segmenter.metrics_path=metrics/segmenter_ablation/${key}.json
       deps:

@@ -136,8 +136,9 @@ segmenter:
   ablation_group: ''
   resume: false
 segmenter_ablation:
-  max_epochs: 3
+  max_epochs: 8
   max_frames_per_split: 100
+  width: 0.125
 masks:
   out_dir: data/masks
   checkpoint: models/segmenter/best.ckpt

@@ -79,10 +79,11 @@ segmenter:
 
 # The RGM time-offset ablation (dvc.yaml foreach stage `train_segmenter_ablation`):
 # each variant trains under this smaller, equal budget (dvc.yaml passes it as
-# segmenter.max_epochs and segmenter.max_frames_per_split).
+# segmenter.max_epochs, segmenter.max_frames_per_split and segmenter.width).
 segmenter_ablation:
-  max_epochs: 3
+  max_epochs: 8
   max_frames_per_split: 100
+  width: 0.125                # narrower than the main run's, for more epochs in the same time
 
 masks:
   out_dir: ${paths.masks}

@@ -21,6 +21,7 @@ segmenter:
 segmenter_ablation:
   max_epochs: 60
   max_frames_per_split: null
+  width: 1.0
 predictor:
   batch_size: 16
   max_windows: null

@@ -78,13 +78,17 @@ class SegmenterConfig:
 
 @dataclass
 class SegmenterAblationConfig:
-    """The equal, smaller budget every RGM-offset ablation variant trains under."""
+    """The equal, smaller budget every RGM-offset ablation variant trains under (a narrower
+    network for more epochs: at 3 epochs of the main width the variants had not left the
+    all-dynamic start and ranked nothing)."""
 
-    max_epochs: int = 3
+    max_epochs: int = 8
     max_frames_per_split: int | None = 100
+    width: float = 0.125
 
     def validate(self) -> None:
         _require(self.max_epochs >= 1, "segmenter_ablation.max_epochs", self.max_epochs, ">= 1")
+        _require(self.width > 0, "segmenter_ablation.width", self.width, "> 0")
 
 
 @dataclass

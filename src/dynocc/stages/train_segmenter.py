@@ -46,6 +46,7 @@ ABLATION_VARIANT_KEYS = (
     "metrics_path",
     "max_epochs",
     "max_frames_per_split",
+    "width",
 )
 
 
