@@ -116,10 +116,10 @@ segmenter:
   store_dir: data/grids
   rgm_offsets:
   - 5
-  width: 0.25
+  width: 0.125
   dropout: 0.2
   batch_size: 8
-  max_epochs: 12
+  max_epochs: 10
   lr: 0.01
   momentum: 0.9
   weight_decay: 0.0001
@@ -136,7 +136,7 @@ segmenter:
   ablation_group: ''
   resume: false
 segmenter_ablation:
-  max_epochs: 8
+  max_epochs: 6
   max_frames_per_split: 100
   width: 0.125
 masks:
@@ -188,15 +188,16 @@ predictor:
   metrics_dir: metrics/predictor
   window: 20
   observed: 5
-  batch_size: 8
+  batch_size: 4
   require_dynamic: true
   train_stride: 1
-  max_windows: 200
-  max_eval_windows: 8
+  max_windows: 100
+  max_eval_windows: 4
   train_crop_cells: 32
   gradient_clip_val: 1.0
   dynamic_weight: 10.0
   full_weight: 10.0
+  occupied_weight: 1.0
   ss_start: 1.0
   ss_steps: null
   num_workers: 0
@@ -253,7 +254,7 @@ evaluate:
   masks_dir: data/masks
   batch_size: 4
   max_test_windows: null
-  latency_repeats: 5
+  latency_repeats: 3
   report_path: reports/results.md
 tracking:
   enabled: true

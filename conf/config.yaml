@@ -57,10 +57,10 @@ preprocess:
 segmenter:
   store_dir: ${paths.grids}
   rgm_offsets: [5]            # the paper's choice (0.5 s), picked on validation
-  width: 0.25                 # channel multiplier; 1.0 is the paper's 6.7 M network
+  width: 0.125                # channel multiplier; 1.0 is the paper's 6.7 M network (0.25 trained unstably at lr 0.01 on the issue-12 SGMs)
   dropout: 0.2
   batch_size: 8
-  max_epochs: 12              # the paper: 60 (conf/experiment/paper.yaml)
+  max_epochs: 10              # the paper: 60 (conf/experiment/paper.yaml)
   lr: 0.01
   momentum: 0.9
   weight_decay: 0.0001
@@ -81,9 +81,9 @@ segmenter:
 # each variant trains under this smaller, equal budget (dvc.yaml passes it as
 # segmenter.max_epochs, segmenter.max_frames_per_split and segmenter.width).
 segmenter_ablation:
-  max_epochs: 8
+  max_epochs: 6
   max_frames_per_split: 100
-  width: 0.125                # narrower than the main run's, for more epochs in the same time
+  width: 0.125                # (at 3 epochs of width 0.25 the variants ranked nothing)
 
 masks:
   out_dir: ${paths.masks}
@@ -121,15 +121,16 @@ predictor:
   metrics_dir: ${paths.metrics}/predictor
   window: 20                  # frames per window (2 s at 10 Hz)
   observed: 5                 # observed frames; the other 15 are predicted
-  batch_size: 8
+  batch_size: 4
   require_dynamic: true       # train only on windows with a dynamic cell (the predecessors)
   train_stride: 1             # training windows overlap; evaluation windows never do
-  max_windows: 200            # seeded subset of training windows (CPU demo); null: all
-  max_eval_windows: 8         # seeded subset of validation windows; null: all
+  max_windows: 100            # seeded subset of training windows (CPU demo); null: all
+  max_eval_windows: 4         # seeded subset of validation windows; null: all
   train_crop_cells: 32        # random square crops for training (CPU demo); null: whole grid
   gradient_clip_val: 1.0
   dynamic_weight: 10.0        # mode 1: static + 10 x dynamic layer-0 error
   full_weight: 10.0           # mode 2: 10 x full + 1 x dynamic
+  occupied_weight: 1.0        # weight of occupied target cells in the losses on predicted masses (1: the paper)
   ss_start: 1.0               # RNN baselines, mode 2: scheduled sampling from this
   ss_steps: null              # ... down to 0 over this many steps; null: the whole mode-2 run
   num_workers: 0
@@ -151,7 +152,7 @@ evaluate:
   masks_dir: ${paths.masks}
   batch_size: 4
   max_test_windows: null      # null: every non-overlapping test window
-  latency_repeats: 5          # 15-step predictions of one window timed per model
+  latency_repeats: 3          # 15-step predictions of one window timed per model
   report_path: ${paths.reports}/results.md
 
 tracking:

@@ -174,3 +174,15 @@ def test_residual_head_learns_and_keeps_masses_valid():
     assert out.min() >= 0 and out.sum(dim=2).max() <= 1 + 1e-6
     wild = valid_masses(torch.tensor([[[[1.5]], [[0.9]]], [[[-0.2]], [[0.4]]]]))
     assert wild.min() >= 0 and wild.sum(dim=1).max() <= 1 + 1e-6
+
+
+def test_occupied_target_cells_weigh_more_in_the_losses():
+    from dynocc.lit.forecasters import target_weighted_mean
+
+    target = torch.zeros(1, 1, 2, 1, 4)
+    target[0, 0, 0, 0, 0] = 1.0  # one occupied cell (p = 1), three vacuous (p = 0.5)
+    error = torch.ones_like(target)
+    error[..., 0] = 3.0  # the error on the occupied cell
+    assert target_weighted_mean(error, target, 1.0).item() == pytest.approx(6 / 4)
+    # Weight 5 on the occupied cell: (5 * 3 + 3 * 1) / (5 + 3) per channel.
+    assert target_weighted_mean(error, target, 5.0).item() == pytest.approx(18 / 8)

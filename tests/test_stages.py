@@ -483,14 +483,15 @@ PINNED_PREDICTOR_PARAMETERS = {"double_prong_predicted": 5612, "prednet": 2806, 
 PINNED_PREDICTOR_TEST_MSE = {
     "double_prong_predicted": {"mode1": 0.187125, "mode2": 0.186183},
     "prednet": {"mode1": 0.153001, "mode2": 0.152225},
-    # Starts as the constant-velocity baseline (test MSE 0.0061078), learns a little.
-    "prednet_ego": {"mode1": 0.006108, "mode2": 0.006107},
+    # Starts as the constant-velocity baseline (test MSE 0.0061078); the residual head
+    # learns in mode 1 already.
+    "prednet_ego": {"mode1": 0.005972, "mode2": 0.005953},
 }
 PINNED_EVAL_MSE = {
     "double_prong_predicted": 0.1861827,
     "prednet": 0.1522246,
-    "prednet_ego": 0.0061073,
-    "prednet_ego_planned": 0.0063233,
+    "prednet_ego": 0.0059528,
+    "prednet_ego_planned": 0.0061639,
     "last_frame": 0.0107295,
     "constant_velocity_last_frame": 0.0061078,
     "ego_compensated_last_frame": 0.006324,

@@ -40,10 +40,10 @@ class SegmenterConfig:
 
     store_dir: str = "${paths.grids}"
     rgm_offsets: list[int] = field(default_factory=lambda: [5])
-    width: float = 0.25
+    width: float = 0.125
     dropout: float = 0.2
     batch_size: int = 8
-    max_epochs: int = 12
+    max_epochs: int = 10
     lr: float = 0.01
     momentum: float = 0.9
     weight_decay: float = 1e-4
@@ -78,11 +78,10 @@ class SegmenterConfig:
 
 @dataclass
 class SegmenterAblationConfig:
-    """The equal, smaller budget every RGM-offset ablation variant trains under (a narrower
-    network for more epochs: at 3 epochs of the main width the variants had not left the
-    all-dynamic start and ranked nothing)."""
+    """The equal, smaller budget every RGM-offset ablation variant trains under (at 3 epochs
+    of width 0.25 the variants had not left the all-dynamic start and ranked nothing)."""
 
-    max_epochs: int = 8
+    max_epochs: int = 6
     max_frames_per_split: int | None = 100
     width: float = 0.125
 
@@ -182,15 +181,16 @@ class PredictorConfig:
     metrics_dir: str = "${paths.metrics}/predictor"
     window: int = 20
     observed: int = 5
-    batch_size: int = 8
+    batch_size: int = 4
     require_dynamic: bool = True
     train_stride: int = 1
-    max_windows: int | None = 200
-    max_eval_windows: int | None = 8
+    max_windows: int | None = 100
+    max_eval_windows: int | None = 4
     train_crop_cells: int | None = 32
     gradient_clip_val: float = 1.0
     dynamic_weight: float = 10.0
     full_weight: float = 10.0
+    occupied_weight: float = 1.0
     ss_start: float = 1.0
     ss_steps: int | None = None
     num_workers: int = 0
@@ -246,6 +246,9 @@ class PredictorConfig:
             ">= 0",
         )
         _require(0 <= self.ss_start <= 1, "predictor.ss_start", self.ss_start, "in [0, 1]")
+        _require(
+            self.occupied_weight >= 1, "predictor.occupied_weight", self.occupied_weight, ">= 1"
+        )
         for mode in ("mode1", "mode2"):
             sub = getattr(self, mode)
             _require(sub.max_epochs >= 0, f"predictor.{mode}.max_epochs", sub.max_epochs, ">= 0")
@@ -267,7 +270,7 @@ class EvaluateConfig:
     masks_dir: str = "${paths.masks}"
     batch_size: int = 4
     max_test_windows: int | None = None
-    latency_repeats: int = 5
+    latency_repeats: int = 3
     report_path: str = "${paths.reports}/results.md"
 
     def validate(self) -> None:

@@ -51,6 +51,9 @@ class PredictorModule(OccupancyForecaster):
         lr: Adam learning rate (paper: 1e-4 in mode 1, 1e-5 in mode 2; chosen by the stage).
         dynamic_weight: weight of the dynamic prong's layer-0 error in mode 1 (paper 10).
         full_weight: weight of the fused-mass MAE in mode 2 (paper 10; the dynamic MAE has 1).
+        occupied_weight: weight of the cells whose target is occupied in the losses on
+            predicted masses (mode 2 of every family, mode 1 of the RNN baselines and of the
+            residual head); 1: the paper's unweighted losses.
         ss_start, ss_steps: scheduled sampling of the RNN baselines in mode 2 (``ss_steps``
             None: decay to 0 over the whole mode-2 run, ``Trainer.estimated_stepping_batches``).
         seed: seed of the family's own random draws (scheduled sampling).
@@ -84,6 +87,7 @@ class PredictorModule(OccupancyForecaster):
         lr: float = 1e-4,
         dynamic_weight: float = 10.0,
         full_weight: float = 10.0,
+        occupied_weight: float = 1.0,
         ss_start: float = 1.0,
         ss_steps: int | None = 50000,
         seed: int = 0,

@@ -116,6 +116,7 @@ def build_module(cfg: DictConfig, mode: int) -> PredictorModule:
         lr=settings.lr,
         dynamic_weight=pred.dynamic_weight,
         full_weight=pred.full_weight,
+        occupied_weight=pred.occupied_weight,
         ss_start=pred.ss_start,
         ss_steps=pred.ss_steps,
         seed=cfg.seed,

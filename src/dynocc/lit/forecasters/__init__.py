@@ -16,7 +16,7 @@ from __future__ import annotations
 from typing import Any
 
 from dynocc.errors import ConfigError
-from dynocc.lit.forecasters._family import Batch, ForecasterFamily, LossParts
+from dynocc.lit.forecasters._family import Batch, ForecasterFamily, LossParts, target_weighted_mean
 from dynocc.registry import available, get
 
 
@@ -63,4 +63,5 @@ __all__ = [
     "family_class",
     "family_names",
     "reads_masks",
+    "target_weighted_mean",
 ]

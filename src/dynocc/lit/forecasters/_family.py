@@ -9,10 +9,25 @@ from typing import Any, ClassVar
 import torch
 from torch import nn
 
+from dynocc.metrics.occupancy import OCCUPIED_FROM, occupancy_probability
 from dynocc.models import build, count_parameters
 
 Batch = dict[str, Any]
 LossParts = dict[str, torch.Tensor]
+
+
+def target_weighted_mean(error: torch.Tensor, target: torch.Tensor, occupied_weight: float):
+    """Mean of ``error (B, T, 2, H, W)`` with every cell whose ``target`` masses are
+    occupied (``p >= OCCUPIED_FROM``, the Image Similarity's occupied class) weighted
+    ``occupied_weight`` and the others 1 (the weights normalised to mean 1 over the batch).
+    ``occupied_weight = 1``: the plain mean. Occupied cells are about 2 % of a grid, so an
+    unweighted loss can erase them at little cost."""
+    if occupied_weight == 1.0:
+        return error.mean()
+    occupied = occupancy_probability(target.detach()) >= OCCUPIED_FROM  # (B, T, H, W)
+    weights = 1.0 + (float(occupied_weight) - 1.0) * occupied.to(error.dtype)
+    weights = weights[:, :, None].expand_as(error)
+    return (error * weights).sum() / weights.sum()
 
 
 class ForecasterFamily:
@@ -67,9 +82,28 @@ class ForecasterFamily:
         ``training_step`` (a family may then use scheduled sampling)."""
         raise NotImplementedError
 
+    def head_loss(self, module: Any, predictions: torch.Tensor, batch: Batch) -> LossParts:
+        """Mode 1 of a compensated model whose loss reads no predictions (Lotter's error
+        loss): ``{"head": MAE}`` of its one-step ``predictions (B, T, 2, H, W)`` of frames
+        ``1 .. T-1`` through the residual head against those frames, so that the head
+        learns in mode 1 too; ``{}`` for the paper's implicit setting."""
+        if not module.compensated:
+            return {}
+        masses = batch["masses"]
+        through_head = module.residual_output(predictions[:, 1:], batch, 1, masses.shape[1])
+        return {"head": self.error(through_head, masses[:, 1:], "abs")}
+
+    def error(self, predicted: torch.Tensor, target: torch.Tensor, kind: str) -> torch.Tensor:
+        """The loss of predicted masses against target masses: the mean absolute (``"abs"``)
+        or squared (``"square"``) error, occupied target cells weighted
+        ``hparams.occupied_weight`` (:func:`target_weighted_mean`)."""
+        difference = predicted - target
+        error = difference.abs() if kind == "abs" else difference.pow(2)
+        return target_weighted_mean(error, target, float(self.hparams.get("occupied_weight", 1.0)))
+
     def training_logs(self, module: Any) -> dict[str, float]:
         """Extra per-step values to log in training (e.g. a scheduled-sampling probability)."""
         return {}
 
 
-__all__ = ["Batch", "ForecasterFamily", "LossParts"]
+__all__ = ["Batch", "ForecasterFamily", "LossParts", "target_weighted_mean"]

@@ -3,7 +3,9 @@ fused by Dempster's rule (:mod:`dynocc.models.double_prong`). See ``docs/method.
 "Double-prong prediction".
 
 Mode 1: ``loss = sum_t w_t E0_static(t) + dynamic_weight * sum_t w_t E0_dynamic(t)`` (batch
-mean; Lotter's time weights, :func:`dynocc.lit.forecasters.prednet.weighted_layer0_loss`).
+mean; Lotter's time weights, :func:`dynocc.lit.forecasters.prednet.weighted_layer0_loss`),
+plus ``full_weight`` x the MAE of the one-step fused predictions through the residual head
+for a compensated model (:meth:`ForecasterFamily.head_loss`).
 Mode 2: ``loss = full_weight * full + 1 * dynamic``; ``full`` the MAE of the fused masses
 against the target masses over frames ``1 .. T-1``, ``dynamic`` the MAE of the dynamic
 prong's output against ``masses * true_mask`` over the same frames.
@@ -35,15 +37,17 @@ class DoubleProngFamily(ForecasterFamily):
         parts = {
             "static": weighted_layer0_loss(out["errors_static"]),
             "dynamic": weighted_layer0_loss(out["errors_dynamic"]),
+            **self.head_loss(module, out["fused"], batch),
         }
-        return parts["static"] + self.hparams.dynamic_weight * parts["dynamic"], parts
+        loss = parts["static"] + self.hparams.dynamic_weight * parts["dynamic"]
+        return loss + self.hparams.full_weight * parts.get("head", 0.0), parts
 
     def mode2_loss(self, module, batch: Batch, training: bool) -> tuple[torch.Tensor, LossParts]:
         masses, k = batch["masses"], int(self.hparams.observed)
         target = masses[:, 1:]
         out = module.model(masses, batch["mask"], observed=k)
         fused = module.residual_output(out["fused"][:, 1:], batch, 1, k)
-        parts = {"full": (fused - target).abs().mean()}
+        parts = {"full": self.error(fused, target, "abs")}
         dynamic_target = target * batch["true_mask"][:, 1:]
         parts["dynamic"] = (out["dynamic"][:, 1:] - dynamic_target).abs().mean()
         return self.hparams.full_weight * parts["full"] + parts["dynamic"], parts

@@ -1,7 +1,8 @@
 """PredNet (Lotter et al.) as a baseline family: one prong on the whole eOGM, no masks.
 
 Mode 1: Lotter's layer-0 error loss with time weights ``w_0 = 0``, ``w_t = 1 / (T - 1)``
-(:func:`weighted_layer0_loss`). Mode 2: MAE of the recursive predictions against the target
+(:func:`weighted_layer0_loss`), plus ``full_weight`` x the residual head's one-step MAE for a
+compensated model (:meth:`ForecasterFamily.head_loss`). Mode 2: MAE of the recursive predictions against the target
 masses over frames ``1 .. T-1``. See ``docs/method.md``, "Double-prong prediction".
 """
 
@@ -39,13 +40,16 @@ class PredNetFamily(ForecasterFamily):
         return module.residual_output(predictions, batch, k, k)
 
     def mode1_loss(self, module, batch: Batch) -> tuple[torch.Tensor, LossParts]:
-        return weighted_layer0_loss(module.model(batch["masses"], observed=None)["errors"]), {}
+        out = module.model(batch["masses"], observed=None)
+        parts = self.head_loss(module, out["predictions"], batch)
+        loss = weighted_layer0_loss(out["errors"])
+        return loss + self.hparams.full_weight * parts.get("head", 0.0), parts
 
     def mode2_loss(self, module, batch: Batch, training: bool) -> tuple[torch.Tensor, LossParts]:
         masses, k = batch["masses"], int(self.hparams.observed)
         predictions = module.model(masses, observed=k)["predictions"][:, 1:]
         predictions = module.residual_output(predictions, batch, 1, k)
-        return (predictions - masses[:, 1:]).abs().mean(), {}
+        return self.error(predictions, masses[:, 1:], "abs"), {}
 
 
 __all__ = ["PredNetFamily", "time_weights", "weighted_layer0_loss"]

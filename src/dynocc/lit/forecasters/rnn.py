@@ -51,7 +51,7 @@ class RecurrentFamily(ForecasterFamily):
         observed = masses.shape[1] - 1
         predictions = module.model(masses, observed, None)
         predictions = module.residual_output(predictions, batch, 1, observed)
-        return (predictions - masses[:, 1:]).pow(2).mean(), {}
+        return self.error(predictions, masses[:, 1:], "square"), {}
 
     def mode2_loss(self, module, batch: Batch, training: bool) -> tuple[torch.Tensor, LossParts]:
         masses, k = batch["masses"], int(self.hparams.observed)
@@ -62,7 +62,7 @@ class RecurrentFamily(ForecasterFamily):
             )
             mask = draws < self.teacher_forcing_probability(module)
         predictions = module.residual_output(module.model(masses, k, mask), batch, 1, k)
-        return (predictions - masses[:, 1:]).pow(2).mean(), {}
+        return self.error(predictions, masses[:, 1:], "square"), {}
 
     def training_logs(self, module) -> dict[str, float]:
         if self.hparams.mode != 2:
