@@ -496,3 +496,33 @@ PINNED_EVAL_MSE = {
     "constant_velocity_last_frame": 0.0061078,
     "ego_compensated_last_frame": 0.006324,
 }
+
+
+def test_report_compares_each_row_with_the_baseline_of_the_same_information():
+    from dynocc.report.results import comparison_lines, fair_baseline
+
+    assert fair_baseline("prednet") == "last_frame"
+    assert fair_baseline("prednet_ego") == "constant_velocity_last_frame"
+    assert fair_baseline("mim_ego_planned") == "ego_compensated_last_frame"
+
+    def row(mse, image_similarity):
+        return {"mse": mse, "mse_se": 0.001, "image_similarity": image_similarity}
+
+    results = {
+        "double_prong_gt_ego": row(0.020, 5.0),
+        "double_prong_predicted_ego": row(0.021, 7.0),
+        "double_prong_none_ego": row(0.022, 6.0),
+        "last_frame": row(0.04, 9.0),
+        "constant_velocity_last_frame": row(0.0205, 6.5),
+        "ego_compensated_last_frame": row(0.02, 5.0),
+    }
+    text = "\n".join(comparison_lines(results))
+    assert "| double_prong_gt_ego | constant_velocity_last_frame | MSE below, IS below |" in text
+    assert (
+        "| double_prong_predicted_ego | constant_velocity_last_frame | "
+        "MSE **not below**, IS **not below** |"
+    ) in text
+    assert (
+        "best first): double_prong_gt_ego 2.0000 ± 0.1000, double_prong_predicted_ego 2.1000"
+        in text
+    )

@@ -12,6 +12,57 @@ from omegaconf import DictConfig
 from dynocc.metrics.baselines import BASELINE_KINDS
 from dynocc.report.tables import _read_json, paper_table, prediction_table, segmentation_section
 
+# Which baseline a learned row is compared with: the one that uses the same information.
+FAIR_BASELINE = {
+    "_ego_planned": "ego_compensated_last_frame",  # both move the grid by the recorded poses
+    "_ego": "constant_velocity_last_frame",  # both extrapolate the observed poses
+    "": "last_frame",  # the paper's implicit setting: no pose at all
+}
+
+
+def fair_baseline(name: str) -> str:
+    """The trivial baseline that uses the same pose information as the learned row ``name``."""
+    return next(b for suffix, b in FAIR_BASELINE.items() if name.endswith(suffix))
+
+
+def comparison_lines(results: dict) -> list[str]:
+    """Each learned row against the baseline with the same information (MSE and IS, as
+    measured), then the mask-source ordering of the double prong, with standard errors."""
+    lines = []
+    trained = [n for n in results if n not in BASELINE_KINDS]
+    rows = []
+    for name in trained:
+        baseline = fair_baseline(name)
+        if baseline not in results:
+            continue
+        r, b = results[name], results[baseline]
+        verdicts = []
+        for metric, label in (("mse", "MSE"), ("image_similarity", "IS")):
+            if r[metric] is None or b[metric] is None:
+                continue
+            verdicts.append(f"{label} {'below' if r[metric] < b[metric] else '**not below**'}")
+        rows.append(f"| {name} | {baseline} | {', '.join(verdicts)} |")
+    if rows:
+        lines += [
+            "Each learned row against the trivial baseline that uses the same pose information "
+            "(measured means; the differences are often far inside the standard errors):",
+            "",
+            "| model | baseline | result |",
+            "|---|---|---|",
+            *rows,
+            "",
+        ]
+    for suffix in ("_ego", "_ego_planned", ""):
+        names = [f"double_prong_{m}{suffix}" for m in ("gt", "predicted", "none")]
+        if all(n in results for n in names):
+            order = sorted(names, key=lambda n: results[n]["mse"])
+            cells = ", ".join(
+                f"{n} {100 * results[n]['mse']:.4f} ± {100 * (results[n]['mse_se'] or 0):.4f}"
+                for n in order
+            )
+            lines += [f"Mask sources of the double prong by MSE ×1e-2 (best first): {cells}.", ""]
+    return lines
+
 
 def render_report(
     cfg: DictConfig, results: dict, figures: dict[str, Path], report_dir: Path, root: Path
@@ -23,10 +74,6 @@ def render_report(
         return os.path.relpath(path, report_dir)
 
     trained = [n for n in results if n not in BASELINE_KINDS]
-    learned_beat = {
-        n: all(results[n]["mse"] < results[b]["mse"] for b in results if b in BASELINE_KINDS)
-        for n in trained
-    }
     windows = next(iter(results.values()))["test_windows"] if results else 0
     seconds = {}
     for name in trained:
@@ -80,16 +127,7 @@ def render_report(
             )
         )
         lines.append("")
-    beaten = [n for n, ok in learned_beat.items() if not ok]
-    if trained:
-        lines.append(
-            "Every learned model beats every trivial baseline on MSE."
-            if not beaten
-            else "Learned models that do **not** beat every trivial baseline on MSE: "
-            + ", ".join(beaten)
-            + " (reported as measured, not hidden)."
-        )
-        lines.append("")
+    lines += comparison_lines(results)
     lines += [
         "The paper's table (Waymo, full-size models trained on a GPU), for reference:",
         "",
