@@ -17,6 +17,7 @@ install: $(STAMP)
 
 demo: $(STAMP)
 	dvc repro
+	$(PY) -m dynocc.report.readme --readme README.md --report reports/results.md
 	@sed -n '/^## Occupancy prediction/,/^The paper/p' reports/results.md
 	@echo "(the whole report: reports/results.md; every metric: dvc metrics show)"
 
