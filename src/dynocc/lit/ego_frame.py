@@ -22,35 +22,30 @@ grid, or nearest cell for masks. Tests compare them with ``grids.warp.warp_masse
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
 
 from dynocc.ego_motion import EGO_MOTION_MODES, FUTURE_POSE_SOURCES
+from dynocc.grids.warp import relative_se2 as relative_se2_numpy
+from dynocc.metrics.baselines import constant_velocity_poses
 
 
 def relative_se2(pose_from: torch.Tensor, pose_to: torch.Tensor) -> torch.Tensor:
     """``(..., 3, 3)`` float64 SE(2) transforms taking vehicle-frame points of ``pose_from``
-    to ``pose_to`` (both ``(..., 4, 4)`` world-from-vehicle, metres); the projection on the
-    ground plane of :func:`dynocc.grids.warp.relative_se2` (yaw
-    ``atan2(R10 - R01, R00 + R11)`` of the relative rotation)."""
-    pose_from = pose_from.to(torch.float64)
-    pose_to = pose_to.to(torch.float64)
-    rotation_to_t = pose_to[..., :3, :3].transpose(-1, -2)
-    rotation = rotation_to_t @ pose_from[..., :3, :3]
-    translation = (rotation_to_t @ (pose_from[..., :3, 3] - pose_to[..., :3, 3])[..., None])[..., 0]
-    yaw = torch.atan2(
-        rotation[..., 1, 0] - rotation[..., 0, 1], rotation[..., 0, 0] + rotation[..., 1, 1]
+    to ``pose_to`` (both ``(..., 4, 4)`` world-from-vehicle, metres):
+    :func:`dynocc.grids.warp.relative_se2` per pair (poses carry no gradient; a window has
+    a few dozen)."""
+    shape = torch.broadcast_shapes(pose_from.shape, pose_to.shape)
+    source = pose_from.expand(shape).reshape(-1, 4, 4).detach().cpu().numpy()
+    target = pose_to.expand(shape).reshape(-1, 4, 4).detach().cpu().numpy()
+    out = (
+        np.stack([relative_se2_numpy(a, b) for a, b in zip(source, target)])
+        if len(source)
+        else np.zeros((0, 3, 3))
     )
-    out = torch.zeros((*yaw.shape, 3, 3), dtype=torch.float64, device=yaw.device)
-    out[..., 0, 0] = torch.cos(yaw)
-    out[..., 0, 1] = -torch.sin(yaw)
-    out[..., 1, 0] = torch.sin(yaw)
-    out[..., 1, 1] = torch.cos(yaw)
-    out[..., 0, 2] = translation[..., 0]
-    out[..., 1, 2] = translation[..., 1]
-    out[..., 2, 2] = 1.0
-    return out
+    return torch.from_numpy(out).reshape(*shape[:-2], 3, 3).to(pose_from.device)
 
 
 def warp(
@@ -126,28 +121,17 @@ def to_reference_frame(
 
 
 def future_poses(poses: torch.Tensor, observed: int, source: str) -> torch.Tensor:
-    """``(B, T, 4, 4)`` float64 poses of a window whose future ones come from ``source``.
-
-    ``"recorded"``: the window's own poses. ``"constant_velocity"``: the observed poses, then
-    the motion between the last two observed frames repeated,
-    ``P[k-1+n] = P[k-1] @ (inverse(P[k-2]) @ P[k-1])^n`` (as
-    :func:`dynocc.metrics.baselines.constant_velocity_poses`; standing still with one
-    observed frame). Only the first ``observed`` poses are read then.
-    """
+    """``(B, T, 4, 4)`` float64 poses of a window whose future ones come from ``source``:
+    ``"recorded"``, the window's own poses; ``"constant_velocity"``,
+    :func:`dynocc.metrics.baselines.constant_velocity_poses` (the motion between the last two
+    observed frames repeated; only the first ``observed`` poses are read)."""
     if source not in FUTURE_POSE_SOURCES:
         raise ValueError(f"future pose source must be one of {FUTURE_POSE_SOURCES}, got {source!r}")
     poses = poses.to(torch.float64)
     if source == "recorded":
         return poses
-    k = int(observed)
-    if k < 2:
-        step = torch.eye(4, dtype=torch.float64, device=poses.device).expand(poses.shape[0], 4, 4)
-    else:
-        step = torch.linalg.inv(poses[:, k - 2]) @ poses[:, k - 1]
-    extrapolated = [poses[:, t] for t in range(k)]
-    for _ in range(k, poses.shape[1]):
-        extrapolated.append(extrapolated[-1] @ step)
-    return torch.stack(extrapolated, dim=1)
+    extrapolated = constant_velocity_poses(poses.detach().cpu().numpy(), int(observed))
+    return torch.from_numpy(extrapolated).to(poses.device)
 
 
 def from_reference_frame(
