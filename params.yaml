@@ -182,6 +182,7 @@ predictor:
   model: double_prong
   mask_source: predicted
   ego_motion: implicit
+  output: residual
   future_poses: constant_velocity
   name: double_prong_predicted
   checkpoint_root: models/predictor

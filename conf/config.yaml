@@ -115,6 +115,7 @@ predictor:
   model: double_prong         # a family: double_prong | prednet | predrnnpp | mim | a plug-in
   mask_source: predicted      # gt | predicted | none (families that read masks)
   ego_motion: implicit        # implicit (the paper's) | compensated (dynocc.lit.ego_frame)
+  output: residual            # an implicit model's output: residual (last real frame + a zero-initialised residual: untrained = last frame) | direct (the paper's); compensated is always residual
   future_poses: constant_velocity   # a compensated model's future poses when it predicts: constant_velocity | recorded
   name: double_prong_predicted   # outputs: <checkpoint_root>/<name>/, <metrics_dir>/<name>.json
   checkpoint_root: ${paths.models}/predictor

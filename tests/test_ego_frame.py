@@ -116,13 +116,10 @@ def test_reference_frame_is_the_identity_for_its_own_frame_and_moves_the_others(
     )
 
 
-@pytest.mark.parametrize("family", sorted(SMALL_NETWORKS))
-def test_untrained_compensated_model_is_the_static_world_baseline(family):
-    """The zero-initialised residual head: an untrained compensated model of every family
-    predicts the last observed grid moved by the future ego motion, exactly the
-    constant-velocity baseline (default poses) or the recorded-motion one."""
+def _window_batch(seed: int) -> tuple[np.ndarray, np.ndarray, dict]:
+    """A predictor batch of two 8-frame windows (``_window``) with sparse random masks."""
     torch.manual_seed(0)
-    rng = np.random.default_rng(3)
+    rng = np.random.default_rng(seed)
     masses, poses = _window(rng)
     batch = {
         "masses": torch.tensor(masses),
@@ -130,6 +127,15 @@ def test_untrained_compensated_model_is_the_static_world_baseline(family):
         "true_mask": torch.zeros(2, 8, 1, 64, 64),
         "poses": torch.tensor(poses),
     }
+    return masses, poses, batch
+
+
+@pytest.mark.parametrize("family", sorted(SMALL_NETWORKS))
+def test_untrained_compensated_model_is_the_static_world_baseline(family):
+    """The zero-initialised residual head: an untrained compensated model of every family
+    predicts the last observed grid moved by the future ego motion, exactly the
+    constant-velocity baseline (default poses) or the recorded-motion one."""
+    masses, poses, batch = _window_batch(seed=3)
     module = PredictorModule(
         family, SMALL_NETWORKS[family], observed=4, ego_motion="compensated"
     ).eval()
@@ -149,6 +155,26 @@ def test_untrained_compensated_model_is_the_static_world_baseline(family):
     implicit = PredictorModule(family, SMALL_NETWORKS[family], observed=4).eval()
     with torch.no_grad():
         assert np.abs(implicit.predict_future(batch).numpy() - planned_free).max() > 0.05
+
+
+@pytest.mark.parametrize("family", sorted(SMALL_NETWORKS))
+def test_untrained_implicit_residual_model_is_the_last_frame_and_direct_is_not(family):
+    """``output="residual"`` with the paper's implicit ego motion: an untrained model of
+    every family repeats the last observed grid in its own frame (the ``last_frame``
+    baseline), without reading a pose; ``output="direct"`` (the paper's) does not."""
+    masses, _, batch = _window_batch(seed=5)
+    batch["poses"] = torch.full_like(batch["poses"], float("nan"))  # never read
+    residual = PredictorModule(family, SMALL_NETWORKS[family], observed=4, output="residual")
+    direct = PredictorModule(family, SMALL_NETWORKS[family], observed=4, output="direct")
+    assert residual.residual and not residual.compensated and not direct.residual
+    with torch.no_grad():
+        got = residual.eval().predict_future(batch).numpy()
+        paper = direct.eval().predict_future(batch).numpy()
+    last = np.repeat(masses[:, 3:4], 4, axis=1)
+    np.testing.assert_allclose(got, last, atol=1e-6)
+    assert np.abs(paper - last).max() > 0.05
+    with pytest.raises(ValueError, match="output must be one of"):
+        PredictorModule(family, SMALL_NETWORKS[family], observed=4, output="skip")
 
 
 def test_residual_head_learns_and_keeps_masses_valid():

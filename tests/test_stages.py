@@ -341,7 +341,7 @@ def test_evaluate_writes_table_curves_report_and_figures(evaluated, checkout):
     assert {name: row["mse"] for name, row in saved.items()} == pytest.approx(
         PINNED_EVAL_MSE, abs=1e-6
     )
-    assert saved["last_frame"]["params_m"] == 0 and saved["prednet"]["params_m"] == 0.0028
+    assert saved["last_frame"]["params_m"] == 0 and saved["prednet"]["params_m"] == 0.0029
     assert evaluated == saved
     # One compensated model, two pose sources: the same weights, different rows; the residual
     # head adds 2 x 4 x 9 + 2 = 74 parameters to PredNet's.
@@ -425,7 +425,8 @@ def test_a_family_from_the_readme_trains_and_evaluates_as_one_new_file(
         compose_conf([*overrides, "predictor.model=persistence", "predictor.name=persistence"])
     )
     assert result["model"] == "persistence" and result["mask_source"] is None
-    assert result["parameters"] == (2 * 4 * 9 + 4) + (4 * 2 * 9 + 2), "3x3 convolutions 2-4-2"
+    head = 2 * 4 * 9 + 2  # the residual output (predictor.output: residual)
+    assert result["parameters"] == (2 * 4 * 9 + 4) + (4 * 2 * 9 + 2) + head, "3x3 2-4-2"
     assert (checkout / "models/predictor/persistence/mode2.ckpt").exists()
     table = evaluate.run(compose_conf([*overrides, "evaluate.models=[persistence]"]))
     assert list(table) == [
@@ -446,6 +447,71 @@ def test_families_are_checked_against_the_registry(masks):
         train_predictor.run(compose_conf([*TINY, "predictors.prednet.mask_source=gt"]))
     with pytest.raises(ConfigError, match="predictor.model must be one of"):
         train_predictor.run(compose_conf([*TINY, "predictor.model=nonesuch"]))
+
+
+def _crafted_copy(real: Path, target: Path, marker: Path) -> Path:
+    """``real``'s checkpoint carrying a payload that runs ``touch marker`` when unpickled."""
+    import torch
+    from test_checkpoints import craft
+
+    target.parent.mkdir(parents=True, exist_ok=True)
+    craft(target, marker, torch.load(real, map_location="cpu", weights_only=True))
+    return target
+
+
+def test_every_stage_refuses_a_crafted_checkpoint_with_exit_3(evaluated, checkout, capsys):
+    """A checkpoint that carries code is refused by each stage that reads one (masks,
+    evaluate, the mode-2 start from mode 1, a segmenter resume): one line, exit status 3,
+    and the payload never runs. Nothing of the pipeline's outputs is touched."""
+    from dynocc.lit.predictor import PredictorModule
+    from dynocc.stages import evaluate, generate_masks, hydra_entry, train_segmenter
+
+    marker = checkout / "payload-ran"
+    evil = checkout / "evil"
+    masks_ckpt = _crafted_copy(
+        checkout / "models/segmenter/best.ckpt", evil / "segmenter.ckpt", marker
+    )
+    _crafted_copy(
+        checkout / "models/predictor/prednet/mode2.ckpt", evil / "prednet/mode2.ckpt", marker
+    )
+    resume_dir = evil / "resume"
+    _crafted_copy(checkout / "models/segmenter/last.ckpt", resume_dir / "last.ckpt", marker)
+    before = {p: p.stat().st_mtime_ns for p in (checkout / "models").rglob("*") if p.is_file()}
+    stages = {
+        "generate_masks": (
+            generate_masks.run,
+            [f"masks.checkpoint={masks_ckpt}", f"masks.out_dir={evil}/masks"],
+        ),
+        "evaluate": (
+            evaluate.run,
+            ["evaluate.models=[prednet]", f"evaluate.checkpoint_root={evil}"],
+        ),
+        "train_segmenter --resume": (
+            train_segmenter.run,
+            [
+                "segmenter.resume=true",
+                f"segmenter.checkpoint_dir={resume_dir}",
+                f"segmenter.metrics_path={evil}/segmenter.json",
+            ],
+        ),
+    }
+    for stage, (run, overrides) in stages.items():
+        cfg = compose_conf([*TINY, "tracking.enabled=false", *overrides])
+        with pytest.raises(SystemExit) as exited:
+            hydra_entry(run, cfg)
+        err = capsys.readouterr().err.strip()
+        assert exited.value.code == 3, stage
+        assert len(err.splitlines()) == 1 and "refused" in err and "evil" in err, (stage, err)
+        assert not marker.exists(), f"{stage} ran the payload"
+    # The mode-2 start reads the mode-1 checkpoint through the same reader.
+    from dynocc.errors import CheckpointError
+
+    module = PredictorModule("prednet", {"stack_sizes": [2, 4]}, mode=2)
+    with pytest.raises(CheckpointError, match="refused"):
+        module.load_model_weights(evil / "prednet/mode2.ckpt")
+    assert not marker.exists()
+    after = {p: p.stat().st_mtime_ns for p in (checkout / "models").rglob("*") if p.is_file()}
+    assert after == before
 
 
 def test_readme_results_block_is_replaced_with_the_report():
@@ -479,17 +545,19 @@ PINNED_RGM_THRESHOLD = {
     "recall_dynamic": 0.0,
 }
 PINNED_SEGMENTER_PARAMETERS = 106786  # SalsaNext at width 0.125, 5 input channels
-PINNED_PREDICTOR_PARAMETERS = {"double_prong_predicted": 5612, "prednet": 2806, "prednet_ego": 2880}
+# The residual head (3 x 3 over 4 channels to 2: 74 weights) on every model of the tiny run.
+PINNED_PREDICTOR_PARAMETERS = {"double_prong_predicted": 5686, "prednet": 2880, "prednet_ego": 2880}
 PINNED_PREDICTOR_TEST_MSE = {
-    "double_prong_predicted": {"mode1": 0.187125, "mode2": 0.186183},
-    "prednet": {"mode1": 0.153001, "mode2": 0.152225},
+    # Implicit with the residual output: they start as the last frame (test MSE 0.0107295).
+    "double_prong_predicted": {"mode1": 0.01108, "mode2": 0.01091},
+    "prednet": {"mode1": 0.010677, "mode2": 0.010587},
     # Starts as the constant-velocity baseline (test MSE 0.0061078); the residual head
     # learns in mode 1 already.
     "prednet_ego": {"mode1": 0.005972, "mode2": 0.005953},
 }
 PINNED_EVAL_MSE = {
-    "double_prong_predicted": 0.1861827,
-    "prednet": 0.1522246,
+    "double_prong_predicted": 0.0109099,
+    "prednet": 0.010587,
     "prednet_ego": 0.0059528,
     "prednet_ego_planned": 0.0061639,
     "last_frame": 0.0107295,

@@ -27,6 +27,7 @@ predictor:
   max_windows: null
   max_eval_windows: null
   train_crop_cells: null
+  output: direct              # the paper's implicit models predict the grid itself
   mode1: {max_epochs: 30, lr: 0.0001}
   mode2: {max_epochs: 10, lr: 0.00001}
   networks:

@@ -6,12 +6,17 @@
 * ``FUTURE_POSE_SOURCES``: ``predictor.future_poses``, where a compensated model takes the
   future poses from: ``constant_velocity`` (extrapolated from the observed poses) or
   ``recorded`` (the dataset's, standing for a planner's intended motion).
+* ``PREDICTOR_OUTPUTS``: ``predictor.output``; ``direct`` (the paper: the network's
+  prediction is the output) or ``residual`` (a zero-initialised residual over the latest
+  real frame, so that an untrained model is the static world; a compensated model is
+  always residual).
 * ``PLANNED_SUFFIX``: ``evaluate`` reports a compensated model ``<name>`` twice, with
   constant-velocity poses as ``<name>`` and with recorded poses as ``<name>_planned``.
 """
 
 EGO_MOTION_MODES = ("implicit", "compensated")
 FUTURE_POSE_SOURCES = ("constant_velocity", "recorded")
+PREDICTOR_OUTPUTS = ("direct", "residual")
 PLANNED_SUFFIX = "_planned"
 
-__all__ = ["EGO_MOTION_MODES", "FUTURE_POSE_SOURCES", "PLANNED_SUFFIX"]
+__all__ = ["EGO_MOTION_MODES", "FUTURE_POSE_SOURCES", "PLANNED_SUFFIX", "PREDICTOR_OUTPUTS"]

@@ -1,8 +1,8 @@
 """The project's error types, one home for all of them.
 
 Every stage entry (:func:`dynocc.stages.hydra_entry`) maps them to exit statuses:
-:class:`ConfigError` -> 2, :class:`FrameError` / :class:`SourceError` / :class:`StoreError`
-(bad input data) -> 3. Each message names the key, file or field at fault.
+:class:`ConfigError` -> 2, :class:`FrameError` / :class:`SourceError` / :class:`StoreError` /
+:class:`CheckpointError` (bad input data) -> 3. Each message names the key, file or field at fault.
 """
 
 from __future__ import annotations
@@ -28,6 +28,19 @@ class StoreError(ValueError):
     """A store file (grids or predicted masks) is missing, corrupt or inconsistent."""
 
 
-INPUT_ERRORS = (FrameError, SourceError, StoreError)
+class CheckpointError(ValueError):
+    """A checkpoint is missing, corrupt, refused (it holds more than tensors and plain
+    containers) or does not fit the module it describes."""
 
-__all__ = ["INPUT_ERRORS", "ArchiveError", "ConfigError", "FrameError", "SourceError", "StoreError"]
+
+INPUT_ERRORS = (FrameError, SourceError, StoreError, CheckpointError)
+
+__all__ = [
+    "INPUT_ERRORS",
+    "ArchiveError",
+    "CheckpointError",
+    "ConfigError",
+    "FrameError",
+    "SourceError",
+    "StoreError",
+]

@@ -9,7 +9,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from dynocc.config.checks import require as _require
-from dynocc.ego_motion import EGO_MOTION_MODES, FUTURE_POSE_SOURCES
+from dynocc.ego_motion import EGO_MOTION_MODES, FUTURE_POSE_SOURCES, PREDICTOR_OUTPUTS
 from dynocc.metrics.baselines import BASELINE_KINDS
 from dynocc.metrics.similarity import MISSING_RULES
 from dynocc.store.masks import MASK_SOURCES
@@ -175,6 +175,7 @@ class PredictorConfig:
     model: str = "double_prong"
     mask_source: str = "predicted"
     ego_motion: str = "implicit"
+    output: str = "residual"
     future_poses: str = "constant_velocity"
     name: str = "double_prong_predicted"
     checkpoint_root: str = "${paths.models}/predictor"
@@ -214,6 +215,12 @@ class PredictorConfig:
             "predictor.ego_motion",
             self.ego_motion,
             f"one of {list(EGO_MOTION_MODES)}",
+        )
+        _require(
+            self.output in PREDICTOR_OUTPUTS,
+            "predictor.output",
+            self.output,
+            f"one of {list(PREDICTOR_OUTPUTS)}",
         )
         _require(
             self.future_poses in FUTURE_POSE_SOURCES,

@@ -27,7 +27,9 @@ def update_hyperparameters(checkpoint: Path | str, **values: Any) -> None:
     """Set ``values`` in a Lightning checkpoint's ``hyper_parameters``, atomically (temp file,
     then rename), so that ``load_from_checkpoint`` builds the module with them."""
     checkpoint = Path(checkpoint)
-    state = torch.load(checkpoint, map_location="cpu", weights_only=False)
+    from dynocc.lit.checkpoints import read_checkpoint
+
+    state = read_checkpoint(checkpoint)
     state["hyper_parameters"].update(values)
     tmp = checkpoint.with_name(checkpoint.name + ".tmp")
     torch.save(state, tmp)

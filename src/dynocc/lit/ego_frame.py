@@ -27,7 +27,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from dynocc.ego_motion import EGO_MOTION_MODES, FUTURE_POSE_SOURCES
+from dynocc.ego_motion import EGO_MOTION_MODES, FUTURE_POSE_SOURCES, PREDICTOR_OUTPUTS
 from dynocc.grids.warp import relative_se2 as relative_se2_numpy
 from dynocc.metrics.baselines import constant_velocity_poses
 
@@ -196,6 +196,7 @@ class ResidualMassHead(nn.Module):
 __all__ = [
     "EGO_MOTION_MODES",
     "FUTURE_POSE_SOURCES",
+    "PREDICTOR_OUTPUTS",
     "ResidualMassHead",
     "from_reference_frame",
     "future_poses",

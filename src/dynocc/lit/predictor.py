@@ -29,6 +29,7 @@ from dynocc.grids import EGO_FOOTPRINT_X_M, EGO_FOOTPRINT_Y_M
 from dynocc.lit.ego_frame import (
     EGO_MOTION_MODES,
     FUTURE_POSE_SOURCES,
+    PREDICTOR_OUTPUTS,
     ResidualMassHead,
     from_reference_frame,
     future_poses,
@@ -98,6 +99,7 @@ class PredictorModule(OccupancyForecaster):
         resolution_m: float = 1.0 / 3.0,
         ego_x_m: tuple[float, float] = EGO_FOOTPRINT_X_M,
         ego_y_m: tuple[float, float] = EGO_FOOTPRINT_Y_M,
+        output: str = "direct",
     ):
         super().__init__()
         if model_name not in family_names():
@@ -112,12 +114,15 @@ class PredictorModule(OccupancyForecaster):
             raise ValueError(
                 f"future_poses must be one of {FUTURE_POSE_SOURCES}, got {future_poses!r}"
             )
+        if output not in PREDICTOR_OUTPUTS:
+            raise ValueError(f"output must be one of {PREDICTOR_OUTPUTS}, got {output!r}")
         model_kwargs = dict(model_kwargs or {})
         self.save_hyperparameters()
         self.hparams["model_kwargs"] = model_kwargs
         self.family: ForecasterFamily = family_class(model_name)(self.hparams)
         self.model = self.family.build_network(**model_kwargs)
-        self.residual_head = ResidualMassHead() if ego_motion == "compensated" else None
+        residual = output == "residual" or ego_motion == "compensated"
+        self.residual_head = ResidualMassHead() if residual else None
         self.future_pose_source = future_poses
         self._ego_masks: dict[int, torch.Tensor] = {}
         self._example: dict[str, np.ndarray] | None = None
@@ -125,6 +130,11 @@ class PredictorModule(OccupancyForecaster):
     @property
     def compensated(self) -> bool:
         """Whether the model predicts in the fixed frame of the last observed frame."""
+        return self.hparams.ego_motion == "compensated"
+
+    @property
+    def residual(self) -> bool:
+        """Whether the output is a residual over the latest real frame (``output="residual"``)."""
         return self.residual_head is not None
 
     @property
@@ -142,7 +152,9 @@ class PredictorModule(OccupancyForecaster):
         """Initialise the network from a state dict of the network, or from a
         ``PredictorModule`` checkpoint (e.g. mode 2 from mode 1)."""
         if not isinstance(source, dict):
-            checkpoint = torch.load(source, map_location="cpu", weights_only=False)
+            from dynocc.lit.checkpoints import read_checkpoint
+
+            checkpoint = read_checkpoint(source)
             state = checkpoint["state_dict"]
             source = {
                 k.removeprefix("model."): v for k, v in state.items() if k.startswith("model.")
@@ -179,9 +191,9 @@ class PredictorModule(OccupancyForecaster):
         self, predicted: torch.Tensor, batch: dict, first: int, observed: int
     ) -> torch.Tensor:
         """A family's raw prediction ``(B, F, 2, H, W)`` of frames ``first .. first+F-1`` as
-        the model's output: unchanged (implicit), or through the residual head over the
+        the model's output: unchanged (``output="direct"``), or through the residual head over the
         latest real frame the network has seen, ``masses[min(t - 1, observed - 1)]`` of the
-        network batch (compensated)."""
+        network batch (``output="residual"``)."""
         if self.residual_head is None:
             return predicted
         frames = torch.arange(first, first + predicted.shape[1], device=predicted.device)

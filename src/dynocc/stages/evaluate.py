@@ -44,6 +44,7 @@ from dynocc import io
 from dynocc.config import validate_config
 from dynocc.ego_motion import PLANNED_SUFFIX
 from dynocc.errors import ConfigError
+from dynocc.lit.checkpoints import module_from_checkpoint
 from dynocc.lit.forecasters import check_families
 from dynocc.lit.forecasting import OccupancyForecaster, TrivialForecaster
 from dynocc.lit.precision import EVALUATION_PRECISION
@@ -81,9 +82,7 @@ def _load_model(cfg: DictConfig, name: str) -> tuple[PredictorModule, str | None
         raise ConfigError(
             f"evaluate.models lists {name!r} but {checkpoint} does not exist: run train_predictor first"
         )
-    module = PredictorModule.load_from_checkpoint(
-        checkpoint, map_location="cpu", weights_only=False
-    )
+    module = module_from_checkpoint(PredictorModule, checkpoint)
     if int(module.hparams.observed) != cfg.predictor.observed:
         raise ConfigError(
             f"{checkpoint} observes {module.hparams.observed} frames, predictor.observed is {cfg.predictor.observed}"

@@ -21,6 +21,7 @@ from dynocc import io
 from dynocc.config import validate_config
 from dynocc.errors import ConfigError
 from dynocc.grids import Cell
+from dynocc.lit.checkpoints import module_from_checkpoint
 from dynocc.lit.precision import EVALUATION_PRECISION
 from dynocc.lit.segmenter import SegmenterModule
 from dynocc.lit.segmenter_data import segment_inputs, segmenter_in_channels
@@ -56,9 +57,7 @@ def run(
         raise ConfigError(
             f"masks.checkpoint {checkpoint} does not exist: run train_segmenter first"
         )
-    module = SegmenterModule.load_from_checkpoint(
-        checkpoint, map_location="cpu", weights_only=False
-    )
+    module = module_from_checkpoint(SegmenterModule, checkpoint)
     if module.hparams.in_channels != segmenter_in_channels(offsets):
         raise ConfigError(
             f"segmenter.rgm_offsets {offsets} give {segmenter_in_channels(offsets)} input channels but "

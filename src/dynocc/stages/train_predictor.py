@@ -40,6 +40,7 @@ from dynocc import io
 from dynocc.config import validate_config
 from dynocc.errors import ConfigError
 from dynocc.lit.artifacts import update_hyperparameters
+from dynocc.lit.checkpoints import module_from_checkpoint
 from dynocc.lit.forecasters import check_families, reads_masks
 from dynocc.lit.precision import EVALUATION_PRECISION
 from dynocc.lit.predictor import PredictorModule
@@ -122,6 +123,7 @@ def build_module(cfg: DictConfig, mode: int) -> PredictorModule:
         seed=cfg.seed,
         mask_source=mask_source(cfg),
         ego_motion=pred.ego_motion,
+        output=pred.output,
         future_poses=pred.future_poses,
         resolution_m=cfg.grid.resolution_m,
         ego_x_m=tuple(cfg.grid.ego_footprint_x_m),
@@ -176,9 +178,7 @@ def _train_mode(
 
 def _evaluate(cfg: DictConfig, checkpoint: Path, datamodule: PredictorDataModule) -> dict:
     """Test-split loss, MSE and dynamic MSE of a checkpoint (free-running after ``observed``)."""
-    module = PredictorModule.load_from_checkpoint(
-        checkpoint, map_location="cpu", weights_only=False
-    )
+    module = module_from_checkpoint(PredictorModule, checkpoint)
     trainer = make_trainer(
         cfg, 1, False, [], enable_progress_bar=False, precision=EVALUATION_PRECISION
     )

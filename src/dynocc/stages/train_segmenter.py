@@ -21,12 +21,12 @@ import logging
 from pathlib import Path
 
 import lightning as L
-import torch
 from omegaconf import DictConfig
 
 from dynocc import io
 from dynocc.config import validate_config
 from dynocc.lit.artifacts import update_hyperparameters
+from dynocc.lit.checkpoints import module_from_checkpoint, read_checkpoint
 from dynocc.lit.segmenter import SegmenterModule, calibrate_threshold
 from dynocc.lit.segmenter_data import SegmenterDataModule
 from dynocc.metrics.segmentation import ALL_CELLS_SUFFIX, METRIC_NAMES, threshold_baseline_metrics
@@ -95,6 +95,10 @@ def run(
     checkpoint_dir = output_dir / seg.checkpoint_dir
     metrics_path = output_dir / seg.metrics_path
     offsets = [int(k) for k in seg.rgm_offsets]
+    resume = checkpoint_dir / "last.ckpt"
+    resuming = seg.resume and resume.exists()
+    if resuming:
+        read_checkpoint(resume)  # refuse a crafted or corrupt file before Lightning reads it
 
     datamodule = SegmenterDataModule(
         seg.store_dir,
@@ -129,13 +133,14 @@ def run(
             enable_version_counter=False,
         )
         trainer = make_trainer(cfg, max_epochs, mlflow_logger(tracker, cfg), [best])
-        resume = checkpoint_dir / "last.ckpt"
-        resuming = seg.resume and resume.exists()
-        trainer.fit(module, datamodule=datamodule, ckpt_path=str(resume) if resuming else None)
-        best_path = Path(best.best_model_path or resume)
-        module = SegmenterModule.load_from_checkpoint(
-            best_path, map_location="cpu", weights_only=False
+        trainer.fit(
+            module,
+            datamodule=datamodule,
+            ckpt_path=str(resume) if resuming else None,
+            weights_only=True,
         )
+        best_path = Path(best.best_model_path or resume)
+        module = module_from_checkpoint(SegmenterModule, best_path)
         argmax_metrics = _test(trainer, module, datamodule)
         threshold, val_iou = 0.5, None
         if seg.calibrate_threshold:
@@ -164,9 +169,7 @@ def run(
             "decision_threshold": round(threshold, 4),
             "val_iou_dynamic_calibrated": None if val_iou is None else round(val_iou, 5),
             "argmax": argmax_metrics,
-            "best_epoch": int(
-                torch.load(best_path, map_location="cpu", weights_only=False)["epoch"]
-            ),
+            "best_epoch": int(read_checkpoint(best_path)["epoch"]),
             "parameters": count_parameters(module),
             "rgm_threshold": {k: round(float(v), 5) for k, v in baseline.items()},
         }

@@ -68,7 +68,7 @@ class ForecasterFamily:
 
         A family passes every prediction it returns or scores through
         ``module.residual_output(predicted, batch, first, observed)`` (identity for the
-        paper's implicit ego motion; the residual head of ``ego_motion: compensated``)."""
+        paper's direct output; the residual head of ``output: residual``)."""
         raise NotImplementedError
 
     def mode1_loss(self, module: Any, batch: Batch) -> tuple[torch.Tensor, LossParts]:
@@ -83,11 +83,11 @@ class ForecasterFamily:
         raise NotImplementedError
 
     def head_loss(self, module: Any, predictions: torch.Tensor, batch: Batch) -> LossParts:
-        """Mode 1 of a compensated model whose loss reads no predictions (Lotter's error
+        """Mode 1 of a residual model whose loss reads no predictions (Lotter's error
         loss): ``{"head": MAE}`` of its one-step ``predictions (B, T, 2, H, W)`` of frames
         ``1 .. T-1`` through the residual head against those frames, so that the head
-        learns in mode 1 too; ``{}`` for the paper's implicit setting."""
-        if not module.compensated:
+        learns in mode 1 too; ``{}`` for the paper's direct output."""
+        if not module.residual:
             return {}
         masses = batch["masses"]
         through_head = module.residual_output(predictions[:, 1:], batch, 1, masses.shape[1])
