@@ -452,7 +452,7 @@ def test_families_are_checked_against_the_registry(masks):
 def _crafted_copy(real: Path, target: Path, marker: Path) -> Path:
     """``real``'s checkpoint carrying a payload that runs ``touch marker`` when unpickled."""
     import torch
-    from test_checkpoints import craft
+    from test_faults import craft
 
     target.parent.mkdir(parents=True, exist_ok=True)
     craft(target, marker, torch.load(real, map_location="cpu", weights_only=True))

@@ -1,4 +1,11 @@
-"""Crash-safe file writing: every file appears complete or not at all (temp file, then rename)."""
+"""Crash-safe, repeatable file writing and checked reading.
+
+Every file appears complete or not at all (temp file, then rename; the temp file is removed
+when the write fails), with mode 0644, and an ``.npz`` has the same bytes for the same
+arrays (fixed zip timestamps), so a seeded stage gives byte-identical outputs. Reading an
+``.npz`` maps every way it can be broken (missing, truncated, bad CRC, bad deflate data) to
+one error type naming the file.
+"""
 
 from __future__ import annotations
 
@@ -6,11 +13,18 @@ import contextlib
 import json
 import os
 import tempfile
+import zipfile
+import zlib
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+OUTPUT_MODE = 0o644
+# A fixed timestamp for every zip member (the earliest zip allows): same arrays, same bytes.
+ZIP_EPOCH = (1980, 1, 1, 0, 0, 0)
+NPZ_READ_ERRORS = (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile, zlib.error)
 
 
 @contextlib.contextmanager
@@ -28,6 +42,7 @@ def atomic_path(path: Path | str, suffix: str = "") -> Iterator[Path]:
     tmp = Path(tmp_name)
     try:
         yield tmp
+        os.chmod(tmp, OUTPUT_MODE)  # mkstemp makes 0600
         os.replace(tmp, path)
     finally:
         tmp.unlink(missing_ok=True)
@@ -43,9 +58,61 @@ def write_json(path: Path | str, data: Any) -> None:
 
 
 def save_npz(path: Path | str, compress: bool = True, **arrays: np.ndarray) -> None:
-    """Save arrays into one ``.npz`` atomically."""
+    """Save arrays into one ``.npz`` atomically, readable by ``np.load``; the bytes depend
+    on the arrays only (members in the given order, fixed timestamps)."""
+    compression = zipfile.ZIP_DEFLATED if compress else zipfile.ZIP_STORED
     with atomic_path(path, suffix=".npz") as tmp:
-        (np.savez_compressed if compress else np.savez)(tmp, **arrays)
+        with zipfile.ZipFile(tmp, "w", compression=compression, allowZip64=True) as archive:
+            for name, value in arrays.items():
+                info = zipfile.ZipInfo(f"{name}.npy", date_time=ZIP_EPOCH)
+                info.compress_type = compression
+                info.external_attr = OUTPUT_MODE << 16
+                with archive.open(info, "w", force_zip64=True) as member:
+                    np.lib.format.write_array(member, np.asanyarray(value), allow_pickle=False)
+
+
+def read_npz(
+    path: Path | str,
+    error: type[Exception],
+    what: str,
+    keys: list[str] | tuple[str, ...] | None = None,
+    required: bool = True,
+) -> dict[str, np.ndarray]:
+    """The arrays of an ``.npz`` (all, or those of ``keys`` it has), read and decompressed
+    now.
+
+    Any failure (missing file, not a zip, truncated, bad CRC or deflate data, and with
+    ``required`` a key it lacks) raises ``error(f"{what} {path} ...")``, one line naming
+    the file."""
+    path = Path(path)
+    if not path.exists():
+        raise error(f"{what} {path} does not exist")
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            present = set(data.files)
+            names = data.files if keys is None else [key for key in keys if key in present]
+            arrays = {key: data[key] for key in names}
+    except NPZ_READ_ERRORS as failure:
+        text = str(failure).strip()
+        reason = text.splitlines()[0] if text else type(failure).__name__
+        raise error(f"{what} {path} is corrupt: {reason}") from None
+    missing = [key for key in keys or () if key not in arrays]
+    if missing and required:
+        raise error(f"{what} {path} is incomplete: it has no field {missing[0]!r}")
+    return arrays
+
+
+def verify_npz(path: Path | str, error: type[Exception], what: str) -> None:
+    """Check every member of an ``.npz`` against its CRC (a full read); ``error`` naming
+    the file and the first bad member when one fails."""
+    path = Path(path)
+    try:
+        with zipfile.ZipFile(path) as archive:
+            bad = archive.testzip()
+    except NPZ_READ_ERRORS as failure:
+        raise error(f"{what} {path} is corrupt: {failure}") from None
+    if bad is not None:
+        raise error(f"{what} {path} is corrupt: member {bad} fails its CRC check")
 
 
 def save_figure(path: Path | str, figure: Any, dpi: int = 110) -> None:

@@ -241,10 +241,13 @@ class StageRun:
         for start in range(0, len(flat), 100):
             self.client.log_batch(self.run_id, params=flat[start : start + 100])
 
-    def log_metrics(self, metrics: Mapping[str, float], step: int | None = None) -> None:
+    def log_metrics(self, metrics: Mapping[str, float | None], step: int | None = None) -> None:
+        """Log each numeric value (a None, e.g. a timing of a fully resumed stage, is left out)."""
         if self.client is None:
             return
         for key, value in metrics.items():
+            if value is None:
+                continue
             self.client.log_metric(self.run_id, key, float(value), step=step or 0)
 
     def log_artifact(self, path: Path | str, artifact_path: str | None = None) -> None:

@@ -21,15 +21,14 @@ Layout (P points, B boxes over all T frames of the segment):
 from __future__ import annotations
 
 import json
-import zipfile
 from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
 
+from dynocc import io
 from dynocc.data.frame import Boxes, Frame, Segment
 from dynocc.errors import ArchiveError
-from dynocc.io import save_npz
 
 POINT_QUANTUM_M = 0.005
 _INT16_LIMIT_M = POINT_QUANTUM_M * 32767
@@ -82,18 +81,20 @@ def write_segment(segment: Segment, path: Path | str, attrs: dict | None = None)
         arrays["track_id"] = arrays["track_id"].astype(np.int32)
     for key, attr in _BOX_FIELDS.items():
         arrays[key] = np.concatenate([getattr(f.boxes, attr) for f in frames])
-    save_npz(path, **arrays)
+    io.save_npz(path, **arrays)
 
 
 def read_segment(path: Path | str) -> Segment:
-    """Open an archived segment; frames are decoded lazily when iterated."""
+    """Open an archived segment; frames are decoded lazily when iterated. An archive that
+    cannot be opened raises :class:`ArchiveError` naming it."""
     path = Path(path)
-    with _open(path) as archive:
-        name = str(archive["name"])
-        source = str(archive["source"])
-        num_frames = int(archive["timestamps_us"].shape[0])
-
-    return Segment(name=name, source=source, num_frames=num_frames, frames=_ArchiveFrames(path))
+    head = io.read_npz(path, ArchiveError, "archive", keys=("name", "source", "timestamps_us"))
+    return Segment(
+        name=str(head["name"]),
+        source=str(head["source"]),
+        num_frames=int(head["timestamps_us"].shape[0]),
+        frames=_ArchiveFrames(path),
+    )
 
 
 class _ArchiveFrames:
@@ -103,24 +104,10 @@ class _ArchiveFrames:
         self.path = path
 
     def __call__(self) -> Iterator[Frame]:
-        with _open(self.path) as archive:
-            yield from _decode_frames(archive, self.path)
+        yield from _decode_frames(io.read_npz(self.path, ArchiveError, "archive"), self.path)
 
 
-def _open(path: Path):
-    if not path.exists():
-        raise ArchiveError(f"archive {path} does not exist")
-    try:
-        return np.load(path, allow_pickle=False)
-    except (OSError, ValueError, zipfile.BadZipFile) as error:
-        raise ArchiveError(f"archive {path} is corrupt: {error}") from error
-
-
-def _decode_frames(archive, path: Path) -> Iterator[Frame]:
-    try:
-        data = {key: archive[key] for key in archive.files}
-    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as error:
-        raise ArchiveError(f"archive {path} is corrupt: {error}") from error
+def _decode_frames(data: dict[str, np.ndarray], path: Path) -> Iterator[Frame]:
     if "points_q" in data:
         points = data["points_q"].astype(np.float32) * np.float32(POINT_QUANTUM_M)
     elif "points" in data:
@@ -151,21 +138,22 @@ def _decode_frames(archive, path: Path) -> Iterator[Frame]:
 
 def read_attrs(path: Path | str) -> dict:
     """The ``attrs`` stored by :func:`write_segment` (empty if none)."""
-    with _open(Path(path)) as archive:
-        if "attrs_json" not in archive.files:
-            return {}
-        return json.loads(str(archive["attrs_json"]))
+    data = io.read_npz(path, ArchiveError, "archive", keys=("attrs_json",), required=False)
+    return json.loads(str(data["attrs_json"])) if "attrs_json" in data else {}
 
 
 def is_complete(path: Path | str, fingerprint: str | None = None) -> bool:
-    """True when ``path`` is a readable archive, written by a producer with ``fingerprint``.
+    """True when ``path`` is an intact archive (every member passes its CRC check), written
+    by a producer with ``fingerprint``.
 
-    Archives are renamed into place only once complete, so a readable one is whole; the
-    fingerprint keeps a resumed run from reusing segments made under another configuration.
+    Archives are renamed into place only once complete; the CRC check catches a file
+    damaged since, and the fingerprint keeps a resumed run from reusing segments made
+    under another configuration.
     """
     if not Path(path).exists():
         return False
     try:
+        io.verify_npz(path, ArchiveError, "archive")
         attrs = read_attrs(path)
     except (ArchiveError, ValueError, KeyError):
         return False

@@ -18,7 +18,7 @@ from enum import IntEnum
 
 import numpy as np
 
-from dynocc.errors import FrameError
+from dynocc.errors import FrameError, SourceError
 
 
 class ObjectClass(IntEnum):
@@ -165,3 +165,28 @@ class Segment:
             if k == index:
                 return frame
         raise IndexError(f"segment {self.name} has no frame {index}")
+
+
+class _Unreadable:
+    """Frames of a segment that failed to open: raise its error when iterated."""
+
+    def __init__(self, error: Exception, has_dynamic_labels: bool):
+        self.error_type = (
+            type(error) if isinstance(error, (FrameError, SourceError)) else SourceError
+        )
+        self.message = str(error)
+        self.has_dynamic_labels = has_dynamic_labels
+
+    def __call__(self) -> Iterator[Frame]:
+        raise self.error_type(self.message)
+        yield  # pragma: no cover
+
+
+def unreadable_segment(
+    name: str, source: str, error: Exception, has_dynamic_labels: bool = True
+) -> Segment:
+    """An empty segment standing for one that cannot be opened: iterating it raises
+    ``error`` again, so a stage reports the segment by name and goes on with the others."""
+    return Segment(
+        name=name, source=source, num_frames=0, frames=_Unreadable(error, has_dynamic_labels)
+    )

@@ -37,7 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dynocc.data.frame import Boxes, Frame, Segment, check_rigid
+from dynocc.data.frame import Boxes, Frame, Segment, check_rigid, unreadable_segment
 from dynocc.errors import FrameError, SourceError
 
 log = logging.getLogger(__name__)
@@ -157,23 +157,8 @@ def open_segments(
             result.append(_open_sequence(folder / sequence, name, use_labels, sensor))
         except SourceError as error:
             log.error("semantickitti: sequence %s cannot be read: %s", sequence, error)
-            result.append(
-                Segment(name=name, source=SOURCE, num_frames=0, frames=_Unreadable(str(error)))
-            )
+            result.append(unreadable_segment(name, SOURCE, error, has_dynamic_labels=False))
     return result
-
-
-class _Unreadable:
-    """Frames of a sequence that failed to open: raise its error when iterated."""
-
-    has_dynamic_labels = False
-
-    def __init__(self, message: str):
-        self.message = message
-
-    def __call__(self) -> Iterator[Frame]:
-        raise SourceError(self.message)
-        yield  # pragma: no cover
 
 
 def _open_sequence(folder: Path, name: str, use_labels: bool, sensor: np.ndarray) -> Segment:

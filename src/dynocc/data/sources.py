@@ -6,19 +6,23 @@
 ``semantickitti``: SemanticKITTI-layout sequences under ``data.root/sequences``
 (:mod:`dynocc.data.semantickitti`, options ``data.semantickitti``).
 
-A real-data segment that cannot be opened comes back as an empty segment whose frames
-raise :class:`SourceError`, so that a stage reports it and goes on with the others.
+A segment that cannot be opened (a corrupt simulator archive, a broken real-data file)
+comes back as an empty segment whose frames raise its error (:class:`ArchiveError`,
+:class:`SourceError`), so that a stage reports it and goes on with the others.
 """
 
 from __future__ import annotations
 
 import json
+import logging
 from pathlib import Path
 from typing import Any
 
 from dynocc.data import archive
-from dynocc.data.frame import Segment
-from dynocc.errors import SourceError
+from dynocc.data.frame import Segment, unreadable_segment
+from dynocc.errors import ArchiveError, SourceError
+
+log = logging.getLogger(__name__)
 
 
 def open_segments(data_cfg: Any) -> list[Segment]:
@@ -31,7 +35,7 @@ def open_segments(data_cfg: Any) -> list[Segment]:
                 f"{manifest_path} does not exist: run the simulate stage first (dvc repro simulate)"
             )
         manifest = json.loads(manifest_path.read_text())
-        return [archive.read_segment(root / entry["file"]) for entry in manifest["segments"]]
+        return [_open_archive(root / entry["file"], entry) for entry in manifest["segments"]]
     if data_cfg.source == "waymo_v2":
         from dynocc.data import waymo_v2
 
@@ -53,6 +57,16 @@ def open_segments(data_cfg: Any) -> list[Segment]:
             sensor_xyz_m=list(options.sensor_xyz_m),
         )
     raise SourceError(f"data.source {data_cfg.source!r} has no reader")
+
+
+def _open_archive(path: Path, entry: dict) -> Segment:
+    """One simulator archive; an unreadable one becomes an :func:`unreadable_segment` (its
+    error raised when it is iterated), so the stage skips and lists it."""
+    try:
+        return archive.read_segment(path)
+    except ArchiveError as error:
+        log.error("sim: archive %s cannot be read: %s", path, error)
+        return unreadable_segment(entry.get("name", path.stem), "sim", error)
 
 
 def has_dynamic_labels(segment: Segment) -> bool:

@@ -1,12 +1,48 @@
-"""One process-pool runner for the stages that work segment by segment (simulate, preprocess)."""
+"""One process-pool runner for the stages that work segment by segment (simulate, preprocess).
+
+Its workers die with the stage: a worker asks the kernel for SIGKILL when its parent dies
+(Linux ``prctl(PR_SET_PDEATHSIG)``), and, where that is not available, a watchdog thread
+ends it within ``PARENT_POLL_S`` of the parent's death. So a stage killed with ``kill -9`` or
+SIGTERM leaves no worker that writes the remaining segments into its outputs (a write in
+flight leaves only its temp file, which is never renamed into place).
+"""
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
+import os
+import signal
+import sys
+import threading
+import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from typing import Any
 
 from tqdm.auto import tqdm
+
+PARENT_POLL_S = 0.2
+_PR_SET_PDEATHSIG = 1
+
+
+def _die_with_parent(parent_pid: int) -> None:
+    """Worker initializer: end this process as soon as ``parent_pid`` is gone."""
+    if sys.platform.startswith("linux"):
+        try:
+            libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+            libc.prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
+        except (OSError, AttributeError):
+            pass
+    if os.getppid() != parent_pid:  # the parent died before the request took effect
+        os._exit(1)
+
+    def watch() -> None:
+        while os.getppid() == parent_pid:
+            time.sleep(PARENT_POLL_S)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="dynocc-parent-watchdog", daemon=True).start()
 
 
 def run_segments(
@@ -36,7 +72,9 @@ def run_segments(
                 results.append(function(*task))
                 bar.update(count)
             return results
-        with ProcessPoolExecutor(max_workers=num_workers) as pool:
+        with ProcessPoolExecutor(
+            max_workers=num_workers, initializer=_die_with_parent, initargs=(os.getpid(),)
+        ) as pool:
             futures: dict[Any, int] = {
                 pool.submit(function, *task): count for task, count in zip(tasks, frames)
             }

@@ -84,9 +84,10 @@ def _process_one(
     except (FrameError, SourceError) as error:
         return {"name": segment.name, "error": str(error)}
     stats_dict = asdict(stats)
-    stats_dict["wall_seconds"] = time.perf_counter() - started
+    timings = {"seconds": stats_dict.pop("seconds"), "wall_seconds": time.perf_counter() - started}
+    # Timings stay out of the store file, so that its bytes repeat; they go to the metrics.
     store.write_segment_grids(path, grids, attrs={"fingerprint": fingerprint, "stats": stats_dict})
-    return {"name": segment.name, "stats": stats_dict}
+    return {"name": segment.name, "stats": stats_dict, "timings": timings}
 
 
 def run(
@@ -157,7 +158,10 @@ def run(
             },
         )
         all_stats = [store.read_attrs(paths[s.name])["stats"] for s in good]
-        metrics = summarise(all_stats, wall_s, len(todo) - len(failed), failed)
+        timings = [
+            r["timings"] | {"frames": r["stats"]["frames"]} for r in results if "timings" in r
+        ]
+        metrics = summarise(all_stats, timings, wall_s, failed)
         metrics["free_space"] = params.free_space
         shown = _free_space_segment(entries, good)
         fractions, sgms = free_space_comparison(shown, params, cfg.preprocess.figure_frame)
@@ -224,26 +228,31 @@ def _write_free_space_figure(
 
 
 def summarise(
-    all_stats: list[dict], wall_s: float, processed_now: int, failed: dict[str, str]
+    all_stats: list[dict], timings: list[dict], wall_s: float, failed: dict[str, str]
 ) -> dict:
-    """``metrics/preprocess.json``: counts, per-step timings, ground quality, cell fractions."""
+    """``metrics/preprocess.json``: counts, ground quality and cell fractions over every
+    segment of the store; per-step timings over the segments processed now (``timings``:
+    per segment ``seconds`` by step and ``frames``; None when every segment was resumed)."""
     frames = sum(s["frames"] for s in all_stats)
     tp = sum(s["ground_tp"] for s in all_stats)
     fp = sum(s["ground_fp"] for s in all_stats)
     fn = sum(s["ground_fn"] for s in all_stats)
     cells = {name: sum(s["cells"][name] for s in all_stats) for name in all_stats[0]["cells"]}
     total_cells = max(sum(cells.values()), 1)
-    step_ms = {
-        step: 1000 * sum(s["seconds"][step] for s in all_stats) / max(frames, 1) for step in STEPS
-    }
+    frames_now = sum(t["frames"] for t in timings)
+    step_ms = (
+        {step: 1000 * sum(t["seconds"][step] for t in timings) / frames_now for step in STEPS}
+        if frames_now
+        else None
+    )
     metrics = {
         "segments": len(all_stats),
-        "segments_processed_now": processed_now,
+        "segments_processed_now": len(timings),
         "frames": frames,
         "points_per_frame": round(sum(s["points"] for s in all_stats) / max(frames, 1), 1),
         "dropped_nonfinite_points": sum(s["dropped_nonfinite"] for s in all_stats),
-        "seconds_per_frame": round(sum(step_ms.values()) / 1000, 5),
-        "ms_per_frame": {step: round(ms, 3) for step, ms in step_ms.items()},
+        "seconds_per_frame": round(sum(step_ms.values()) / 1000, 5) if step_ms else None,
+        "ms_per_frame": {step: round(ms, 3) for step, ms in step_ms.items()} if step_ms else None,
         "wall_seconds": round(wall_s, 2),
         "ground_precision": round(tp / (tp + fp), 5) if tp + fp else None,
         "ground_recall": round(tp / (tp + fn), 5) if tp + fn else None,

@@ -41,7 +41,8 @@ def fingerprint(sim_cfg: Any, seed: int) -> str:
 
 
 def _simulate_one(sim_cfg: Any, seed: int, index: int, path: str) -> dict[str, float]:
-    """Worker: simulate segment ``index``, archive it with its label statistics."""
+    """Worker: simulate segment ``index``, archive it with its label statistics; return them
+    with the seconds it took (which stay out of the archive, so its bytes repeat)."""
     import numba
 
     numba.set_num_threads(1)
@@ -66,11 +67,10 @@ def _simulate_one(sim_cfg: Any, seed: int, index: int, path: str) -> dict[str, f
         speed = np.linalg.norm(frame.boxes.velocity[:, :2], axis=1)
         stats["moving_boxes"] += int(object_is_moving(frame.boxes.class_id, speed, sim_cfg).sum())
     cached = type(segment)(segment.name, segment.source, len(frames), lambda: iter(frames))
-    stats["seconds"] = time.perf_counter() - started
     archive.write_segment(
         cached, path, attrs={"fingerprint": fingerprint(sim_cfg, seed), "stats": stats}
     )
-    return stats
+    return {**stats, "seconds": time.perf_counter() - started}
 
 
 def run(
@@ -93,7 +93,7 @@ def run(
 
     with tracked_run(cfg, "simulate", sweep=sweep) as tracker:
         started = time.perf_counter()
-        run_segments(
+        simulated_now = run_segments(
             _simulate_one,
             [(sim_cfg, cfg.seed, i, str(paths[i])) for i in todo],
             [sim_cfg.frames_per_segment] * len(todo),
@@ -115,7 +115,7 @@ def run(
             )
         io.write_json(root / "manifest.json", manifest)
 
-        metrics = _summarise(per_segment, wall_s, len(todo))
+        metrics = _summarise(per_segment, wall_s, simulated_now)
         io.write_json(metrics_path, metrics)
         tracker.log_metrics(metrics)
         tracker.log_artifact(metrics_path)
@@ -133,16 +133,22 @@ def run(
     return metrics
 
 
-def _summarise(per_segment: list[dict], wall_s: float, segments_simulated: int) -> dict[str, float]:
-    """Dataset statistics over every archived segment (simulated now or resumed)."""
+def _summarise(
+    per_segment: list[dict], wall_s: float, simulated_now: list[dict]
+) -> dict[str, float | None]:
+    """Dataset statistics over every archived segment (simulated now or resumed); timings
+    over the segments simulated now (None when every segment was resumed)."""
     frames = sum(s["frames"] for s in per_segment)
     points = sum(s["points"] for s in per_segment)
+    frames_now = sum(s["frames"] for s in simulated_now)
     return {
         "segments": len(per_segment),
         "frames": frames,
-        "segments_simulated_now": segments_simulated,
+        "segments_simulated_now": len(simulated_now),
         "wall_seconds": round(wall_s, 3),
-        "seconds_per_frame_per_worker": round(sum(s["seconds"] for s in per_segment) / frames, 4),
+        "seconds_per_frame_per_worker": (
+            round(sum(s["seconds"] for s in simulated_now) / frames_now, 4) if frames_now else None
+        ),
         "points_per_sweep": round(points / frames, 1),
         "ground_point_fraction": round(
             sum(s["ground_points"] for s in per_segment) / max(points, 1), 4

@@ -18,6 +18,7 @@ from typing import Any, Generic, TypeVar
 
 import numpy as np
 
+from dynocc import io
 from dynocc.errors import StoreError
 from dynocc.store.grids import read_manifest
 
@@ -46,13 +47,7 @@ def seeded_subset(index: Sequence[Item], max_items: int | None, seed: int) -> li
 def read_arrays(path: Path, keys: tuple[str, ...]) -> dict[str, np.ndarray]:
     """Read only ``keys`` from a segment file (the store keeps one array per
     ``SegmentGrids`` field), without decompressing the large grids."""
-    if not path.exists():
-        raise StoreError(f"store file {path} does not exist")
-    try:
-        with np.load(path, allow_pickle=False) as data:
-            return {key: data[key] for key in keys}
-    except (OSError, ValueError, KeyError, EOFError) as error:
-        raise StoreError(f"store file {path} is incomplete or corrupt: {error}") from error
+    return io.read_npz(path, StoreError, "store file", keys=keys)
 
 
 def frames_with_dynamic(path: Path) -> np.ndarray:

@@ -8,7 +8,6 @@ Writes are atomic (temp file, then rename): a segment file that exists is comple
 from __future__ import annotations
 
 import json
-import zipfile
 from dataclasses import dataclass, fields
 from pathlib import Path
 
@@ -77,22 +76,13 @@ def write_segment_grids(path: Path | str, grids: SegmentGrids, attrs: dict | Non
     io.save_npz(path, **arrays)
 
 
-def _load(path: Path):
-    if not path.exists():
-        raise StoreError(f"store file {path} does not exist")
-    try:
-        return np.load(path, allow_pickle=False)
-    except (OSError, ValueError, zipfile.BadZipFile) as error:
-        raise StoreError(f"store file {path} is corrupt: {error}") from error
-
-
 def read_segment_grids(path: Path | str) -> SegmentGrids:
+    """The grids of one store file; :class:`StoreError` naming it when it is missing or
+    corrupt."""
     path = Path(path)
-    with _load(path) as data:
-        try:
-            values = {f.name: data[f.name] for f in fields(SegmentGrids)}
-        except (KeyError, OSError, ValueError, zipfile.BadZipFile, EOFError) as error:
-            raise StoreError(f"store file {path} is incomplete or corrupt: {error}") from error
+    values = io.read_npz(
+        path, StoreError, "store file", keys=[f.name for f in fields(SegmentGrids)]
+    )
     width = values["sgm"].shape[-1]
     values["dynamic_mask"] = np.unpackbits(values["dynamic_mask"], axis=-1, count=width).astype(
         bool
@@ -103,15 +93,23 @@ def read_segment_grids(path: Path | str) -> SegmentGrids:
 
 
 def read_attrs(path: Path | str) -> dict:
-    with _load(Path(path)) as data:
-        return json.loads(str(data["attrs_json"])) if "attrs_json" in data.files else {}
+    """The ``attrs`` a store file was written with (empty if none)."""
+    data = io.read_npz(path, StoreError, "store file", keys=("attrs_json",), required=False)
+    return json.loads(str(data["attrs_json"])) if "attrs_json" in data else {}
+
+
+def verify(path: Path | str) -> None:
+    """:class:`StoreError` naming ``path`` unless every member passes its CRC check."""
+    io.verify_npz(path, StoreError, "store file")
 
 
 def is_complete(path: Path | str, fingerprint: str | None = None) -> bool:
-    """True when ``path`` holds a whole segment written by a producer with ``fingerprint``."""
+    """True when ``path`` holds a whole, intact segment (every member passes its CRC check)
+    written by a producer with ``fingerprint``."""
     if not Path(path).exists():
         return False
     try:
+        verify(path)
         attrs = read_attrs(path)
     except (StoreError, ValueError, KeyError):
         return False

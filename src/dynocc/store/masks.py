@@ -51,10 +51,12 @@ def write_masks(path: Path | str, predicted: np.ndarray, probability: np.ndarray
 
 def read_masks(path: Path | str) -> tuple[np.ndarray, np.ndarray]:
     """``(predicted_mask (T, H, W) bool, probability (T, H, W) float32)`` of one segment."""
-    with np.load(path) as data:
-        width = int(data["width"])
-        mask = np.unpackbits(data["predicted_mask"], axis=-1, count=width).astype(bool)
-        return mask, data["probability"].astype(np.float32)
+    data = io.read_npz(
+        path, StoreError, "predicted masks", keys=("width", "predicted_mask", "probability")
+    )
+    width = int(data["width"])
+    mask = np.unpackbits(data["predicted_mask"], axis=-1, count=width).astype(bool)
+    return mask, data["probability"].astype(np.float32)
 
 
 def read_segment_masks(

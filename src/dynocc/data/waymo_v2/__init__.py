@@ -118,7 +118,6 @@ from dynocc.data.waymo_v2.schema import (
 from dynocc.data.waymo_v2.source import (
     _laser_codes,
     _open_segment,
-    _Unreadable,
     _WaymoFrames,
     open_segments,
 )

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dynocc.data.frame import Frame, Segment
+from dynocc.data.frame import Frame, Segment, unreadable_segment
 from dynocc.data.waymo_v2.boxes import _read_boxes
 from dynocc.data.waymo_v2.components import _range_image, _read_calibration, _read_vehicle_poses
 from dynocc.data.waymo_v2.parquet import (
@@ -102,23 +102,8 @@ def open_segments(
             result.append(_open_segment(root, name, codes, returns))
         except SourceError as error:
             log.error("waymo_v2: segment %s cannot be read: %s", name, error)
-            result.append(
-                Segment(name=name, source=SOURCE, num_frames=0, frames=_Unreadable(str(error)))
-            )
+            result.append(unreadable_segment(name, SOURCE, error))
     return result
-
-
-class _Unreadable:
-    """Frames of a segment that failed to open: raise its error when iterated."""
-
-    has_dynamic_labels = True
-
-    def __init__(self, message: str):
-        self.message = message
-
-    def __call__(self) -> Iterator[Frame]:
-        raise SourceError(self.message)
-        yield  # pragma: no cover
 
 
 def _open_segment(root: Path, name: str, codes: tuple[int, ...], returns: int) -> Segment:
