@@ -307,3 +307,77 @@ def _not_zombie(pid: int) -> bool:
         return Path(f"/proc/{pid}/stat").read_text().split()[2] != "Z"
     except OSError:
         return False
+
+
+# ----------------------------------------------------------------------------- stale stores
+
+
+class Interrupted(BaseException):
+    """Stands for a kill in the middle of a stage (nothing catches it)."""
+
+
+def test_a_store_never_mixes_two_configurations_and_readers_refuse_a_stale_one(
+    tiny_runs, tmp_path, monkeypatch, capsys
+):
+    import shutil
+
+    from dynocc.stages import hydra_entry, preprocess, train_segmenter
+    from dynocc.stages.preprocess import checked_store
+
+    root = tmp_path / "checkout"
+    shutil.copytree(tiny_runs[0] / "data", root / "data")
+    (root / "dvc.yaml").write_text("stages: {}\n")
+    monkeypatch.chdir(root)
+    manifest = root / "data/grids/manifest.json"
+    assert checked_store(compose_conf(TINY), "data/grids")["made_with"]["params"]["alpha"] == 0.9
+
+    # A re-run with another alpha, killed after its first segment: no manifest is left that
+    # lists segments of both configurations.
+    write = store.write_segment_grids
+    calls = []
+
+    def write_then_die(*args, **kwargs):
+        if calls:
+            raise Interrupted
+        calls.append(args[0])
+        write(*args, **kwargs)
+
+    monkeypatch.setattr(store, "write_segment_grids", write_then_die)
+    with pytest.raises(Interrupted):  # in this process, so that the patch applies
+        preprocess.run(compose_conf([*TINY, "preprocess.alpha=0.5", "preprocess.num_workers=1"]))
+    monkeypatch.setattr(store, "write_segment_grids", write)
+    assert len(calls) == 1 and not manifest.exists()
+    with pytest.raises(StoreError, match="manifest .* does not exist: run the preprocess"):
+        checked_store(compose_conf(TINY), "data/grids")
+
+    # Finished, the store is alpha 0.5 throughout; a reader configured with 0.9 refuses it,
+    # one line and exit 3, before any training.
+    preprocess.run(compose_conf([*TINY, "preprocess.alpha=0.5"]))
+    capsys.readouterr()  # the progress bars so far
+    assert checked_store(compose_conf([*TINY, "preprocess.alpha=0.5"]), "data/grids")
+    cfg = compose_conf([*TINY, "segmenter.checkpoint_dir=models/stale"])
+    with pytest.raises(SystemExit) as exited:
+        hydra_entry(train_segmenter.run, cfg)
+    err = capsys.readouterr().err.strip()
+    assert exited.value.code == 3 and len(err.splitlines()) == 1
+    assert "params.alpha=0.5" in err and "0.9" in err and "re-run preprocess" in err
+    assert not (root / "models/stale").exists(), "nothing trained"
+
+    # A bit-rotted store file is named before training starts.
+    good = compose_conf([*TINY, "preprocess.alpha=0.5", "segmenter.checkpoint_dir=models/rot"])
+    bad = sorted((root / "data/grids/segments").glob("*.npz"))[0]
+    damage_member(bad, largest_member(bad))
+    with pytest.raises(SystemExit) as exited:
+        hydra_entry(train_segmenter.run, good)
+    err = capsys.readouterr().err.strip()
+    assert exited.value.code == 3 and bad.name in err and len(err.splitlines()) == 1
+    assert not (root / "models/rot").exists()
+
+
+def test_masks_of_another_store_are_refused(tmp_path):
+    from dynocc.store.masks import check_masks
+
+    (tmp_path / "manifest.json").write_text('{"store_fingerprint": "aaaa", "segments": []}')
+    assert check_masks(tmp_path, {"fingerprint": "aaaa"})["store_fingerprint"] == "aaaa"
+    with pytest.raises(StoreError, match="another grid store.*re-run generate_masks"):
+        check_masks(tmp_path, {"fingerprint": "bbbb"})

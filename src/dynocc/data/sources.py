@@ -59,6 +59,18 @@ def open_segments(data_cfg: Any) -> list[Segment]:
     raise SourceError(f"data.source {data_cfg.source!r} has no reader")
 
 
+def source_fingerprint(data_cfg: Any) -> str | None:
+    """The fingerprint the producer of the configured data recorded (``simulate``'s, in its
+    manifest), or None (real data: its files are what they are)."""
+    if data_cfg.source != "sim":
+        return None
+    path = Path(data_cfg.root) / "manifest.json"
+    try:
+        return json.loads(path.read_text()).get("fingerprint")
+    except (OSError, ValueError):
+        return None
+
+
 def _open_archive(path: Path, entry: dict) -> Segment:
     """One simulator archive; an unreadable one becomes an :func:`unreadable_segment` (its
     error raised when it is iterated), so the stage skips and lists it."""

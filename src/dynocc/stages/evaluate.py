@@ -53,6 +53,7 @@ from dynocc.lit.predictor_data import PredictorDataModule
 from dynocc.metrics import METRIC_NAMES, horizon_seconds
 from dynocc.report import draw_figures, render_report
 from dynocc.stages import make_trainer, tracked_run
+from dynocc.stages.train_predictor import check_inputs
 from dynocc.tracking import SweepContext
 
 log = logging.getLogger(__name__)
@@ -64,6 +65,7 @@ PLOT_WIDE_DIR = Path("plots/eval_by_horizon")
 
 def _datamodule(cfg: DictConfig, mask_source: str | None) -> PredictorDataModule:
     pred, ev = cfg.predictor, cfg.evaluate
+    check_inputs(cfg, ev.store_dir, ev.masks_dir, mask_source)
     return PredictorDataModule(
         ev.store_dir,
         window=pred.window,

@@ -27,6 +27,7 @@ from dynocc.lit.segmenter import SegmenterModule
 from dynocc.lit.segmenter_data import segment_inputs, segmenter_in_channels
 from dynocc.metrics.segmentation import confusion_counts, merge_scopes, metrics_from_counts
 from dynocc.stages import make_trainer, tracked_run
+from dynocc.stages.preprocess import checked_store
 from dynocc.store import grids as store
 from dynocc.store.masks import MANIFEST, write_masks
 from dynocc.tracking import SweepContext
@@ -64,7 +65,7 @@ def run(
             f"{checkpoint} was trained with {module.hparams.in_channels}"
         )
     store_dir = Path(cfg.segmenter.store_dir)
-    manifest = store.read_manifest(store_dir / "manifest.json")
+    manifest = checked_store(cfg, store_dir)
     out_dir = output_dir / cfg.masks.out_dir
     counts = {
         split: {"occupied": np.zeros(4, np.int64), "all": np.zeros(4, np.int64)}
@@ -97,7 +98,9 @@ def run(
             )
             counts[entry["split"]]["all"] += confusion_counts(predicted, grids.dynamic_mask)
         store.write_manifest(
-            out_dir / MANIFEST, manifest["segments"], extra={"checkpoint": str(checkpoint)}
+            out_dir / MANIFEST,
+            manifest["segments"],
+            extra={"checkpoint": str(checkpoint), "store_fingerprint": manifest["fingerprint"]},
         )
         metrics = {
             split: merge_scopes(metrics_from_counts(c["occupied"]), metrics_from_counts(c["all"]))

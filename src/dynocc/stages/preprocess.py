@@ -19,6 +19,7 @@ the others continue. If every segment fails the stage fails.
 
 from __future__ import annotations
 
+import json
 import logging
 import time
 from dataclasses import asdict
@@ -30,7 +31,7 @@ from omegaconf import DictConfig, OmegaConf
 from dynocc import io
 from dynocc.config import validate_config
 from dynocc.data.frame import Segment
-from dynocc.data.sources import has_dynamic_labels, open_segments
+from dynocc.data.sources import has_dynamic_labels, open_segments, source_fingerprint
 from dynocc.errors import FrameError, SourceError
 from dynocc.grids import GridSpec
 from dynocc.representations import (
@@ -71,6 +72,22 @@ def representation_params(cfg: DictConfig) -> RepresentationParams:
     )
 
 
+def store_identity(cfg: DictConfig) -> dict:
+    """What makes a grid store, as JSON values: the source, its reader's options (real
+    data) and the representation parameters. ``preprocess`` records it in the manifest and
+    every stage that reads the store checks it (:func:`dynocc.store.grids.check_store`)."""
+    identity: dict = {"source": cfg.data.source, "params": asdict(representation_params(cfg))}
+    if cfg.data.source != "sim":  # the reader's options (lidars, returns, ...) shape the frames
+        identity["reader"] = OmegaConf.to_container(cfg.data[cfg.data.source], resolve=True)
+    return json.loads(json.dumps(identity, default=str))
+
+
+def checked_store(cfg: DictConfig, store_dir: str | Path, verify_files: bool = True) -> dict:
+    """The manifest of ``store_dir`` after :func:`dynocc.store.grids.check_store` against
+    this configuration's :func:`store_identity`."""
+    return store.check_store(store_dir, store_identity(cfg), verify_files=verify_files)
+
+
 def _process_one(
     segment: Segment, params: RepresentationParams, path: str, fingerprint: str
 ) -> dict:
@@ -105,14 +122,16 @@ def run(
     segments = open_segments(cfg.data)
     if not segments:
         raise FrameError(f"data source {cfg.data.source} at {cfg.data.root} has no segments")
-    fingerprint_inputs = {"params": asdict(params), "source": cfg.data.source}
-    if cfg.data.source != "sim":  # the reader's options (lidars, returns, ...) shape the frames
-        fingerprint_inputs["reader"] = OmegaConf.to_container(
-            cfg.data[cfg.data.source], resolve=True
-        )
-    fingerprint = io.fingerprint(fingerprint_inputs)
+    made_with = store_identity(cfg)
+    # The simulator's fingerprint too: new archives under the same parameters are new input.
+    fingerprint = io.fingerprint({**made_with, "input": source_fingerprint(cfg.data)})
     paths = {s.name: out_dir / "segments" / f"{s.name}.npz" for s in segments}
     todo = [s for s in segments if not store.is_complete(paths[s.name], fingerprint)]
+    manifest_path = out_dir / "manifest.json"
+    if todo and manifest_path.exists():
+        # Never leave a manifest that lists segments of two configurations: it comes back
+        # when every segment is written.
+        manifest_path.unlink()
     log.info("preprocess: %d segments, %d to process", len(segments), len(todo))
 
     with tracked_run(cfg, "preprocess", sweep=sweep) as tracker:
@@ -149,9 +168,11 @@ def run(
             for s in good
         ]
         store.write_manifest(
-            out_dir / "manifest.json",
+            manifest_path,
             entries,
             extra={
+                "fingerprint": fingerprint,
+                "made_with": made_with,
                 "source": cfg.data.source,
                 "grid": {"size_cells": params.spec.size, "resolution_m": params.spec.resolution_m},
                 "rgm_offsets": list(params.rgm_offsets),

@@ -89,6 +89,9 @@ def run(
     ]
     expected = fingerprint(sim_cfg, cfg.seed)
     todo = [i for i, path in enumerate(paths) if not archive.is_complete(path, expected)]
+    manifest_path = root / "manifest.json"
+    if todo and manifest_path.exists():
+        manifest_path.unlink()  # written again once every archive is there
     log.info("simulate: %d segments configured, %d to simulate", len(paths), len(todo))
 
     with tracked_run(cfg, "simulate", sweep=sweep) as tracker:
@@ -103,7 +106,7 @@ def run(
         wall_s = time.perf_counter() - started
         per_segment = [archive.read_attrs(path)["stats"] for path in paths]
 
-        manifest = {"source": "sim", "seed": cfg.seed, "segments": []}
+        manifest = {"source": "sim", "seed": cfg.seed, "fingerprint": expected, "segments": []}
         for path in paths:
             segment = archive.read_segment(path)
             manifest["segments"].append(
@@ -113,7 +116,7 @@ def run(
                     "frames": segment.num_frames,
                 }
             )
-        io.write_json(root / "manifest.json", manifest)
+        io.write_json(manifest_path, manifest)
 
         metrics = _summarise(per_segment, wall_s, simulated_now)
         io.write_json(metrics_path, metrics)

@@ -46,7 +46,9 @@ from dynocc.lit.precision import EVALUATION_PRECISION
 from dynocc.lit.predictor import PredictorModule
 from dynocc.lit.predictor_data import PredictorDataModule
 from dynocc.stages import make_trainer, mlflow_logger, tracked_run, variant_parent
+from dynocc.stages.preprocess import checked_store
 from dynocc.store.masks import MANIFEST as MASKS_MANIFEST
+from dynocc.store.masks import check_masks
 from dynocc.tracking import SweepContext
 
 log = logging.getLogger(__name__)
@@ -80,6 +82,14 @@ def mask_source(cfg: DictConfig) -> str | None:
     return pred.mask_source if reads_masks(pred.model) else None
 
 
+def check_inputs(cfg: DictConfig, store_dir: str, masks_dir: str, source: str | None) -> None:
+    """Refuse a grid store that does not fit the configuration or is damaged, and masks
+    made from another store (:class:`dynocc.errors.StoreError`), before any training."""
+    manifest = checked_store(cfg, store_dir)
+    if source == "predicted":
+        check_masks(masks_dir, manifest)
+
+
 def build_datamodule(cfg: DictConfig) -> PredictorDataModule:
     pred = cfg.predictor
     source = mask_source(cfg)
@@ -88,6 +98,7 @@ def build_datamodule(cfg: DictConfig) -> PredictorDataModule:
             f"predictor.mask_source=predicted needs the generate_masks output in "
             f"predictor.masks_dir={pred.masks_dir}: run `dvc repro generate_masks` first"
         )
+    check_inputs(cfg, pred.store_dir, pred.masks_dir, source)
     return PredictorDataModule(
         pred.store_dir,
         window=pred.window,

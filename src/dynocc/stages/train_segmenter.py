@@ -32,6 +32,7 @@ from dynocc.lit.segmenter_data import SegmenterDataModule
 from dynocc.metrics.segmentation import ALL_CELLS_SUFFIX, METRIC_NAMES, threshold_baseline_metrics
 from dynocc.models import count_parameters
 from dynocc.stages import make_trainer, mlflow_logger, tracked_run, variant_parent
+from dynocc.stages.preprocess import checked_store
 from dynocc.tracking import SweepContext
 
 log = logging.getLogger(__name__)
@@ -100,6 +101,7 @@ def run(
     if resuming:
         read_checkpoint(resume)  # refuse a crafted or corrupt file before Lightning reads it
 
+    checked_store(cfg, seg.store_dir)  # a stale or damaged store stops here, before training
     datamodule = SegmenterDataModule(
         seg.store_dir,
         offsets,

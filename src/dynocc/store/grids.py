@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass, fields
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -151,6 +152,52 @@ def write_manifest(path: Path | str, entries: list[dict], extra: dict | None = N
     manifest = {**(extra or {}), "segments": entries}
     manifest["splits"] = {s: [e["name"] for e in entries if e["split"] == s] for s in SPLITS}
     io.write_json(path, manifest)
+
+
+def _flatten(value: Any, prefix: str = "") -> dict[str, Any]:
+    if isinstance(value, dict):
+        flat: dict[str, Any] = {}
+        for key, item in value.items():
+            flat.update(_flatten(item, f"{prefix}{key}."))
+        return flat
+    return {prefix.rstrip("."): value}
+
+
+def check_store(store_dir: Path | str, made_with: dict, verify_files: bool = True) -> dict:
+    """The manifest of the store in ``store_dir`` once it is known to fit this configuration:
+    it was ``made_with`` the same source and representation parameters (``made_with`` as
+    :func:`dynocc.stages.preprocess.store_identity` gives it), and every segment file is
+    intact (CRC) and carries the manifest's fingerprint.
+
+    Raises :class:`StoreError`, one line naming the first setting that differs (with both
+    values) or the first bad file, so a stage refuses a stale or damaged store before it
+    trains on it."""
+    store_dir = Path(store_dir)
+    manifest = read_manifest(store_dir / "manifest.json")
+    recorded = manifest.get("made_with")
+    if recorded is None:
+        raise StoreError(
+            f"store {store_dir} records no configuration (made by an older dynocc): "
+            "re-run preprocess (dvc repro preprocess)"
+        )
+    if recorded != made_with:
+        theirs, ours = _flatten(recorded), _flatten(made_with)
+        key = next(k for k in sorted(set(theirs) | set(ours)) if theirs.get(k) != ours.get(k))
+        raise StoreError(
+            f"store {store_dir} was made with {key}={theirs.get(key)!r}, this configuration has "
+            f"{ours.get(key)!r}: re-run preprocess (dvc repro preprocess) or point the stage "
+            "at a store made with it"
+        )
+    if verify_files:
+        for entry in manifest["segments"]:
+            path = store_dir / entry["file"]
+            verify(path)
+            if read_attrs(path).get("fingerprint") != manifest.get("fingerprint"):
+                raise StoreError(
+                    f"store file {path} was made by another configuration than its manifest "
+                    "(an interrupted preprocess?): re-run preprocess"
+                )
+    return manifest
 
 
 def read_manifest(path: Path | str) -> dict:

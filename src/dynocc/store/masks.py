@@ -5,7 +5,8 @@ Layout, beside the grid store and mirroring it::
     <masks_dir>/segments/<name>.npz   predicted_mask (T, H, W) bool, bit-packed along W
                                       probability    (T, H, W) float16, softmax P(dynamic)
                                       width          ()        int, W (to unpack the bits)
-    <masks_dir>/manifest.json         segments and splits, as the grid store's manifest
+    <masks_dir>/manifest.json         segments and splits, as the grid store's manifest,
+                                      the checkpoint and the grid store's fingerprint
 
 Writes are atomic (temp file, then rename). This module is the only code that reads or
 writes the format.
@@ -25,6 +26,27 @@ MANIFEST = "manifest.json"
 # Where the mask that splits a predictor's inputs comes from: the ground truth, the
 # segmenter's predictions (this format), or none (every cell static).
 MASK_SOURCES = ("gt", "predicted", "none")
+
+
+def check_masks(masks_dir: Path | str, store_manifest: dict) -> dict:
+    """The masks manifest of ``masks_dir`` once it is known to come from the grid store of
+    ``store_manifest`` (the store fingerprint ``generate_masks`` recorded): StoreError
+    otherwise, so a predictor never reads the masks of another store."""
+    import json
+
+    path = Path(masks_dir) / MANIFEST
+    if not path.exists():
+        raise StoreError(f"predicted masks {path} do not exist: run generate_masks first")
+    try:
+        manifest = json.loads(path.read_text())
+    except ValueError as error:
+        raise StoreError(f"predicted masks manifest {path} is not valid JSON: {error}") from None
+    if manifest.get("store_fingerprint") != store_manifest.get("fingerprint"):
+        raise StoreError(
+            f"predicted masks in {masks_dir} were made from another grid store than this one: "
+            "re-run generate_masks (dvc repro generate_masks)"
+        )
+    return manifest
 
 
 def masks_path(masks_dir: Path | str, name: str) -> Path:
