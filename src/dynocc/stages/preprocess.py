@@ -19,6 +19,7 @@ the others continue. If every segment fails the stage fails.
 
 from __future__ import annotations
 
+import json
 import logging
 import time
 from dataclasses import asdict
@@ -30,7 +31,7 @@ from omegaconf import DictConfig, OmegaConf
 from dynocc import io
 from dynocc.config import validate_config
 from dynocc.data.frame import Segment
-from dynocc.data.sources import has_dynamic_labels, open_segments
+from dynocc.data.sources import has_dynamic_labels, open_segments, source_fingerprint
 from dynocc.errors import FrameError, SourceError
 from dynocc.grids import GridSpec
 from dynocc.representations import (
@@ -71,6 +72,22 @@ def representation_params(cfg: DictConfig) -> RepresentationParams:
     )
 
 
+def store_identity(cfg: DictConfig) -> dict:
+    """What makes a grid store, as JSON values: the source, its reader's options (real
+    data) and the representation parameters. ``preprocess`` records it in the manifest and
+    every stage that reads the store checks it (:func:`dynocc.store.grids.check_store`)."""
+    identity: dict = {"source": cfg.data.source, "params": asdict(representation_params(cfg))}
+    if cfg.data.source != "sim":  # the reader's options (lidars, returns, ...) shape the frames
+        identity["reader"] = OmegaConf.to_container(cfg.data[cfg.data.source], resolve=True)
+    return json.loads(json.dumps(identity, default=str))
+
+
+def checked_store(cfg: DictConfig, store_dir: str | Path, verify_files: bool = True) -> dict:
+    """The manifest of ``store_dir`` after :func:`dynocc.store.grids.check_store` against
+    this configuration's :func:`store_identity`."""
+    return store.check_store(store_dir, store_identity(cfg), verify_files=verify_files)
+
+
 def _process_one(
     segment: Segment, params: RepresentationParams, path: str, fingerprint: str
 ) -> dict:
@@ -84,9 +101,10 @@ def _process_one(
     except (FrameError, SourceError) as error:
         return {"name": segment.name, "error": str(error)}
     stats_dict = asdict(stats)
-    stats_dict["wall_seconds"] = time.perf_counter() - started
+    timings = {"seconds": stats_dict.pop("seconds"), "wall_seconds": time.perf_counter() - started}
+    # Timings stay out of the store file, so that its bytes repeat; they go to the metrics.
     store.write_segment_grids(path, grids, attrs={"fingerprint": fingerprint, "stats": stats_dict})
-    return {"name": segment.name, "stats": stats_dict}
+    return {"name": segment.name, "stats": stats_dict, "timings": timings}
 
 
 def run(
@@ -104,14 +122,16 @@ def run(
     segments = open_segments(cfg.data)
     if not segments:
         raise FrameError(f"data source {cfg.data.source} at {cfg.data.root} has no segments")
-    fingerprint_inputs = {"params": asdict(params), "source": cfg.data.source}
-    if cfg.data.source != "sim":  # the reader's options (lidars, returns, ...) shape the frames
-        fingerprint_inputs["reader"] = OmegaConf.to_container(
-            cfg.data[cfg.data.source], resolve=True
-        )
-    fingerprint = io.fingerprint(fingerprint_inputs)
+    made_with = store_identity(cfg)
+    # The simulator's fingerprint too: new archives under the same parameters are new input.
+    fingerprint = io.fingerprint({**made_with, "input": source_fingerprint(cfg.data)})
     paths = {s.name: out_dir / "segments" / f"{s.name}.npz" for s in segments}
     todo = [s for s in segments if not store.is_complete(paths[s.name], fingerprint)]
+    manifest_path = out_dir / "manifest.json"
+    if todo and manifest_path.exists():
+        # Never leave a manifest that lists segments of two configurations: it comes back
+        # when every segment is written.
+        manifest_path.unlink()
     log.info("preprocess: %d segments, %d to process", len(segments), len(todo))
 
     with tracked_run(cfg, "preprocess", sweep=sweep) as tracker:
@@ -148,16 +168,21 @@ def run(
             for s in good
         ]
         store.write_manifest(
-            out_dir / "manifest.json",
+            manifest_path,
             entries,
             extra={
+                "fingerprint": fingerprint,
+                "made_with": made_with,
                 "source": cfg.data.source,
                 "grid": {"size_cells": params.spec.size, "resolution_m": params.spec.resolution_m},
                 "rgm_offsets": list(params.rgm_offsets),
             },
         )
         all_stats = [store.read_attrs(paths[s.name])["stats"] for s in good]
-        metrics = summarise(all_stats, wall_s, len(todo) - len(failed), failed)
+        timings = [
+            r["timings"] | {"frames": r["stats"]["frames"]} for r in results if "timings" in r
+        ]
+        metrics = summarise(all_stats, timings, wall_s, failed)
         metrics["free_space"] = params.free_space
         shown = _free_space_segment(entries, good)
         fractions, sgms = free_space_comparison(shown, params, cfg.preprocess.figure_frame)
@@ -224,26 +249,31 @@ def _write_free_space_figure(
 
 
 def summarise(
-    all_stats: list[dict], wall_s: float, processed_now: int, failed: dict[str, str]
+    all_stats: list[dict], timings: list[dict], wall_s: float, failed: dict[str, str]
 ) -> dict:
-    """``metrics/preprocess.json``: counts, per-step timings, ground quality, cell fractions."""
+    """``metrics/preprocess.json``: counts, ground quality and cell fractions over every
+    segment of the store; per-step timings over the segments processed now (``timings``:
+    per segment ``seconds`` by step and ``frames``; None when every segment was resumed)."""
     frames = sum(s["frames"] for s in all_stats)
     tp = sum(s["ground_tp"] for s in all_stats)
     fp = sum(s["ground_fp"] for s in all_stats)
     fn = sum(s["ground_fn"] for s in all_stats)
     cells = {name: sum(s["cells"][name] for s in all_stats) for name in all_stats[0]["cells"]}
     total_cells = max(sum(cells.values()), 1)
-    step_ms = {
-        step: 1000 * sum(s["seconds"][step] for s in all_stats) / max(frames, 1) for step in STEPS
-    }
+    frames_now = sum(t["frames"] for t in timings)
+    step_ms = (
+        {step: 1000 * sum(t["seconds"][step] for t in timings) / frames_now for step in STEPS}
+        if frames_now
+        else None
+    )
     metrics = {
         "segments": len(all_stats),
-        "segments_processed_now": processed_now,
+        "segments_processed_now": len(timings),
         "frames": frames,
         "points_per_frame": round(sum(s["points"] for s in all_stats) / max(frames, 1), 1),
         "dropped_nonfinite_points": sum(s["dropped_nonfinite"] for s in all_stats),
-        "seconds_per_frame": round(sum(step_ms.values()) / 1000, 5),
-        "ms_per_frame": {step: round(ms, 3) for step, ms in step_ms.items()},
+        "seconds_per_frame": round(sum(step_ms.values()) / 1000, 5) if step_ms else None,
+        "ms_per_frame": {step: round(ms, 3) for step, ms in step_ms.items()} if step_ms else None,
         "wall_seconds": round(wall_s, 2),
         "ground_precision": round(tp / (tp + fp), 5) if tp + fp else None,
         "ground_recall": round(tp / (tp + fn), 5) if tp + fn else None,

@@ -8,9 +8,9 @@ Writes are atomic (temp file, then rename): a segment file that exists is comple
 from __future__ import annotations
 
 import json
-import zipfile
 from dataclasses import dataclass, fields
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -77,22 +77,13 @@ def write_segment_grids(path: Path | str, grids: SegmentGrids, attrs: dict | Non
     io.save_npz(path, **arrays)
 
 
-def _load(path: Path):
-    if not path.exists():
-        raise StoreError(f"store file {path} does not exist")
-    try:
-        return np.load(path, allow_pickle=False)
-    except (OSError, ValueError, zipfile.BadZipFile) as error:
-        raise StoreError(f"store file {path} is corrupt: {error}") from error
-
-
 def read_segment_grids(path: Path | str) -> SegmentGrids:
+    """The grids of one store file; :class:`StoreError` naming it when it is missing or
+    corrupt."""
     path = Path(path)
-    with _load(path) as data:
-        try:
-            values = {f.name: data[f.name] for f in fields(SegmentGrids)}
-        except (KeyError, OSError, ValueError, zipfile.BadZipFile, EOFError) as error:
-            raise StoreError(f"store file {path} is incomplete or corrupt: {error}") from error
+    values = io.read_npz(
+        path, StoreError, "store file", keys=[f.name for f in fields(SegmentGrids)]
+    )
     width = values["sgm"].shape[-1]
     values["dynamic_mask"] = np.unpackbits(values["dynamic_mask"], axis=-1, count=width).astype(
         bool
@@ -103,15 +94,23 @@ def read_segment_grids(path: Path | str) -> SegmentGrids:
 
 
 def read_attrs(path: Path | str) -> dict:
-    with _load(Path(path)) as data:
-        return json.loads(str(data["attrs_json"])) if "attrs_json" in data.files else {}
+    """The ``attrs`` a store file was written with (empty if none)."""
+    data = io.read_npz(path, StoreError, "store file", keys=("attrs_json",), required=False)
+    return json.loads(str(data["attrs_json"])) if "attrs_json" in data else {}
+
+
+def verify(path: Path | str) -> None:
+    """:class:`StoreError` naming ``path`` unless every member passes its CRC check."""
+    io.verify_npz(path, StoreError, "store file")
 
 
 def is_complete(path: Path | str, fingerprint: str | None = None) -> bool:
-    """True when ``path`` holds a whole segment written by a producer with ``fingerprint``."""
+    """True when ``path`` holds a whole, intact segment (every member passes its CRC check)
+    written by a producer with ``fingerprint``."""
     if not Path(path).exists():
         return False
     try:
+        verify(path)
         attrs = read_attrs(path)
     except (StoreError, ValueError, KeyError):
         return False
@@ -153,6 +152,52 @@ def write_manifest(path: Path | str, entries: list[dict], extra: dict | None = N
     manifest = {**(extra or {}), "segments": entries}
     manifest["splits"] = {s: [e["name"] for e in entries if e["split"] == s] for s in SPLITS}
     io.write_json(path, manifest)
+
+
+def _flatten(value: Any, prefix: str = "") -> dict[str, Any]:
+    if isinstance(value, dict):
+        flat: dict[str, Any] = {}
+        for key, item in value.items():
+            flat.update(_flatten(item, f"{prefix}{key}."))
+        return flat
+    return {prefix.rstrip("."): value}
+
+
+def check_store(store_dir: Path | str, made_with: dict, verify_files: bool = True) -> dict:
+    """The manifest of the store in ``store_dir`` once it is known to fit this configuration:
+    it was ``made_with`` the same source and representation parameters (``made_with`` as
+    :func:`dynocc.stages.preprocess.store_identity` gives it), and every segment file is
+    intact (CRC) and carries the manifest's fingerprint.
+
+    Raises :class:`StoreError`, one line naming the first setting that differs (with both
+    values) or the first bad file, so a stage refuses a stale or damaged store before it
+    trains on it."""
+    store_dir = Path(store_dir)
+    manifest = read_manifest(store_dir / "manifest.json")
+    recorded = manifest.get("made_with")
+    if recorded is None:
+        raise StoreError(
+            f"store {store_dir} records no configuration (made by an older dynocc): "
+            "re-run preprocess (dvc repro preprocess)"
+        )
+    if recorded != made_with:
+        theirs, ours = _flatten(recorded), _flatten(made_with)
+        key = next(k for k in sorted(set(theirs) | set(ours)) if theirs.get(k) != ours.get(k))
+        raise StoreError(
+            f"store {store_dir} was made with {key}={theirs.get(key)!r}, this configuration has "
+            f"{ours.get(key)!r}: re-run preprocess (dvc repro preprocess) or point the stage "
+            "at a store made with it"
+        )
+    if verify_files:
+        for entry in manifest["segments"]:
+            path = store_dir / entry["file"]
+            verify(path)
+            if read_attrs(path).get("fingerprint") != manifest.get("fingerprint"):
+                raise StoreError(
+                    f"store file {path} was made by another configuration than its manifest "
+                    "(an interrupted preprocess?): re-run preprocess"
+                )
+    return manifest
 
 
 def read_manifest(path: Path | str) -> dict:
