@@ -202,6 +202,7 @@ predictor:
   ss_start: 1.0
   ss_steps: null
   num_workers: 0
+  resume: false
   mode1:
     max_epochs: 2
     lr: 0.003

@@ -135,6 +135,7 @@ predictor:
   ss_start: 1.0               # RNN baselines, mode 2: scheduled sampling from this
   ss_steps: null              # ... down to 0 over this many steps; null: the whole mode-2 run
   num_workers: 0
+  resume: false               # continue each mode from <checkpoint_root>/<name>/resume_mode<m>.ckpt (written every epoch) if it exists
   mode1: {max_epochs: 2, lr: 0.003}   # the paper: lr 1e-4 (conf/experiment/paper.yaml)
   mode2: {max_epochs: 1, lr: 0.0003}  # the paper: lr 1e-5
   networks:                   # CPU demo sizes; the paper's are in conf/experiment/paper.yaml

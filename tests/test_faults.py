@@ -15,6 +15,7 @@ from __future__ import annotations
 import hashlib
 import os
 import signal
+import socket
 import stat
 import subprocess
 import sys
@@ -381,3 +382,201 @@ def test_masks_of_another_store_are_refused(tmp_path):
     assert check_masks(tmp_path, {"fingerprint": "aaaa"})["store_fingerprint"] == "aaaa"
     with pytest.raises(StoreError, match="another grid store.*re-run generate_masks"):
         check_masks(tmp_path, {"fingerprint": "bbbb"})
+
+
+# ----------------------------------------------------------------------------- exact resume
+
+
+class KillAt:
+    """A Lightning callback that stops training like a kill would, at the start of batch
+    ``batch`` of epoch ``epoch`` (of predictor mode ``mode``, if given)."""
+
+    def __new__(cls, epoch: int, batch: int, mode: int | None = None):
+        from lightning.pytorch.callbacks import Callback
+
+        class _KillAt(Callback):
+            def on_train_batch_start(self, trainer, module, _batch, batch_idx):
+                if mode is not None and module.hparams.get("mode") != mode:
+                    return
+                if trainer.current_epoch == epoch and batch_idx == batch:
+                    raise Interrupted
+
+        return _KillAt()
+
+
+def _without_timings(value, prefix: str = "") -> dict:
+    """A stage's result flattened to ``{"a.b": value}``, without its timings."""
+    flat = {}
+    for key, item in value.items():
+        if "seconds" in key:
+            continue
+        if isinstance(item, dict):
+            flat.update(_without_timings(item, f"{prefix}{key}."))
+        else:
+            flat[f"{prefix}{key}"] = item
+    return flat
+
+
+RESUME_CASES = {
+    "segmenter": (
+        "train_segmenter",
+        [
+            "segmenter.max_epochs=3",
+            "segmenter.checkpoint_dir=models/seg",
+            "segmenter.metrics_path=metrics/seg.json",
+        ],
+        "segmenter.resume=true",
+        {"epoch": 1, "batch": 1},
+    ),
+    "predictor-mode1": (
+        "train_predictor",
+        [
+            "predictor.model=prednet",
+            "predictor.name=p",
+            "predictor.mode1.max_epochs=3",
+            "predictor.mode2.max_epochs=2",
+        ],
+        "predictor.resume=true",
+        {"epoch": 1, "batch": 0, "mode": 1},
+    ),
+    "predictor-mode2": (
+        "train_predictor",
+        [
+            "predictor.model=prednet",
+            "predictor.name=p",
+            "predictor.mode1.max_epochs=2",
+            "predictor.mode2.max_epochs=3",
+        ],
+        "predictor.resume=true",
+        {"epoch": 2, "batch": 0, "mode": 2},
+    ),
+}
+
+
+@pytest.mark.parametrize("case", sorted(RESUME_CASES))
+def test_a_killed_training_resumes_to_the_metrics_of_an_uninterrupted_one(
+    tiny_runs, tmp_path, monkeypatch, case
+):
+    import importlib
+    import shutil
+
+    stage_name, overrides, resume, kill = RESUME_CASES[case]
+    stage = importlib.import_module(f"dynocc.stages.{stage_name}")
+    make_trainer = stage.make_trainer
+    results, weights = {}, {}
+    for run in ("uninterrupted", "killed"):
+        root = tmp_path / run
+        shutil.copytree(tiny_runs[0] / "data", root / "data")
+        (root / "dvc.yaml").write_text("stages: {}\n")
+        monkeypatch.chdir(root)
+        cfg = [*TINY, *overrides, "predictor.mask_source=gt"]
+        if run == "killed":
+
+            def killing(cfg_, max_epochs, logger, callbacks, **kwargs):
+                return make_trainer(
+                    cfg_, max_epochs, logger, [*callbacks, KillAt(**kill)], **kwargs
+                )
+
+            monkeypatch.setattr(stage, "make_trainer", killing)
+            with pytest.raises(Interrupted):
+                stage.run(compose_conf(cfg))
+            monkeypatch.setattr(stage, "make_trainer", make_trainer)
+            cfg = [*cfg, resume]
+        results[run] = _without_timings(stage.run(compose_conf(cfg)))
+        weights[run] = {
+            path.name: read_checkpoint(path)["state_dict"]
+            for path in sorted((root / "models").rglob("*.ckpt"))
+        }
+    killed, uninterrupted = results["killed"], results["uninterrupted"]
+    assert killed.keys() == uninterrupted.keys()
+    for key, value in uninterrupted.items():
+        if isinstance(value, float):
+            assert killed[key] == pytest.approx(value, abs=1e-6, rel=0), key
+        else:
+            assert killed[key] == value, key
+    # The weights of every checkpoint (best and last, each mode) are those of the
+    # uninterrupted run.
+    assert weights["killed"].keys() == weights["uninterrupted"].keys()
+    for name, state in weights["uninterrupted"].items():
+        for key, tensor in state.items():
+            torch.testing.assert_close(weights["killed"][name][key], tensor, rtol=0, atol=1e-6)
+
+
+def test_a_resumable_checkpoint_of_another_configuration_is_refused(
+    tiny_runs, tmp_path, monkeypatch, capsys
+):
+    import shutil
+
+    from dynocc.stages import hydra_entry, train_segmenter
+
+    shutil.copytree(tiny_runs[0] / "data", tmp_path / "data")
+    (tmp_path / "dvc.yaml").write_text("stages: {}\n")
+    monkeypatch.chdir(tmp_path)
+    base = [*TINY, "segmenter.checkpoint_dir=models/seg", "segmenter.metrics_path=metrics/seg.json"]
+    train_segmenter.run(compose_conf(base))
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as exited:
+        hydra_entry(
+            train_segmenter.run, compose_conf([*base, "segmenter.resume=true", "segmenter.lr=0.5"])
+        )
+    err = capsys.readouterr().err.strip()
+    assert exited.value.code == 3 and len(err.splitlines()) == 1, err
+    assert (
+        "last.ckpt was written by another configuration" in err and "segmenter.resume=false" in err
+    )
+
+
+# ----------------------------------------------------------------------------- MLflow runs
+
+
+def test_the_run_of_a_killed_stage_is_marked_killed_at_the_next_start(workdir):
+    from mlflow.tracking import MlflowClient
+
+    from dynocc.tracking import HOST_TAG, PID_TAG, stage_run, tracking_uri
+
+    gone = subprocess.Popen([sys.executable, "-c", "pass"])
+    gone.wait()
+    with stage_run("simulate", {}) as first:
+        pass
+    client = MlflowClient(tracking_uri(workdir))
+    # What kill -9 leaves: a RUNNING run whose process is gone, and one of a live process
+    # (a parallel sweep job) that must stay RUNNING.
+    experiment = client.get_run(first.run_id).info.experiment_id
+    dead = client.create_run(
+        experiment,
+        run_name="preprocess",
+        tags={HOST_TAG: socket.gethostname(), PID_TAG: str(gone.pid)},
+    )
+    live = client.create_run(
+        experiment,
+        run_name="preprocess",
+        tags={HOST_TAG: socket.gethostname(), PID_TAG: str(os.getppid())},
+    )
+    with stage_run("preprocess", {}):
+        pass
+    assert client.get_run(dead.info.run_id).info.status == "KILLED"
+    assert client.get_run(live.info.run_id).info.status == "RUNNING"
+
+
+def test_sigterm_stops_a_stage_with_status_143_and_a_killed_run(workdir):
+    from mlflow.tracking import MlflowClient
+
+    from dynocc.tracking import tracking_uri
+
+    script = workdir / "stage.py"
+    script.write_text(
+        "import time\n"
+        "from dynocc.tracking import stage_run\n"
+        "with stage_run('simulate', {}):\n"
+        "    print('ready', flush=True)\n"
+        "    time.sleep(60)\n"
+    )
+    process = subprocess.Popen(
+        [sys.executable, str(script)], cwd=workdir, stdout=subprocess.PIPE, text=True
+    )
+    assert process.stdout.readline().strip() == "ready"
+    process.send_signal(signal.SIGTERM)
+    assert process.wait(timeout=30) == 143
+    client = MlflowClient(tracking_uri(workdir))
+    (run,) = client.search_runs([client.get_experiment_by_name("dynocc").experiment_id])
+    assert run.info.status == "KILLED"

@@ -549,17 +549,17 @@ PINNED_SEGMENTER_PARAMETERS = 106786  # SalsaNext at width 0.125, 5 input channe
 PINNED_PREDICTOR_PARAMETERS = {"double_prong_predicted": 5686, "prednet": 2880, "prednet_ego": 2880}
 PINNED_PREDICTOR_TEST_MSE = {
     # Implicit with the residual output: they start as the last frame (test MSE 0.0107295).
-    "double_prong_predicted": {"mode1": 0.01108, "mode2": 0.01091},
-    "prednet": {"mode1": 0.010677, "mode2": 0.010587},
-    # Starts as the constant-velocity baseline (test MSE 0.0061078); the residual head
-    # learns in mode 1 already.
-    "prednet_ego": {"mode1": 0.005972, "mode2": 0.005953},
+    "double_prong_predicted": {"mode1": 0.011087, "mode2": 0.010946},
+    "prednet": {"mode1": 0.01099, "mode2": 0.01088},
+    # Starts as the constant-velocity baseline (test MSE 0.0061078); one tiny training
+    # window and a few steps leave it above that baseline.
+    "prednet_ego": {"mode1": 0.006598, "mode2": 0.006455},
 }
 PINNED_EVAL_MSE = {
-    "double_prong_predicted": 0.0109099,
-    "prednet": 0.010587,
-    "prednet_ego": 0.0059528,
-    "prednet_ego_planned": 0.0061639,
+    "double_prong_predicted": 0.0109457,
+    "prednet": 0.0108799,
+    "prednet_ego": 0.0064548,
+    "prednet_ego_planned": 0.0066582,
     "last_frame": 0.0107295,
     "constant_velocity_last_frame": 0.0061078,
     "ego_compensated_last_frame": 0.006324,

@@ -21,7 +21,10 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import signal
+import socket
 import subprocess
+import threading
 import time
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
@@ -29,6 +32,9 @@ from pathlib import Path
 from typing import Any
 
 PARENT_TAG = "mlflow.parentRunId"
+# Which process runs a stage's MLflow run: a later stage closes the runs of dead ones.
+HOST_TAG = "dynocc.host"
+PID_TAG = "dynocc.pid"
 
 
 @dataclass
@@ -193,17 +199,75 @@ def stage_run(
     if sweep is not None:
         tags[PARENT_TAG] = _resolve_parent(client, experiment_id, sweep)
         tags.update(sweep.tags)
+    close_dead_runs(client, experiment_id)
+    tags.update({HOST_TAG: socket.gethostname(), PID_TAG: str(os.getpid())})
     run = client.create_run(experiment_id, run_name=stage, tags=tags)
     run_id = run.info.run_id
     handle = StageRun(client, run_id, uri)
     status = "FAILED"
+    previous = _raise_on_sigterm()
     try:
         handle.log_params(params)
         yield handle
         status = "FINISHED"
+    except (StageTerminated, KeyboardInterrupt):
+        status = "KILLED"
+        raise
     finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
         client.set_terminated(run_id, status=status)
         mlflow.set_tracking_uri(uri)
+
+
+class StageTerminated(SystemExit):
+    """SIGTERM reached a stage: it stops at once (exit status 143) and its MLflow run is
+    marked KILLED; a training stage resumes from its last whole epoch."""
+
+
+def _terminate(signum: int, _frame: Any) -> None:
+    raise StageTerminated(128 + signum)
+
+
+def _raise_on_sigterm() -> Any:
+    """Turn SIGTERM into :class:`StageTerminated` (main thread only); the previous handler."""
+    if threading.current_thread() is not threading.main_thread():
+        return None
+    previous = signal.getsignal(signal.SIGTERM)
+    signal.signal(signal.SIGTERM, _terminate)
+    return previous
+
+
+def _process_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # alive, someone else's
+        return True
+    return True
+
+
+def close_dead_runs(client: Any, experiment_id: str) -> list[str]:
+    """Mark KILLED every RUNNING run of this host whose process is gone (a stage killed with
+    ``kill -9``, or a machine that lost power), so that no run stays RUNNING forever. Runs of
+    other hosts and of live processes (parallel sweep jobs) are left alone. Returns their ids."""
+    host = socket.gethostname()
+    closed = []
+    running = client.search_runs(
+        [experiment_id],
+        filter_string=f"attributes.status = 'RUNNING' and tags.`{HOST_TAG}` = '{host}'",
+        max_results=1000,
+    )
+    for run in running:
+        pid = run.data.tags.get(PID_TAG, "")
+        if pid.isdigit() and int(pid) != os.getpid() and not _process_alive(int(pid)):
+            client.set_tag(
+                run.info.run_id, "dynocc.closed_by", f"a later stage (pid {os.getpid()})"
+            )
+            client.set_terminated(run.info.run_id, status="KILLED")
+            closed.append(run.info.run_id)
+    return closed
 
 
 @contextlib.contextmanager

@@ -195,6 +195,7 @@ class PredictorConfig:
     ss_start: float = 1.0
     ss_steps: int | None = None
     num_workers: int = 0
+    resume: bool = False
     mode1: PredictorModeConfig = field(
         default_factory=lambda: PredictorModeConfig(max_epochs=2, lr=3e-3)
     )

@@ -88,6 +88,32 @@ def make_trainer(
     return L.Trainer(**kwargs)
 
 
+def training_fingerprint(
+    cfg: DictConfig, section: str, ignore: tuple[str, ...], **extra: Any
+) -> str:
+    """The fingerprint of what a training run of ``cfg[section]`` depends on: that section
+    less ``ignore`` (where outputs go, whether to resume), the seed, the ``trainer``
+    section, the grid store's identity and ``extra``. A resumable checkpoint carries it, and
+    a run resumes only from a checkpoint with the same (:mod:`dynocc.lit.resume`)."""
+    from omegaconf import OmegaConf
+
+    from dynocc import io
+    from dynocc.stages.preprocess import store_identity
+
+    values = OmegaConf.to_container(cfg[section], resolve=True)
+    for key in ignore:
+        values.pop(key, None)
+    return io.fingerprint(
+        {
+            section: values,
+            "seed": cfg.seed,
+            "trainer": OmegaConf.to_container(cfg.trainer, resolve=True),
+            "store": store_identity(cfg),
+            **extra,
+        }
+    )
+
+
 def mlflow_logger(tracker, cfg: DictConfig, prefix: str = ""):
     """Lightning's MLFlowLogger attached to the stage's own run (same tags, same parent);
     ``prefix`` is prepended to every metric and hyper-parameter key (``<prefix>-<key>``)."""

@@ -12,7 +12,11 @@ test MSE in the future vehicle frames with ``predictor.future_poses``).
 
     <checkpoint_root>/<name>/mode1.ckpt   best mode-1 (t+1, teacher forcing) weights
     <checkpoint_root>/<name>/mode2.ckpt   best mode-2 (recursive) weights, from mode 1
-    <checkpoint_root>/<name>/last.ckpt    the last good state of the last mode run
+    <checkpoint_root>/<name>/resume_mode<m>.ckpt   per mode, the state at the end of the
+                                          last epoch (optimiser, scheduler, random states,
+                                          the configuration's fingerprint): with
+                                          ``predictor.resume=true`` a killed run continues
+                                          from it exactly (:mod:`dynocc.lit.resume`)
     <metrics_dir>/<name>.json             validation / test loss, MSE, dynamic MSE per mode,
                                           parameters, training seconds
 
@@ -45,7 +49,14 @@ from dynocc.lit.forecasters import check_families, reads_masks
 from dynocc.lit.precision import EVALUATION_PRECISION
 from dynocc.lit.predictor import PredictorModule
 from dynocc.lit.predictor_data import PredictorDataModule
-from dynocc.stages import make_trainer, mlflow_logger, tracked_run, variant_parent
+from dynocc.lit.resume import check_resumable, resume_callbacks
+from dynocc.stages import (
+    make_trainer,
+    mlflow_logger,
+    tracked_run,
+    training_fingerprint,
+    variant_parent,
+)
 from dynocc.stages.preprocess import checked_store
 from dynocc.store.masks import MANIFEST as MASKS_MANIFEST
 from dynocc.store.masks import check_masks
@@ -142,6 +153,11 @@ def build_module(cfg: DictConfig, mode: int) -> PredictorModule:
     )
 
 
+# Per mode, <checkpoint_dir>/resume_mode<m>.ckpt is written at the end of every epoch
+# (dynocc.lit.resume); its fingerprint leaves out where outputs go and whether to resume.
+RESUME_IGNORED = ("resume", "name", "checkpoint_root", "metrics_dir", "store_dir", "masks_dir")
+
+
 def _train_mode(
     cfg: DictConfig,
     mode: int,
@@ -155,18 +171,22 @@ def _train_mode(
 
     pred = cfg.predictor
     settings = pred.mode1 if mode == 1 else pred.mode2
+    fingerprint = training_fingerprint(cfg, "predictor", RESUME_IGNORED, mode=mode)
+    resume = checkpoint_dir / f"resume_mode{mode}.ckpt"
+    resuming = pred.resume and resume.exists()
+    if resuming:  # refuse a crafted, corrupt or foreign file before Lightning reads it
+        check_resumable(resume, fingerprint, "predictor.resume")
     module = build_module(cfg, mode)
-    if init is not None:
+    if init is not None and not resuming:
         module.load_model_weights(init)
     best = ModelCheckpoint(
         dirpath=checkpoint_dir,
         filename=f"mode{mode}",
         monitor="val/mse",
         mode="min",
-        save_last=True,
         enable_version_counter=False,
     )
-    callbacks = [best]
+    callbacks = [best, *resume_callbacks(checkpoint_dir, resume.stem, fingerprint)]
     if logger:
         callbacks.append(LearningRateMonitor(logging_interval="epoch"))
     trainer = make_trainer(
@@ -177,7 +197,12 @@ def _train_mode(
         gradient_clip_val=pred.gradient_clip_val or None,
     )
     started = time.perf_counter()
-    trainer.fit(module, datamodule=datamodule)
+    trainer.fit(
+        module,
+        datamodule=datamodule,
+        ckpt_path=str(resume) if resuming else None,
+        weights_only=True,
+    )
     seconds = time.perf_counter() - started
     best_path = Path(best.best_model_path)
     if best_path.name != f"mode{mode}.ckpt":  # defensive: keep the fixed output name

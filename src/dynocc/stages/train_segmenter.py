@@ -1,7 +1,9 @@
 """The ``train_segmenter`` stage: SalsaNext on SGM + RGM, and the RGM-threshold baseline.
 
 Outputs: ``<segmenter.checkpoint_dir>/best.ckpt`` (best validation dynamic IoU) and
-``last.ckpt`` (to resume), ``<segmenter.metrics_path>`` with the test-split keys
+``last.ckpt`` (written every epoch with the optimiser, scheduler and random states and
+the configuration's fingerprint: ``segmenter.resume=true`` continues from it exactly, see
+:mod:`dynocc.lit.resume`), ``<segmenter.metrics_path>`` with the test-split keys
 ``iou_static, iou_dynamic, iou_mean, precision_dynamic, recall_dynamic`` (over occupied
 cells; ``*_all_cells`` over every cell) for the network and, under ``rgm_threshold``, for
 the non-learned baseline. Everything is logged to one MLflow run through Lightning's
@@ -27,11 +29,18 @@ from dynocc import io
 from dynocc.config import validate_config
 from dynocc.lit.artifacts import update_hyperparameters
 from dynocc.lit.checkpoints import module_from_checkpoint, read_checkpoint
+from dynocc.lit.resume import check_resumable, resume_callbacks
 from dynocc.lit.segmenter import SegmenterModule, calibrate_threshold
 from dynocc.lit.segmenter_data import SegmenterDataModule
 from dynocc.metrics.segmentation import ALL_CELLS_SUFFIX, METRIC_NAMES, threshold_baseline_metrics
 from dynocc.models import count_parameters
-from dynocc.stages import make_trainer, mlflow_logger, tracked_run, variant_parent
+from dynocc.stages import (
+    make_trainer,
+    mlflow_logger,
+    tracked_run,
+    training_fingerprint,
+    variant_parent,
+)
 from dynocc.stages.preprocess import checked_store
 from dynocc.tracking import SweepContext
 
@@ -83,6 +92,12 @@ def _test(trainer: L.Trainer, module: SegmenterModule, datamodule: SegmenterData
     return metrics
 
 
+# The resumable checkpoint, written at the end of every epoch (dynocc.lit.resume); its
+# fingerprint leaves out where outputs go and whether to resume.
+RESUME_NAME = "last"
+RESUME_IGNORED = ("resume", "checkpoint_dir", "metrics_path", "variant", "ablation_group")
+
+
 def run(
     cfg: DictConfig | dict, sweep: SweepContext | None = None, output_dir: Path = Path(".")
 ) -> dict:
@@ -96,10 +111,11 @@ def run(
     checkpoint_dir = output_dir / seg.checkpoint_dir
     metrics_path = output_dir / seg.metrics_path
     offsets = [int(k) for k in seg.rgm_offsets]
-    resume = checkpoint_dir / "last.ckpt"
+    fingerprint = training_fingerprint(cfg, "segmenter", RESUME_IGNORED)
+    resume = checkpoint_dir / f"{RESUME_NAME}.ckpt"
     resuming = seg.resume and resume.exists()
-    if resuming:
-        read_checkpoint(resume)  # refuse a crafted or corrupt file before Lightning reads it
+    if resuming:  # refuse a crafted, corrupt or foreign file before Lightning reads it
+        check_resumable(resume, fingerprint, "segmenter.resume")
 
     checked_store(cfg, seg.store_dir)  # a stale or damaged store stops here, before training
     datamodule = SegmenterDataModule(
@@ -131,10 +147,10 @@ def run(
             filename="best",
             monitor="val/iou_dynamic",
             mode="max",
-            save_last=True,
             enable_version_counter=False,
         )
-        trainer = make_trainer(cfg, max_epochs, mlflow_logger(tracker, cfg), [best])
+        callbacks = [best, *resume_callbacks(checkpoint_dir, RESUME_NAME, fingerprint)]
+        trainer = make_trainer(cfg, max_epochs, mlflow_logger(tracker, cfg), callbacks)
         trainer.fit(
             module,
             datamodule=datamodule,

@@ -25,10 +25,6 @@ class RecurrentFamily(ForecasterFamily):
     """Shared by the patch-recurrent predictors (``forward(frames, observed,
     teacher_forcing_mask) -> (B, T - 1, C, H, W)``, predictions of frames ``1 .. T-1``)."""
 
-    def __init__(self, hparams) -> None:
-        super().__init__(hparams)
-        self._ss_generator = torch.Generator().manual_seed(int(hparams.seed))
-
     def teacher_forcing_probability(self, module) -> float:
         """Scheduled-sampling probability at the module's current optimiser step."""
         steps = self.hparams.ss_steps
@@ -57,9 +53,10 @@ class RecurrentFamily(ForecasterFamily):
         masses, k = batch["masses"], int(self.hparams.observed)
         mask = None
         if training:
-            draws = torch.rand(
-                (masses.shape[0], masses.shape[1] - 1 - k), generator=self._ss_generator
-            )
+            # Seeded by the step, so a resumed run draws what an uninterrupted one would.
+            step = int(module.global_step)
+            generator = torch.Generator().manual_seed(int(self.hparams.seed) * 1_000_003 + step)
+            draws = torch.rand((masses.shape[0], masses.shape[1] - 1 - k), generator=generator)
             mask = draws < self.teacher_forcing_probability(module)
         predictions = module.residual_output(module.model(masses, k, mask), batch, 1, k)
         return self.error(predictions, masses[:, 1:], "square"), {}
