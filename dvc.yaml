@@ -17,7 +17,7 @@ stages:
     params:
       - seed
       - data.sim
-      - data.root
+      - paths.sim
       - simulate
     outs:
       - data/sim:
@@ -74,6 +74,10 @@ stages:
       - seed
       - segmenter
       - trainer
+      # the store check (the store's identity)
+      - grid
+      - preprocess
+      - data.source
     outs:
       - models/segmenter
     metrics:
@@ -97,6 +101,9 @@ stages:
       - segmenter.rgm_offsets
       - segmenter.store_dir
       - masks
+      - grid
+      - preprocess
+      - data.source
     outs:
       - data/masks
     metrics:
@@ -137,6 +144,9 @@ stages:
         - segmenter
         - segmenter_ablation
         - trainer
+        - grid
+        - preprocess
+        - data.source
       outs:
         - models/segmenter_ablation/${key}
       metrics:
@@ -190,11 +200,40 @@ stages:
         - src/dynocc/grids
         - data/grids
         - data/masks
+      # Only what this entry reads (tests/test_dvc_yaml.py keeps the list complete): the
+      # predictor keys less the four the command sets and the other families' networks,
+      # so changing one family's network re-runs that family's entries and evaluate.
       params:
         - seed
         - grid
-        - predictor
         - trainer
+        - preprocess
+        - data.source
+        - predictor.networks.${item.model}
+        - predictor.store_dir
+        - predictor.masks_dir
+        - predictor.output
+        - predictor.future_poses
+        - predictor.checkpoint_root
+        - predictor.metrics_dir
+        - predictor.window
+        - predictor.observed
+        - predictor.batch_size
+        - predictor.require_dynamic
+        - predictor.train_stride
+        - predictor.max_windows
+        - predictor.max_eval_windows
+        - predictor.train_crop_cells
+        - predictor.gradient_clip_val
+        - predictor.dynamic_weight
+        - predictor.full_weight
+        - predictor.occupied_weight
+        - predictor.ss_start
+        - predictor.ss_steps
+        - predictor.num_workers
+        - predictor.resume
+        - predictor.mode1
+        - predictor.mode2
       outs:
         - models/predictor/${key}
       metrics:
@@ -232,6 +271,8 @@ stages:
       - predictors
       - evaluate
       - trainer
+      - preprocess
+      - data.source
     outs:
       - reports:
           cache: false

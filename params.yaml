@@ -1,9 +1,12 @@
 paths:
+  output_root: .
   data: data
+  sim: data/sim
   grids: data/grids
   masks: data/masks
   models: models
   metrics: metrics
+  plots: plots
   reports: reports
 data:
   source: sim

@@ -88,3 +88,36 @@ def test_missing_input_exits_with_a_message_naming_it(workdir):
     )
     assert result.returncode == 3
     assert "data/sim/manifest.json does not exist: run the simulate stage first" in result.stderr
+
+
+def test_a_hand_run_pointed_elsewhere_touches_no_pipeline_output(workdir, tiny_sim_overrides):
+    """``paths.output_root`` sends every output of a hand run elsewhere; inputs still come
+    from the checkout, and simulate writes under ``paths.sim`` whatever ``data.root`` says."""
+    from dynocc.config.compose import compose_conf
+    from dynocc.stages import hydra_entry, preprocess, simulate
+
+    hydra_entry(simulate.run, compose_conf([*tiny_sim_overrides, "tracking.enabled=false"]))
+    before = sorted(p.relative_to(workdir) for p in workdir.rglob("*") if p.is_file())
+    elsewhere = workdir.parent / f"{workdir.name}-elsewhere"
+    cfg = compose_conf(
+        [*tiny_sim_overrides, "tracking.enabled=false", f"paths.output_root={elsewhere}"]
+    )
+    hydra_entry(preprocess.run, cfg)
+    after = sorted(p.relative_to(workdir) for p in workdir.rglob("*") if p.is_file())
+    assert after == before, "nothing written into the checkout"
+    assert (elsewhere / "data/grids/manifest.json").exists()
+    assert (elsewhere / "metrics/preprocess.json").exists()
+    assert (elsewhere / "plots/preprocess/test.png").exists()
+    # simulate with another source's data.root: its archives still go to paths.sim.
+    other = workdir / "kitti"
+    cfg = compose_conf(
+        [
+            *tiny_sim_overrides,
+            "tracking.enabled=false",
+            f"data.root={other}",
+            "data.sim.num_segments=1",
+        ]
+    )
+    hydra_entry(simulate.run, cfg)
+    assert not other.exists()
+    assert (workdir / "data/sim/manifest.json").exists()

@@ -1,7 +1,7 @@
 # The embedded default data: a procedural town driven through by a spinning LiDAR.
 # Segments are archived by the `simulate` stage under `root` (a DVC output).
 source: sim
-root: ${paths.data}/sim
+root: ${paths.sim}           # simulate writes here; preprocess reads data.root
 sim:
   num_segments: 10
   frames_per_segment: 60

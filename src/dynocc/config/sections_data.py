@@ -22,11 +22,14 @@ from dynocc.grids import (
 class PathsConfig:
     """Where the stages read and write (``conf/paths/``); other paths interpolate these."""
 
+    output_root: str = "."
     data: str = "data"
+    sim: str = "${paths.data}/sim"
     grids: str = "${paths.data}/grids"
     masks: str = "${paths.data}/masks"
     models: str = "models"
     metrics: str = "metrics"
+    plots: str = "plots"
     reports: str = "reports"
 
 
@@ -130,7 +133,7 @@ class DataConfig:
     source's options live under its own key (``waymo_v2``, ``semantickitti``)."""
 
     source: str = "sim"
-    root: str = "${paths.data}/sim"
+    root: str = "${paths.sim}"
     sim: SimConfig = field(default_factory=SimConfig)
     waymo_v2: WaymoV2Config = field(default_factory=WaymoV2Config)
     semantickitti: SemanticKittiConfig = field(default_factory=SemanticKittiConfig)

@@ -12,16 +12,22 @@ from dynocc import io
 from dynocc.metrics import METRIC_NAMES
 from dynocc.metrics.baselines import BASELINE_KINDS
 
-PLOT_PATH = Path("plots/eval_by_horizon.png")
-FIGURE_DIR = Path("reports/figures")
+PLOT_NAME = "eval_by_horizon.png"
+FIGURE_NAME = "qualitative.png"
 
 
 def draw_figures(
-    output_dir: Path, results: dict, curves: list[dict], examples: dict, observed: int
+    plots_dir: Path,
+    figure_dir: Path,
+    results: dict,
+    curves: list[dict],
+    examples: dict,
+    observed: int,
 ) -> dict[str, Path]:
-    """Draw the curves (``curves``: rows of model, step, seconds and each metric) and the
-    qualitative figure (``examples``: model or ``"ground truth"`` -> frames) under
-    ``output_dir``; returns ``{"curves": path, "qualitative": path}``."""
+    """Draw the curves (``curves``: rows of model, step, seconds and each metric) as
+    ``plots_dir/eval_by_horizon.png`` and the qualitative figure (``examples``: model or
+    ``"ground truth"`` -> frames) as ``figure_dir/qualitative.png``; returns
+    ``{"curves": path, "qualitative": path}``."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -30,8 +36,8 @@ def draw_figures(
     from dynocc.viz.grids import eogm_rgb, grid_table
 
     paths = {
-        "curves": output_dir / PLOT_PATH,
-        "qualitative": output_dir / FIGURE_DIR / "qualitative.png",
+        "curves": plots_dir / PLOT_NAME,
+        "qualitative": figure_dir / FIGURE_NAME,
     }
     figure, axes = plt.subplots(1, 3, figsize=(15, 4))
     titles = {

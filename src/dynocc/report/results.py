@@ -65,9 +65,10 @@ def comparison_lines(results: dict) -> list[str]:
 
 
 def render_report(
-    cfg: DictConfig, results: dict, figures: dict[str, Path], report_dir: Path, root: Path
+    cfg: DictConfig, results: dict, figures: dict[str, Path], report_dir: Path, inputs: Path
 ) -> str:
-    """``reports/results.md``: the tables and figures of one evaluation run."""
+    """``reports/results.md``: the tables and figures of one evaluation run; the other
+    stages' metrics (training times, segmentation) are read under ``inputs``."""
     import os
 
     def rel(path: Path) -> str:
@@ -77,7 +78,7 @@ def render_report(
     windows = next(iter(results.values()))["test_windows"] if results else 0
     seconds = {}
     for name in trained:
-        saved = _read_json(root / cfg.predictor.metrics_dir / f"{name}.json")
+        saved = _read_json(inputs / cfg.predictor.metrics_dir / f"{name}.json")
         if saved:
             seconds[name] = saved["mode1"]["seconds"] + saved["mode2"]["seconds"]
     lines = [
@@ -139,7 +140,7 @@ def render_report(
         "",
         "## Static / dynamic segmentation",
         "",
-        segmentation_section(root),
+        segmentation_section(inputs / cfg.paths.metrics),
         "",
     ]
     return "\n".join(lines)

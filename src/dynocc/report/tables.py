@@ -98,10 +98,12 @@ def paper_table() -> str:
     return "\n".join(lines)
 
 
-def segmentation_section(root: Path) -> str:
-    seg = _read_json(root / "metrics/segmenter.json")
-    masks = _read_json(root / "metrics/masks.json")
-    ablation = _read_json(root / "metrics/segmenter_ablation.json")
+def segmentation_section(metrics_dir: Path) -> str:
+    """The segmentation tables from the segmenter, masks and ablation metrics files in
+    ``metrics_dir``."""
+    seg = _read_json(metrics_dir / "segmenter.json")
+    masks = _read_json(metrics_dir / "masks.json")
+    ablation = _read_json(metrics_dir / "segmenter_ablation.json")
     out = []
     if seg:
         keys = ("iou_dynamic", "iou_static", "iou_mean", "precision_dynamic", "recall_dynamic")

@@ -143,7 +143,7 @@ def hydra_entry(run: Callable[..., Any], cfg: DictConfig) -> Any:
     from dynocc.tracking import hydra_sweep_context
 
     sweep = hydra_sweep_context()
-    output_dir = Path(".")
+    output_dir = Path(cfg.paths.output_root) if "paths" in cfg else Path(".")
     if sweep is not None:
         from hydra.core.hydra_config import HydraConfig
 

@@ -58,10 +58,6 @@ from dynocc.tracking import SweepContext
 
 log = logging.getLogger(__name__)
 
-METRICS_PATH = Path("metrics/eval.json")
-PLOT_DATA_PATH = Path("plots/eval_by_horizon.json")
-PLOT_WIDE_DIR = Path("plots/eval_by_horizon")
-
 
 def _datamodule(cfg: DictConfig, mask_source: str | None) -> PredictorDataModule:
     pred, ev = cfg.predictor, cfg.evaluate
@@ -222,8 +218,10 @@ def run(
                 {f"{name}.{k}": v for k, v in results[name].items() if v is not None}
             )
 
-        io.write_json(output_dir / METRICS_PATH, results)
-        io.write_json(output_dir / PLOT_DATA_PATH, curves)
+        metrics_path = output_dir / cfg.paths.metrics / "eval.json"
+        plots_dir = output_dir / cfg.paths.plots
+        io.write_json(metrics_path, results)
+        io.write_json(plots_dir / "eval_by_horizon.json", curves)
         for metric in METRIC_NAMES:
             wide = [
                 {
@@ -233,11 +231,14 @@ def run(
                 }
                 for s in range(steps)
             ]
-            io.write_json(output_dir / PLOT_WIDE_DIR / f"{metric}.json", wide)
-        figures = draw_figures(output_dir, results, curves, examples, observed)
+            io.write_json(plots_dir / "eval_by_horizon" / f"{metric}.json", wide)
         report = output_dir / ev.report_path
-        io.write_text(report, render_report(cfg, results, figures, report.parent, output_dir))
-        for path in (output_dir / METRICS_PATH, output_dir / PLOT_DATA_PATH, report):
+        figures = draw_figures(
+            plots_dir, report.parent / "figures", results, curves, examples, observed
+        )
+        # The other stages' metrics are inputs: read from the checkout.
+        io.write_text(report, render_report(cfg, results, figures, report.parent, Path(".")))
+        for path in (metrics_path, plots_dir / "eval_by_horizon.json", report):
             tracker.log_artifact(path)
         for path in figures.values():
             tracker.log_artifact(path, "figures")

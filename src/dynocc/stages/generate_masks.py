@@ -34,8 +34,6 @@ from dynocc.tracking import SweepContext
 
 log = logging.getLogger(__name__)
 
-METRICS_PATH = Path("metrics/masks.json")
-
 
 class _Inputs(Dataset):
     def __init__(self, inputs: np.ndarray):
@@ -110,9 +108,10 @@ def run(
         metrics = {
             split: {k: round(float(v), 5) for k, v in m.items()} for split, m in metrics.items()
         }
-        io.write_json(output_dir / METRICS_PATH, metrics)
+        metrics_path = output_dir / cfg.paths.metrics / "masks.json"
+        io.write_json(metrics_path, metrics)
         tracker.log_metrics(
             {f"{split}.{k}": v for split, m in metrics.items() for k, v in m.items()}
         )
-        tracker.log_artifact(output_dir / METRICS_PATH)
+        tracker.log_artifact(metrics_path)
     return metrics

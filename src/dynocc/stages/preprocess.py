@@ -47,9 +47,6 @@ from dynocc.tracking import SweepContext
 
 log = logging.getLogger(__name__)
 
-METRICS_PATH = Path("metrics/preprocess.json")
-FIGURE_DIR = Path("plots/preprocess")
-
 
 def representation_params(cfg: DictConfig) -> RepresentationParams:
     pre = cfg.preprocess
@@ -118,7 +115,8 @@ def run(
     cfg = validate_config(cfg)
     params = representation_params(cfg)
     out_dir = output_dir / cfg.preprocess.out_dir
-    metrics_path, figure_dir = output_dir / METRICS_PATH, output_dir / FIGURE_DIR
+    metrics_path = output_dir / cfg.paths.metrics / "preprocess.json"
+    figure_dir = output_dir / cfg.paths.plots / "preprocess"
     segments = open_segments(cfg.data)
     if not segments:
         raise FrameError(f"data source {cfg.data.source} at {cfg.data.root} has no segments")

@@ -20,10 +20,6 @@ from dynocc.stages import tracked_run
 from dynocc.stages.train_segmenter import ablation_sweep
 from dynocc.tracking import SweepContext
 
-VARIANT_DIR = Path("metrics/segmenter_ablation")
-TABLE_PATH = Path("metrics/segmenter_ablation.json")
-PLOT_DATA_PATH = Path("plots/segmenter_ablation.json")
-PLOT_PATH = Path("plots/segmenter_ablation.png")
 COLUMNS = ("iou_dynamic", "iou_static", "iou_mean", "precision_dynamic", "recall_dynamic")
 
 
@@ -31,10 +27,14 @@ def run(
     cfg: DictConfig | dict, sweep: SweepContext | None = None, output_dir: Path = Path(".")
 ) -> dict:
     cfg = validate_config(cfg)
-    files = sorted((output_dir / VARIANT_DIR).glob("*.json"))
+    variant_dir = Path(cfg.paths.metrics) / "segmenter_ablation"  # the variants' metrics (inputs)
+    table_path = output_dir / cfg.paths.metrics / "segmenter_ablation.json"
+    plot_data_path = output_dir / cfg.paths.plots / "segmenter_ablation.json"
+    plot_path = output_dir / cfg.paths.plots / "segmenter_ablation.png"
+    files = sorted(variant_dir.glob("*.json"))
     if not files:
         raise ConfigError(
-            f"no ablation results in {output_dir / VARIANT_DIR}: run train_segmenter_ablation first"
+            f"no ablation results in {variant_dir}: run train_segmenter_ablation first"
         )
     table = {}
     for path in files:
@@ -46,9 +46,9 @@ def run(
         }
     order = sorted(table, key=lambda v: (len(table[v]["rgm_offsets"]), table[v]["rgm_offsets"]))
     table = {v: table[v] for v in order}
-    io.write_json(output_dir / TABLE_PATH, table)
+    io.write_json(table_path, table)
     io.write_json(
-        output_dir / PLOT_DATA_PATH,
+        plot_data_path,
         [{"variant": v, "iou_dynamic": m["iou_dynamic"]} for v, m in table.items()],
     )
 
@@ -66,7 +66,7 @@ def run(
     for i, m in enumerate(table.values()):
         axis.text(i, m["iou_dynamic"] + 0.02, f"{m['iou_dynamic']:.3f}", ha="center", fontsize=9)
     figure.tight_layout()
-    io.save_figure(output_dir / PLOT_PATH, figure)
+    io.save_figure(plot_path, figure)
     plt.close(figure)
 
     group_cfg = OmegaConf.merge(cfg, {"segmenter": {"ablation_group": "rgm_offsets"}})
@@ -77,6 +77,6 @@ def run(
         params={"variants": list(table)},
     ) as tracker:
         tracker.log_metrics({f"{v}.iou_dynamic": m["iou_dynamic"] for v, m in table.items()})
-        tracker.log_artifact(output_dir / TABLE_PATH)
-        tracker.log_artifact(output_dir / PLOT_PATH, "figures")
+        tracker.log_artifact(table_path)
+        tracker.log_artifact(plot_path, "figures")
     return table

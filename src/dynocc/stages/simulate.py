@@ -1,6 +1,7 @@
 """The ``simulate`` stage: the embedded default dataset, written as frame archives.
 
-Outputs (under ``data.root``, default ``data/sim``):
+Outputs (under ``paths.sim``, default ``data/sim``: its own folder, never the ``data.root``
+of another source; the ``sim`` source reads it as its ``data.root``):
     segments/<name>.npz     one frame archive per segment (see ``dynocc.data.archive``)
     manifest.json           the segments, their frame and point counts
 and ``metrics/simulate.json`` plus ``plots/simulate/sweep.png`` (also MLflow artifacts).
@@ -31,8 +32,8 @@ from dynocc.tracking import SweepContext
 
 log = logging.getLogger(__name__)
 
-METRICS_PATH = Path("metrics/simulate.json")
-FIGURE_PATH = Path("plots/simulate/sweep.png")
+# Outputs, under paths.output_root: <paths.sim>/, <paths.metrics>/simulate.json,
+# <paths.plots>/simulate/sweep.png.
 
 
 def fingerprint(sim_cfg: Any, seed: int) -> str:
@@ -82,8 +83,9 @@ def run(
     """
     cfg = validate_config(cfg)
     sim_cfg = OmegaConf.to_object(cfg.data.sim)
-    root = output_dir / cfg.data.root
-    metrics_path, figure_path = output_dir / METRICS_PATH, output_dir / FIGURE_PATH
+    root = output_dir / cfg.paths.sim  # its own folder, whatever data.root another source uses
+    metrics_path = output_dir / cfg.paths.metrics / "simulate.json"
+    figure_path = output_dir / cfg.paths.plots / "simulate" / "sweep.png"
     paths = [
         root / "segments" / f"{segment_name(cfg.seed, i)}.npz" for i in range(sim_cfg.num_segments)
     ]

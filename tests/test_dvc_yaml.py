@@ -1,0 +1,81 @@
+"""``dvc.yaml`` itself, as DVC reads it (its own parser resolves the ``foreach`` entries):
+each stage depends on the parameters it reads, and no more."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import pytest
+
+from dynocc.config.sections_models import PredictorConfig
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+# Set on each train_predictor command line from its `predictors` entry, so not deps.
+SET_BY_THE_COMMAND = {"model", "mask_source", "ego_motion", "name"}
+
+
+@pytest.fixture(scope="module")
+def index():
+    from dvc.repo import Repo
+
+    repo = Repo(str(REPO_ROOT))
+    try:
+        yield repo.index
+    finally:
+        repo.close()
+
+
+def _params(stage) -> set[str]:
+    from dvc.dependency.param import ParamsDependency
+
+    return {p for d in stage.deps if isinstance(d, ParamsDependency) for p in (d.params or [])}
+
+
+def _stages_reading(index, key: str) -> set[str]:
+    """Stages whose params include ``key`` or a group above it."""
+    return {
+        stage.addressing
+        for stage in index.stages
+        if any(key == p or key.startswith(p + ".") for p in _params(stage))
+    }
+
+
+def _affected(index, key: str) -> set[str]:
+    """The stages a change of ``key`` re-runs: those that read it, and everything
+    downstream of them in DVC's graph."""
+    import networkx as nx
+
+    direct = {s for s in index.stages if s.addressing in _stages_reading(index, key)}
+    graph = index.graph  # edges point from a stage to the stages it depends on
+    downstream = set()
+    for stage in direct:
+        downstream |= {s.addressing for s in nx.ancestors(graph, stage)}
+    return {s.addressing for s in direct} | downstream
+
+
+def test_each_predictor_stage_depends_on_every_predictor_key_it_reads(index):
+    read = {f.name for f in dataclasses.fields(PredictorConfig)} - SET_BY_THE_COMMAND
+    for stage in index.stages:
+        if not stage.addressing.startswith("train_predictor@"):
+            continue
+        params = _params(stage)
+        assert "predictor" not in params, "not the whole group"
+        networks = [p for p in params if p.startswith("predictor.networks")]
+        assert len(networks) == 1, (stage.addressing, networks)
+        missing = {k for k in read - {"networks"} if f"predictor.{k}" not in params}
+        assert not missing, (stage.addressing, missing)
+
+
+def test_one_family_network_re_runs_that_family_and_evaluate_only(index):
+    assert _affected(index, "predictor.networks.prednet") == {
+        "train_predictor@prednet",
+        "train_predictor@prednet_ego",
+        "evaluate",
+    }
+    assert _affected(index, "predictor.networks.mim") == {"train_predictor@mim_ego", "evaluate"}
+    # A setting every predictor reads re-runs all of them, and nothing upstream.
+    every = _affected(index, "predictor.batch_size")
+    assert every == {
+        s.addressing for s in index.stages if s.addressing.startswith("train_predictor@")
+    } | {"evaluate"}
