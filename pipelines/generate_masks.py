@@ -7,6 +7,7 @@ From dvc.yaml:              python pipelines/generate_masks.py --config-dir . --
 import hydra
 from omegaconf import DictConfig
 
+from dynocc.config.compose import check_command_line
 from dynocc.stages import generate_masks, hydra_entry
 
 
@@ -16,4 +17,5 @@ def main(cfg: DictConfig) -> None:
 
 
 if __name__ == "__main__":
+    check_command_line()
     main()

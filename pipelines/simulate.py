@@ -8,6 +8,7 @@ From dvc.yaml:              python pipelines/simulate.py --config-dir . --config
 import hydra
 from omegaconf import DictConfig
 
+from dynocc.config.compose import check_command_line
 from dynocc.stages import hydra_entry, simulate
 
 
@@ -17,4 +18,5 @@ def main(cfg: DictConfig) -> None:
 
 
 if __name__ == "__main__":
+    check_command_line()
     main()

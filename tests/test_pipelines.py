@@ -78,6 +78,16 @@ def test_bad_override_exits_with_a_message_naming_the_key(workdir):
     assert "data.sim.lidar.num_lasers" in result.stderr
 
 
+def test_a_misspelt_key_is_named_with_the_closest_valid_one(workdir):
+    result = _run(["simulat.num_workers=2"], workdir)
+    assert result.returncode == 2
+    assert result.stderr.strip().splitlines() == [
+        "dynocc: configuration error: simulat.num_workers is not a configuration key "
+        "(did you mean simulate.num_workers?)"
+    ]
+    assert "+simulat" not in result.stderr, "not Hydra's hint, which leads into a second error"
+
+
 def test_missing_input_exits_with_a_message_naming_it(workdir):
     result = subprocess.run(
         [sys.executable, str(REPO_ROOT / "pipelines" / "preprocess.py"), "tracking.enabled=false"],

@@ -41,6 +41,58 @@ def composed_params(overrides: list[str] | None = None) -> dict:
     return OmegaConf.to_container(compose_conf(overrides), resolve=True)
 
 
+def _leaf_keys(node: object, prefix: str = "") -> list[str]:
+    if isinstance(node, dict):
+        keys = [prefix.rstrip(".")] if prefix else []
+        for key, value in node.items():
+            keys += _leaf_keys(value, f"{prefix}{key}.")
+        return keys
+    return [prefix.rstrip(".")]
+
+
+def unknown_override(argv: list[str]) -> str | None:
+    """The message for the first ``key=value`` of a stage's command line whose key is not
+    in the configuration (``None`` when all are known), with the closest known key. Hydra's
+    own message for such a key ("To append to your config use +key=...") leads into a
+    second error, since dynocc's schema has no free-form keys.
+
+    Group choices (``experiment=tiny``, ``data=waymo_v2``, ``hydra/launcher=joblib``), Hydra's
+    own keys and flags, and ``+`` / ``~`` overrides (their checks are the schema's) pass.
+    Composition with the command line's group choices, so an experiment's own keys count.
+    """
+    import difflib
+
+    groups = {p.name for p in conf_dir().iterdir() if p.is_dir()}
+    choices, keys = [], []
+    for arg in argv:
+        if arg.startswith(("-", "+", "~")) or "=" not in arg:
+            continue
+        key = arg.split("=", 1)[0]
+        if key.startswith("hydra") or "/" in key:
+            continue
+        (choices if key in groups else keys).append((key, arg))
+    if not keys:
+        return None
+    try:
+        known = _leaf_keys(composed_params([arg for _, arg in choices]))
+    except Exception:  # a bad group choice: Hydra's own message says which
+        return None
+    for key, _ in keys:
+        if key not in known:
+            close = difflib.get_close_matches(key, known, n=1, cutoff=0.6)
+            hint = f" (did you mean {close[0]}?)" if close else ""
+            return f"{key} is not a configuration key{hint}"
+    return None
+
+
+def check_command_line(argv: list[str] | None = None) -> None:
+    """Exit with status 2 and one line if the command line names an unknown key."""
+    message = unknown_override(sys.argv[1:] if argv is None else argv)
+    if message is not None:
+        print(f"dynocc: configuration error: {message}", file=sys.stderr)
+        sys.exit(2)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter

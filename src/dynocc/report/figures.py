@@ -63,10 +63,13 @@ def draw_figures(
     truth = examples["ground truth"]
     horizons = [s for s in (1, 5, 10, 15) if s <= truth.shape[0] - observed]
     titles_q = [f"+{0.1 * s:.1f} s" for s in horizons]
+    # The last observed frames, each titled with its own time (t = the last observed frame).
+    seen = list(range(observed - len(horizons), observed))
     rows = [
         (
-            f"observed t-{0.1 * (len(horizons) - 1):.1f} .. t",
-            [eogm_rgb(truth[observed - len(horizons) + i]) for i in range(len(horizons))],
+            "observed",
+            [eogm_rgb(truth[i]) for i in seen],
+            [f"t-{0.1 * (observed - 1 - i):.1f} s" if i < observed - 1 else "t" for i in seen],
         ),
         ("ground truth", [eogm_rgb(truth[observed + s - 1]) for s in horizons]),
     ]

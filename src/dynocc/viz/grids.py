@@ -70,14 +70,19 @@ def grid_panels(
     return figure
 
 
-def grid_table(rows: list[tuple[str, list[np.ndarray]]], column_titles: list[str], title: str = ""):
-    """A table of RGB grid images: one row per ``(label, images)``, one column per title
-    (e.g. the paper's Fig. 4: ground truth and each model's predictions at several horizons)."""
+def grid_table(rows: list[tuple], column_titles: list[str], title: str = ""):
+    """A table of RGB grid images: one row per ``(label, images)`` or ``(label, images,
+    titles)``, one column per title (e.g. the paper's Fig. 4: ground truth and each model's
+    predictions at several horizons). A row with its own ``titles`` (e.g. observed frames
+    at their own times) shows them over its cells; ``column_titles`` go over the first row
+    without."""
     columns = len(column_titles)
+    header_row = next((r for r, row in enumerate(rows) if len(row) < 3), 0)
     figure, axes = plt.subplots(
         len(rows), columns, figsize=(2.4 * columns, 2.5 * len(rows)), squeeze=False
     )
-    for r, (label, images) in enumerate(rows):
+    for r, (label, images, *own) in enumerate(rows):
+        cell_titles = own[0] if own else None
         for c in range(columns):
             axis = axes[r][c]
             axis.set_xticks([])
@@ -86,7 +91,9 @@ def grid_table(rows: list[tuple[str, list[np.ndarray]]], column_titles: list[str
                 axis.imshow(images[c], interpolation="nearest")
             else:
                 axis.set_axis_off()
-            if r == 0:
+            if cell_titles is not None and c < len(cell_titles):
+                axis.set_title(cell_titles[c], fontsize=9)
+            elif r == header_row:
                 axis.set_title(column_titles[c], fontsize=9)
             if c == 0:
                 axis.set_ylabel(label, fontsize=9)
