@@ -35,11 +35,18 @@ def test_multirun_sweep_is_one_parent_with_a_child_per_job(workdir, tiny_sim_ove
     assert (workdir / "outputs" / "multirun").is_dir(), "Hydra's own output goes to outputs/"
     client = MlflowClient(tracking_uri(workdir))
     runs = client.search_runs([client.get_experiment_by_name("dynocc").experiment_id])
-    children = [r for r in runs if r.info.run_name == "simulate"]
+    children = [r for r in runs if r.info.run_name.startswith("simulate ")]
+    # Children are named by their job's overrides.
+    assert sorted(r.info.run_name.split()[1] for r in children) == ["seed=0", "seed=1"]
     parents = [r for r in runs if r.info.run_name.startswith("sweep:")]
     assert len(children) == 2 and len(parents) == 1
     assert {c.data.tags[PARENT_TAG] for c in children} == {parents[0].info.run_id}
     assert sorted(c.data.params["seed"] for c in children) == ["0", "1"]
+    # The parent ends with its children, with a summary.
+    parent = client.get_run(parents[0].info.run_id)
+    assert parent.info.status == "FINISHED"
+    assert parent.data.metrics["summary.children"] == 2
+    assert parent.data.metrics["summary.children_finished"] == 2
     jobs = sorted((workdir / "outputs" / "multirun").glob("*/*/[01]"))
     assert [sorted(p.name for p in (job / "data/sim/segments").iterdir()) for job in jobs] == [
         ["sim_s0_000.npz"],

@@ -301,10 +301,16 @@ def test_train_predictor_two_modes_checkpoints_and_one_parent(predictors, checko
     children = runs(checkout, "train_predictor[")
     assert len(children) == len(PREDICTORS)
     parents = {r.data.tags.get("mlflow.parentRunId") for r in children}
-    assert (
-        len(parents) == 1
-        and {r.info.run_id: r.info.run_name for r in runs(checkout)}[parents.pop()] == "predictors"
-    )
+    assert len(parents) == 1
+    parent_id = parents.pop()
+    (parent,) = [r for r in runs(checkout) if r.info.run_id == parent_id]
+    assert parent.info.run_name == "predictors"
+    # The parent is finished with its children and names the best one.
+    assert parent.info.status == "FINISHED"
+    assert parent.data.metrics["summary.children"] == len(PREDICTORS)
+    best = min(children, key=lambda r: r.data.metrics["mode2.test_mse"])
+    assert parent.data.tags["summary.best_child"] == best.info.run_name
+    assert parent.data.metrics["summary.best.mode2.test_mse"] == best.data.metrics["mode2.test_mse"]
     keys = set(children[0].data.metrics)
     assert {"mode1-train/loss_epoch", "mode2-train/loss_epoch", "mode1-val/mse"} <= keys, keys
 

@@ -44,6 +44,7 @@ class SweepContext:
     marker: Path  # file holding the parent run id
     name: str  # parent run name
     tags: dict[str, str]
+    child_suffix: str = ""  # appended to the child's run name (a multirun job's overrides)
 
 
 def repo_root(start: Path | None = None) -> Path:
@@ -201,8 +202,11 @@ def stage_run(
         tags.update(sweep.tags)
     close_dead_runs(client, experiment_id)
     tags.update({HOST_TAG: socket.gethostname(), PID_TAG: str(os.getpid())})
-    run = client.create_run(experiment_id, run_name=stage, tags=tags)
+    run_name = f"{stage} {sweep.child_suffix}".strip() if sweep is not None else stage
+    run = client.create_run(experiment_id, run_name=run_name, tags=tags)
     run_id = run.info.run_id
+    if PARENT_TAG in tags:  # a parent finished by earlier children runs again
+        client.update_run(tags[PARENT_TAG], status="RUNNING")
     handle = StageRun(client, run_id, uri)
     status = "FAILED"
     previous = _raise_on_sigterm()
@@ -217,7 +221,45 @@ def stage_run(
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
         client.set_terminated(run_id, status=status)
+        if PARENT_TAG in tags:
+            with _store_lock(uri):
+                summarise_parent(client, experiment_id, tags[PARENT_TAG])
         mlflow.set_tracking_uri(uri)
+
+
+# The headline metric of a child run, to name the best child in its parent's summary:
+# (metric, "min" | "max"), the first a child has.
+HEADLINE_METRICS = (("mode2.test_mse", "min"), ("test/iou_dynamic", "max"))
+
+
+def summarise_parent(client: Any, experiment_id: str, parent_id: str) -> dict:
+    """Bring a parent run up to date with its children: RUNNING while one is, then FINISHED
+    (FAILED or KILLED if a child was), with ``summary.children`` (and per status) and the
+    best child's headline metric (``summary.best.<metric>``, tag ``summary.best_child``).
+    Called whenever a child ends, so a parent never stays RUNNING after its last child."""
+    children = client.search_runs(
+        [experiment_id], filter_string=f"tags.`{PARENT_TAG}` = '{parent_id}'", max_results=5000
+    )
+    statuses = [child.info.status for child in children]
+    summary: dict[str, float] = {"summary.children": float(len(children))}
+    for status in set(statuses):
+        summary[f"summary.children_{status.lower()}"] = float(statuses.count(status))
+    for metric, direction in HEADLINE_METRICS:
+        scored = [c for c in children if metric in c.data.metrics]
+        if scored:
+            pick = min if direction == "min" else max
+            best = pick(scored, key=lambda c: c.data.metrics[metric])
+            summary[f"summary.best.{metric}"] = best.data.metrics[metric]
+            client.set_tag(parent_id, "summary.best_child", best.info.run_name)
+            break
+    for key, value in summary.items():
+        client.log_metric(parent_id, key, value)
+    if "RUNNING" in statuses:
+        client.update_run(parent_id, status="RUNNING")
+    else:
+        failed = next((s for s in ("FAILED", "KILLED") if s in statuses), None)
+        client.set_terminated(parent_id, status=failed or "FINISHED")
+    return summary
 
 
 class StageTerminated(SystemExit):
@@ -342,8 +384,10 @@ def hydra_sweep_context() -> SweepContext | None:
     if hydra_cfg.mode != RunMode.MULTIRUN:
         return None
     sweep_dir = Path(hydra_cfg.sweep.dir).resolve()
+    overrides = [o for o in hydra_cfg.overrides.task if not o.startswith("hydra")]
     return SweepContext(
         marker=sweep_dir / "mlflow_parent_run_id",
         name=f"sweep:{hydra_cfg.job.name}@{sweep_dir.name}",
         tags={"dynocc.sweep": "hydra-multirun", "hydra.sweep_dir": str(sweep_dir)},
+        child_suffix=" ".join(overrides),
     )
