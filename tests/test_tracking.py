@@ -38,6 +38,25 @@ def test_stage_run_logs_params_metrics_and_tags(workdir, monkeypatch):
     assert parent.info.run_name == "dvc-exp@0123456"
 
 
+def test_variants_of_a_dvc_experiment_nest_under_its_parent(workdir, monkeypatch):
+    """Inside ``dvc exp run`` the predictors and the ablation variants have no parent of
+    their own: they nest under the experiment's, with every other stage."""
+    from dynocc.config.compose import compose_conf
+    from dynocc.stages.train_predictor import predictor_sweep
+    from dynocc.stages.train_segmenter import ablation_sweep
+
+    cfg = compose_conf(["segmenter.ablation_group=rgm_offsets"])
+    assert predictor_sweep(cfg) is not None and ablation_sweep(cfg) is not None
+    monkeypatch.setenv("DVC_EXP_NAME", "bushy-lamb")
+    monkeypatch.setenv("DVC_EXP_BASELINE_REV", "0123456789abcdef")
+    assert predictor_sweep(cfg) is None and ablation_sweep(cfg) is None
+    with tracking.stage_run("train_predictor[prednet]", {}, sweep=predictor_sweep(cfg)) as run:
+        pass
+    client = MlflowClient(tracking.tracking_uri())
+    parent = client.get_run(client.get_run(run.run_id).data.tags[tracking.PARENT_TAG])
+    assert parent.info.run_name == "dvc-exp@0123456" and parent.info.status == "FINISHED"
+
+
 def test_failed_stage_is_marked_failed(workdir):
     with pytest.raises(RuntimeError):
         with tracking.stage_run("simulate", {}) as run:

@@ -14,6 +14,8 @@ from dynocc.errors import ConfigError
 if TYPE_CHECKING:
     import lightning
 
+    from dynocc.tracking import SweepContext
+
 
 def tracked_run(cfg: DictConfig, stage: str, sweep=None, params: dict | None = None):
     """The MLflow run of one stage execution, configured by ``cfg.tracking``.
@@ -41,17 +43,20 @@ def variant_parent(
     marker: str,
     name: str,
     tags: dict[str, str],
-):
+) -> SweepContext | None:
     """The MLflow parent run shared by every variant of one pipeline run (a ``foreach``
     stage's entries): keyed by the configuration the variants share, i.e. the composed
     config less ``<section>.<key>`` for each of ``variant_keys``, so one ``dvc repro`` gives one
     parent. ``marker``: the file name prefix under ``.dvc/tmp`` that hands the parent's id
-    to the other variants."""
+    to the other variants. None inside ``dvc exp run``: the variants nest under the
+    experiment's own parent, with every other stage of that experiment."""
     from omegaconf import OmegaConf
 
     from dynocc import io
-    from dynocc.tracking import SweepContext, repo_root
+    from dynocc.tracking import SweepContext, dvc_sweep_context, repo_root
 
+    if dvc_sweep_context(repo_root()) is not None:
+        return None  # inside `dvc exp run`: every stage nests under the experiment's parent
     shared = OmegaConf.to_container(cfg, resolve=True)
     for key in variant_keys:
         shared[section].pop(key, None)

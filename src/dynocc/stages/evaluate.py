@@ -177,17 +177,7 @@ def run(
         )
         entries.append((name, module, None, 0, None))
 
-    with tracked_run(
-        cfg,
-        "evaluate",
-        sweep=sweep,
-        params={
-            "models": list(ev.models),
-            "baselines": list(ev.baselines),
-            "window": pred.window,
-            "observed": observed,
-        },
-    ) as tracker:
+    with tracked_run(cfg, "evaluate", sweep=sweep) as tracker:  # the whole configuration
         for name, module, mask_source, params, pose_source in entries:
             if pose_source is not None:
                 module.future_pose_source = pose_source

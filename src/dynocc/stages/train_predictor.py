@@ -68,7 +68,7 @@ log = logging.getLogger(__name__)
 VARIANT_KEYS = ("model", "mask_source", "ego_motion", "name")
 
 
-def predictor_sweep(cfg: DictConfig) -> SweepContext:
+def predictor_sweep(cfg: DictConfig) -> SweepContext | None:
     """The MLflow parent run shared by every model trained under the same configuration."""
     return variant_parent(
         cfg,
