@@ -22,6 +22,9 @@ stages:
     outs:
       - data/sim:
           persist: true
+      # stage timings: not declared metrics (they change with the machine's load)
+      - metrics/timings/simulate.json:
+          cache: false
     metrics:
       - metrics/simulate.json:
           cache: false
@@ -51,6 +54,8 @@ stages:
     outs:
       - data/grids:
           persist: true
+      - metrics/timings/preprocess.json:
+          cache: false
     metrics:
       - metrics/preprocess.json:
           cache: false
@@ -172,6 +177,7 @@ stages:
           cache: false
           x: variant
           y: iou_dynamic
+          title: RGM time-offset ablation, test dynamic IoU per variant
           template: bar_horizontal_sorted
       - plots/segmenter_ablation.png:
           cache: false
@@ -236,6 +242,8 @@ stages:
         - predictor.mode2
       outs:
         - models/predictor/${key}
+        - metrics/predictor/timings/${key}.json:
+            cache: false
       metrics:
         - metrics/predictor/${key}.json:
             cache: false
@@ -294,16 +302,25 @@ stages:
 plots:
   - eval_mse_by_horizon:
       template: by_model
+      title: MSE of the occupancy probability by horizon, one line per model
+      x_label: seconds ahead
+      y_label: MSE
       x: seconds
       y:
         plots/eval_by_horizon.json: mse
   - eval_dynamic_mse_by_horizon:
       template: by_model
+      title: MSE on dynamic cells by horizon, one line per model
+      x_label: seconds ahead
+      y_label: dynamic MSE
       x: seconds
       y:
         plots/eval_by_horizon.json: dynamic_mse
   - eval_image_similarity_by_horizon:
       template: by_model
+      title: Image Similarity by horizon (cells), one line per model
+      x_label: seconds ahead
+      y_label: Image Similarity (cells)
       x: seconds
       y:
         plots/eval_by_horizon.json: image_similarity

@@ -143,7 +143,10 @@ def test_simulate_writes_archives_metrics_figure_and_mlflow_run(simulated, check
     assert [s["frames"] for s in manifest["segments"]] == [FRAMES] * SEGMENTS
     assert simulated["frames"] == SEGMENTS * FRAMES and simulated["points_per_sweep"] > 100
     assert 0.05 < simulated["ground_point_fraction"] < 0.95
-    assert json.loads((checkout / "metrics/simulate.json").read_text()) == simulated
+    saved = json.loads((checkout / "metrics/simulate.json").read_text())
+    assert saved == {k: v for k, v in simulated.items() if k != "timings"}
+    timings = json.loads((checkout / "metrics/timings/simulate.json").read_text())
+    assert timings == simulated["timings"] and timings["wall_seconds"] > 0
     assert (checkout / "plots/simulate/sweep.png").stat().st_size > 10_000
     (run,) = runs(checkout, "simulate")
     assert run.data.params["data.sim.lidar.num_beams"] == "16"
@@ -183,7 +186,17 @@ def test_preprocess_writes_store_manifest_metrics_and_figures(preprocessed, chec
     # Seeded simulation and deterministic ground removal: the tiny run's values.
     assert preprocessed["ground_precision"] == pytest.approx(0.97441, abs=1e-5)
     assert preprocessed["ground_recall"] == pytest.approx(0.99989, abs=1e-5)
-    assert set(preprocessed["ms_per_frame"]) == {"ground", "sgm", "dynamic", "rgm", "eogm"}
+    assert set(preprocessed["timings"]["ms_per_frame"]) == {
+        "ground",
+        "sgm",
+        "dynamic",
+        "rgm",
+        "eogm",
+    }
+    saved = json.loads((checkout / "metrics/preprocess.json").read_text())
+    assert "timings" not in saved and "wall_seconds" not in saved, "timings are not metrics"
+    timings = json.loads((checkout / "metrics/timings/preprocess.json").read_text())
+    assert set(timings["ms_per_frame"]) == {"ground", "sgm", "dynamic", "rgm", "eogm"}
     assert any((checkout / "plots/preprocess").glob("*.png"))
 
     # The free-space options on one segment: every return frees more than obstacles alone,
@@ -289,7 +302,9 @@ def test_train_predictor_two_modes_checkpoints_and_one_parent(predictors, checko
         )
         assert drift < 7e-4
         saved = json.loads((checkout / "metrics/predictor" / f"{name}.json").read_text())
-        assert saved == predictors[name]
+        assert saved == {k: v for k, v in predictors[name].items() if k != "timings"}
+        timings = json.loads((checkout / f"metrics/predictor/timings/{name}.json").read_text())
+        assert timings == predictors[name]["timings"] and timings["mode1_seconds"] > 0
         assert saved["parameters"] == mode1["parameter_count"] == PINNED_PREDICTOR_PARAMETERS[name]
         for mode in ("mode1", "mode2"):
             assert saved[mode]["test_mse"] == pytest.approx(

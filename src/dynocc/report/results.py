@@ -78,9 +78,9 @@ def render_report(
     windows = next(iter(results.values()))["test_windows"] if results else 0
     seconds = {}
     for name in trained:
-        saved = _read_json(inputs / cfg.predictor.metrics_dir / f"{name}.json")
+        saved = _read_json(inputs / cfg.predictor.metrics_dir / "timings" / f"{name}.json")
         if saved:
-            seconds[name] = saved["mode1"]["seconds"] + saved["mode2"]["seconds"]
+            seconds[name] = saved["mode1_seconds"] + saved["mode2_seconds"]
     lines = [
         "# dynocc results",
         "",

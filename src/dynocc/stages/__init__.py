@@ -119,6 +119,26 @@ def training_fingerprint(
     )
 
 
+TIMINGS = "timings"
+
+
+def write_metrics(path: Path, metrics: dict) -> Path:
+    """Write a stage's ``metrics`` to ``path`` (a declared DVC metric: the numbers people
+    compare) less its ``"timings"``, which go to ``<path's folder>/timings/<path's name>``
+    (a plain output: they change with the machine's load on every run). Returns the
+    timings file, or ``path`` when there are none."""
+    from dynocc import io
+
+    values = dict(metrics)
+    timings = values.pop(TIMINGS, None)
+    io.write_json(path, values)
+    if timings is None:
+        return path
+    timings_path = path.parent / TIMINGS / path.name
+    io.write_json(timings_path, timings)
+    return timings_path
+
+
 def mlflow_logger(tracker, cfg: DictConfig, prefix: str = ""):
     """Lightning's MLFlowLogger attached to the stage's own run (same tags, same parent);
     ``prefix`` is prepended to every metric and hyper-parameter key (``<prefix>-<key>``)."""

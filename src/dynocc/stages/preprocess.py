@@ -40,7 +40,7 @@ from dynocc.representations import (
     free_space_comparison,
     segment_representations,
 )
-from dynocc.stages import tracked_run
+from dynocc.stages import tracked_run, write_metrics
 from dynocc.stages.pool import run_segments
 from dynocc.store import grids as store
 from dynocc.tracking import SweepContext
@@ -189,9 +189,10 @@ def run(
             "frames": shown.num_frames,
             "cell_fraction": fractions,
         }
-        io.write_json(metrics_path, metrics)
+        timings_path = write_metrics(metrics_path, metrics)
         tracker.log_metrics(_flat_numbers(metrics))
         tracker.log_artifact(metrics_path)
+        tracker.log_artifact(timings_path)
         for split in store.SPLITS:
             names = [e["name"] for e in entries if e["split"] == split]
             if not names:
@@ -270,9 +271,13 @@ def summarise(
         "frames": frames,
         "points_per_frame": round(sum(s["points"] for s in all_stats) / max(frames, 1), 1),
         "dropped_nonfinite_points": sum(s["dropped_nonfinite"] for s in all_stats),
-        "seconds_per_frame": round(sum(step_ms.values()) / 1000, 5) if step_ms else None,
-        "ms_per_frame": {step: round(ms, 3) for step, ms in step_ms.items()} if step_ms else None,
-        "wall_seconds": round(wall_s, 2),
+        "timings": {
+            "seconds_per_frame": round(sum(step_ms.values()) / 1000, 5) if step_ms else None,
+            "ms_per_frame": {step: round(ms, 3) for step, ms in step_ms.items()}
+            if step_ms
+            else None,
+            "wall_seconds": round(wall_s, 2),
+        },
         "ground_precision": round(tp / (tp + fp), 5) if tp + fp else None,
         "ground_recall": round(tp / (tp + fn), 5) if tp + fn else None,
         "cell_fraction": {name: round(count / total_cells, 5) for name, count in cells.items()},

@@ -26,7 +26,7 @@ from dynocc import io
 from dynocc.config import validate_config
 from dynocc.data import archive
 from dynocc.data.sim.source import object_is_moving, segment_name, simulate_segment
-from dynocc.stages import tracked_run
+from dynocc.stages import tracked_run, write_metrics
 from dynocc.stages.pool import run_segments
 from dynocc.tracking import SweepContext
 
@@ -121,9 +121,11 @@ def run(
         io.write_json(manifest_path, manifest)
 
         metrics = _summarise(per_segment, wall_s, simulated_now)
-        io.write_json(metrics_path, metrics)
-        tracker.log_metrics(metrics)
+        timings_path = write_metrics(metrics_path, metrics)
+        tracker.log_metrics({k: v for k, v in metrics.items() if k != "timings"})
+        tracker.log_metrics({f"timings.{k}": v for k, v in metrics["timings"].items()})
         tracker.log_artifact(metrics_path)
+        tracker.log_artifact(timings_path)
 
         from dynocc.viz.sweep import render_sweep_figure
 
@@ -150,10 +152,14 @@ def _summarise(
         "segments": len(per_segment),
         "frames": frames,
         "segments_simulated_now": len(simulated_now),
-        "wall_seconds": round(wall_s, 3),
-        "seconds_per_frame_per_worker": (
-            round(sum(s["seconds"] for s in simulated_now) / frames_now, 4) if frames_now else None
-        ),
+        "timings": {
+            "wall_seconds": round(wall_s, 3),
+            "seconds_per_frame_per_worker": (
+                round(sum(s["seconds"] for s in simulated_now) / frames_now, 4)
+                if frames_now
+                else None
+            ),
+        },
         "points_per_sweep": round(points / frames, 1),
         "ground_point_fraction": round(
             sum(s["ground_points"] for s in per_segment) / max(points, 1), 4

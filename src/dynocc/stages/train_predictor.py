@@ -18,7 +18,8 @@ test MSE in the future vehicle frames with ``predictor.future_poses``).
                                           ``predictor.resume=true`` a killed run continues
                                           from it exactly (:mod:`dynocc.lit.resume`)
     <metrics_dir>/<name>.json             validation / test loss, MSE, dynamic MSE per mode,
-                                          parameters, training seconds
+                                          parameters
+    <metrics_dir>/timings/<name>.json     training seconds per mode (not a declared metric)
 
 Both modes select on validation MSE of the occupancy probability over the predicted frames
 (free-running after ``observed`` frames in both modes). Mode 2 with ``max_epochs: 0`` keeps
@@ -56,6 +57,7 @@ from dynocc.stages import (
     tracked_run,
     training_fingerprint,
     variant_parent,
+    write_metrics,
 )
 from dynocc.stages.preprocess import checked_store
 from dynocc.store.masks import MANIFEST as MASKS_MANIFEST
@@ -281,16 +283,15 @@ def run(
                 **{k: round(v, 6) for k, v in val1.items()},
                 **test1,
                 "epochs": pred.mode1.max_epochs,
-                "seconds": round(seconds1, 1),
             },
             "mode2": {
                 **{k: round(v, 6) for k, v in val2.items()},
                 **test2,
                 "epochs": pred.mode2.max_epochs,
-                "seconds": round(seconds2, 1),
             },
+            "timings": {"mode1_seconds": round(seconds1, 1), "mode2_seconds": round(seconds2, 1)},
         }
-        io.write_json(metrics_path, result)
+        timings_path = write_metrics(metrics_path, result)
         tracker.log_metrics(
             {
                 f"{mode}.{k}": v
@@ -299,7 +300,9 @@ def run(
                 if isinstance(v, (int, float))
             }
         )
+        tracker.log_metrics({f"timings.{k}": v for k, v in result["timings"].items()})
         tracker.log_artifact(metrics_path)
+        tracker.log_artifact(timings_path)
         tracker.log_artifact(mode1, "checkpoints")
         tracker.log_artifact(mode2, "checkpoints")
     log.info("predictor %s: mode 1 %s; mode 2 %s", pred.name, result["mode1"], result["mode2"])
