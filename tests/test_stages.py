@@ -388,10 +388,18 @@ def test_evaluate_writes_table_curves_report_and_figures(evaluated, checkout):
         "The paper's table",
         "qualitative.png",
         "eval_by_horizon.png",
+        "figures/window.gif",
         "Static / dynamic segmentation",
     ):
         assert text in report, text
     assert (checkout / "reports/figures/qualitative.png").stat().st_size > 1000
+    # The animated window (5 observed + 2 predicted frames here; the GIF writer merges
+    # identical neighbours), with the ground truth, the best learned model and the best
+    # baseline side by side.
+    from PIL import Image
+
+    with Image.open(checkout / "reports/figures/window.gif") as animation:
+        assert 2 <= animation.n_frames <= 7 and animation.size[0] > 2.5 * animation.size[1]
     assert (checkout / "plots/eval_by_horizon.png").stat().st_size > 1000
 
 

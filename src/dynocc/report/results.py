@@ -138,6 +138,11 @@ def render_report(
         "",
         f"![qualitative]({rel(figures['qualitative'])})",
         "",
+        "One test window over time (left to right: the ground truth, the learned model and "
+        "the baseline with the lowest MSE; the observed frames first):",
+        "",
+        f"![test window]({rel(figures['animation'])})",
+        "",
         "## Static / dynamic segmentation",
         "",
         segmentation_section(inputs / cfg.paths.metrics),
