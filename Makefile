@@ -6,7 +6,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed-stamp
 export PATH := $(abspath $(VENV))/bin:$(PATH)
 
-.PHONY: install demo test params figure bench lint results clean-demo
+.PHONY: install demo test params figure bench lint results clean-demo restore
 
 $(STAMP): pyproject.toml constraints.txt
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -26,6 +26,11 @@ test: $(STAMP)
 
 params: $(STAMP)
 	$(PY) -m dynocc.config.compose --write
+
+# After a failed run: params.yaml from conf/, the git-tracked outputs from the last commit,
+# the cached ones with dvc checkout (src/dynocc/workspace.py).
+restore: $(STAMP)
+	$(PY) -m dynocc.workspace restore
 
 figure: $(STAMP)
 	$(PY) -m dynocc.viz.sweep --segment 6 --frame 55 --out docs/images/sim_sweep.png data.sim.lidar.azimuth_steps=2650

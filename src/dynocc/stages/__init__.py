@@ -177,12 +177,36 @@ def hydra_entry(run: Callable[..., Any], cfg: DictConfig) -> Any:
 
     try:
         return run(cfg, sweep=sweep, output_dir=output_dir)
-    except ConfigError as error:
-        print(f"dynocc: configuration error: {error}", file=sys.stderr)
-        sys.exit(2)
-    except INPUT_ERRORS as error:
-        print(f"dynocc: input error: {error}", file=sys.stderr)
-        sys.exit(3)
-    except FloatingPointError as error:
-        print(f"dynocc: training diverged: {error}", file=sys.stderr)
-        sys.exit(4)
+    except BaseException as error:
+        _after_failure()
+        if isinstance(error, ConfigError):
+            print(f"dynocc: configuration error: {error}", file=sys.stderr)
+            sys.exit(2)
+        if isinstance(error, INPUT_ERRORS):
+            print(f"dynocc: input error: {error}", file=sys.stderr)
+            sys.exit(3)
+        if isinstance(error, FloatingPointError):
+            print(f"dynocc: training diverged: {error}", file=sys.stderr)
+            sys.exit(4)
+        raise
+
+
+def _after_failure() -> None:
+    """A stage of ``dvc exp run`` that fails puts ``params.yaml`` back to the composition of
+    ``conf/``, so that a later plain ``dvc repro`` never runs the failed experiment's
+    parameters (``make restore`` restores the deleted outputs too)."""
+    from dynocc.workspace import in_dvc_experiment, restore_params
+
+    if not in_dvc_experiment():
+        return
+    from dynocc.tracking import repo_root
+
+    try:
+        restore_params(repo_root())
+        print(
+            "dynocc: params.yaml is the composition of conf/ again; `make restore` restores "
+            "the outputs this failed run deleted",
+            file=sys.stderr,
+        )
+    except Exception as failure:  # never hide the stage's own error
+        print(f"dynocc: could not restore params.yaml: {failure}", file=sys.stderr)
