@@ -46,23 +46,6 @@ def test_unknown_key_is_named():
         validate_config(compose_conf(["+grid.resolution_mm=0.3"]))
 
 
-def test_dvc_stage_params_exist_in_params_yaml():
-    """`dvc exp run -S` never edits dvc.yaml: every stage's params must name real keys."""
-    params = yaml.safe_load((REPO_ROOT / "params.yaml").read_text())
-    stages = yaml.safe_load((REPO_ROOT / "dvc.yaml").read_text())["stages"]
-    for name, stage in stages.items():
-        body = stage.get("do", stage)
-        for key in body.get("params", []):
-            if isinstance(key, dict):
-                continue
-            node = params
-            for part in key.split("."):
-                assert isinstance(node, dict) and part in node, (
-                    f"stage {name}: param {key} not in params.yaml"
-                )
-                node = node[part]
-
-
 def test_schema_defaults_match_conf_except_the_demo_sensor():
     """One set of defaults: the dataclasses mirror conf/, except the demo's smaller sensor
     (the LidarConfig default is Waymo's 2650 azimuth steps, the demo uses 1024)."""

@@ -54,6 +54,20 @@ def _affected(index, key: str) -> set[str]:
     return {s.addressing for s in direct} | downstream
 
 
+def test_every_stage_param_is_a_key_of_params_yaml(index):
+    """`dvc exp run -S` never edits dvc.yaml: every stage's params (as DVC resolves them,
+    ``foreach`` entries included) must name real keys."""
+    import yaml
+
+    params = yaml.safe_load((REPO_ROOT / "params.yaml").read_text())
+    for stage in index.stages:
+        for key in _params(stage):
+            node = params
+            for part in key.split("."):
+                assert isinstance(node, dict) and part in node, (stage.addressing, key)
+                node = node[part]
+
+
 def test_each_predictor_stage_depends_on_every_predictor_key_it_reads(index):
     read = {f.name for f in dataclasses.fields(PredictorConfig)} - SET_BY_THE_COMMAND
     for stage in index.stages:
