@@ -123,7 +123,7 @@ segmenter:
   dropout: 0.2
   batch_size: 8
   max_epochs: 10
-  lr: 0.01
+  lr: 0.005
   momentum: 0.9
   weight_decay: 0.0001
   warmup_epochs: 1.0

@@ -13,6 +13,7 @@ preprocess:
   free_space: border_rays     # the predecessors' grid, which the paper's numbers come from
 segmenter:
   width: 1.0
+  lr: 0.01                    # LiDAR-MOS's SalsaNext learning rate
   class_weight_power: 1.0     # LiDAR-MOS's inverse-frequency CE weights
   batch_size: 16
   max_epochs: 60

@@ -44,7 +44,7 @@ class SegmenterConfig:
     dropout: float = 0.2
     batch_size: int = 8
     max_epochs: int = 10
-    lr: float = 0.01
+    lr: float = 0.005
     momentum: float = 0.9
     weight_decay: float = 1e-4
     warmup_epochs: float = 1.0
