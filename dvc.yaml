@@ -17,11 +17,14 @@ stages:
     params:
       - seed
       - data.sim
-      - data.root
+      - paths.sim
       - simulate
     outs:
       - data/sim:
           persist: true
+      # stage timings: not declared metrics (they change with the machine's load)
+      - metrics/timings/simulate.json:
+          cache: false
     metrics:
       - metrics/simulate.json:
           cache: false
@@ -51,6 +54,8 @@ stages:
     outs:
       - data/grids:
           persist: true
+      - metrics/timings/preprocess.json:
+          cache: false
     metrics:
       - metrics/preprocess.json:
           cache: false
@@ -74,6 +79,10 @@ stages:
       - seed
       - segmenter
       - trainer
+      # the store check (the store's identity)
+      - grid
+      - preprocess
+      - data.source
     outs:
       - models/segmenter
     metrics:
@@ -97,6 +106,9 @@ stages:
       - segmenter.rgm_offsets
       - segmenter.store_dir
       - masks
+      - grid
+      - preprocess
+      - data.source
     outs:
       - data/masks
     metrics:
@@ -137,6 +149,9 @@ stages:
         - segmenter
         - segmenter_ablation
         - trainer
+        - grid
+        - preprocess
+        - data.source
       outs:
         - models/segmenter_ablation/${key}
       metrics:
@@ -162,6 +177,7 @@ stages:
           cache: false
           x: variant
           y: iou_dynamic
+          title: RGM time-offset ablation, test dynamic IoU per variant
           template: bar_horizontal_sorted
       - plots/segmenter_ablation.png:
           cache: false
@@ -190,13 +206,44 @@ stages:
         - src/dynocc/grids
         - data/grids
         - data/masks
+      # Only what this entry reads (tests/test_dvc_yaml.py keeps the list complete): the
+      # predictor keys less the four the command sets and the other families' networks,
+      # so changing one family's network re-runs that family's entries and evaluate.
       params:
         - seed
         - grid
-        - predictor
         - trainer
+        - preprocess
+        - data.source
+        - predictor.networks.${item.model}
+        - predictor.store_dir
+        - predictor.masks_dir
+        - predictor.output
+        - predictor.future_poses
+        - predictor.checkpoint_root
+        - predictor.metrics_dir
+        - predictor.window
+        - predictor.observed
+        - predictor.batch_size
+        - predictor.require_dynamic
+        - predictor.train_stride
+        - predictor.max_windows
+        - predictor.max_eval_windows
+        - predictor.train_crop_cells
+        - predictor.gradient_clip_val
+        - predictor.dynamic_weight
+        - predictor.full_weight
+        - predictor.occupied_weight
+        - predictor.ss_start
+        - predictor.ss_steps
+        - predictor.num_workers
+        - predictor.resume
+        - predictor.mode1
+        - predictor.mode2
       outs:
         - models/predictor/${key}
+        - metrics/predictor/timings/${key}.json:
+            cache: false
       metrics:
         - metrics/predictor/${key}.json:
             cache: false
@@ -232,6 +279,8 @@ stages:
       - predictors
       - evaluate
       - trainer
+      - preprocess
+      - data.source
     outs:
       - reports:
           cache: false
@@ -253,16 +302,25 @@ stages:
 plots:
   - eval_mse_by_horizon:
       template: by_model
+      title: MSE of the occupancy probability by horizon, one line per model
+      x_label: seconds ahead
+      y_label: MSE
       x: seconds
       y:
         plots/eval_by_horizon.json: mse
   - eval_dynamic_mse_by_horizon:
       template: by_model
+      title: MSE on dynamic cells by horizon, one line per model
+      x_label: seconds ahead
+      y_label: dynamic MSE
       x: seconds
       y:
         plots/eval_by_horizon.json: dynamic_mse
   - eval_image_similarity_by_horizon:
       template: by_model
+      title: Image Similarity by horizon (cells), one line per model
+      x_label: seconds ahead
+      y_label: Image Similarity (cells)
       x: seconds
       y:
         plots/eval_by_horizon.json: image_similarity

@@ -1,9 +1,12 @@
 paths:
+  output_root: .
   data: data
+  sim: data/sim
   grids: data/grids
   masks: data/masks
   models: models
   metrics: metrics
+  plots: plots
   reports: reports
 data:
   source: sim
@@ -120,7 +123,7 @@ segmenter:
   dropout: 0.2
   batch_size: 8
   max_epochs: 10
-  lr: 0.01
+  lr: 0.005
   momentum: 0.9
   weight_decay: 0.0001
   warmup_epochs: 1.0

@@ -35,11 +35,18 @@ def test_multirun_sweep_is_one_parent_with_a_child_per_job(workdir, tiny_sim_ove
     assert (workdir / "outputs" / "multirun").is_dir(), "Hydra's own output goes to outputs/"
     client = MlflowClient(tracking_uri(workdir))
     runs = client.search_runs([client.get_experiment_by_name("dynocc").experiment_id])
-    children = [r for r in runs if r.info.run_name == "simulate"]
+    children = [r for r in runs if r.info.run_name.startswith("simulate ")]
+    # Children are named by their job's overrides.
+    assert sorted(r.info.run_name.split()[1] for r in children) == ["seed=0", "seed=1"]
     parents = [r for r in runs if r.info.run_name.startswith("sweep:")]
     assert len(children) == 2 and len(parents) == 1
     assert {c.data.tags[PARENT_TAG] for c in children} == {parents[0].info.run_id}
     assert sorted(c.data.params["seed"] for c in children) == ["0", "1"]
+    # The parent ends with its children, with a summary.
+    parent = client.get_run(parents[0].info.run_id)
+    assert parent.info.status == "FINISHED"
+    assert parent.data.metrics["summary.children"] == 2
+    assert parent.data.metrics["summary.children_finished"] == 2
     jobs = sorted((workdir / "outputs" / "multirun").glob("*/*/[01]"))
     assert [sorted(p.name for p in (job / "data/sim/segments").iterdir()) for job in jobs] == [
         ["sim_s0_000.npz"],
@@ -78,6 +85,16 @@ def test_bad_override_exits_with_a_message_naming_the_key(workdir):
     assert "data.sim.lidar.num_lasers" in result.stderr
 
 
+def test_a_misspelt_key_is_named_with_the_closest_valid_one(workdir):
+    result = _run(["simulat.num_workers=2"], workdir)
+    assert result.returncode == 2
+    assert result.stderr.strip().splitlines() == [
+        "dynocc: configuration error: simulat.num_workers is not a configuration key "
+        "(did you mean simulate.num_workers?)"
+    ]
+    assert "+simulat" not in result.stderr, "not Hydra's hint, which leads into a second error"
+
+
 def test_missing_input_exits_with_a_message_naming_it(workdir):
     result = subprocess.run(
         [sys.executable, str(REPO_ROOT / "pipelines" / "preprocess.py"), "tracking.enabled=false"],
@@ -88,3 +105,36 @@ def test_missing_input_exits_with_a_message_naming_it(workdir):
     )
     assert result.returncode == 3
     assert "data/sim/manifest.json does not exist: run the simulate stage first" in result.stderr
+
+
+def test_a_hand_run_pointed_elsewhere_touches_no_pipeline_output(workdir, tiny_sim_overrides):
+    """``paths.output_root`` sends every output of a hand run elsewhere; inputs still come
+    from the checkout, and simulate writes under ``paths.sim`` whatever ``data.root`` says."""
+    from dynocc.config.compose import compose_conf
+    from dynocc.stages import hydra_entry, preprocess, simulate
+
+    hydra_entry(simulate.run, compose_conf([*tiny_sim_overrides, "tracking.enabled=false"]))
+    before = sorted(p.relative_to(workdir) for p in workdir.rglob("*") if p.is_file())
+    elsewhere = workdir.parent / f"{workdir.name}-elsewhere"
+    cfg = compose_conf(
+        [*tiny_sim_overrides, "tracking.enabled=false", f"paths.output_root={elsewhere}"]
+    )
+    hydra_entry(preprocess.run, cfg)
+    after = sorted(p.relative_to(workdir) for p in workdir.rglob("*") if p.is_file())
+    assert after == before, "nothing written into the checkout"
+    assert (elsewhere / "data/grids/manifest.json").exists()
+    assert (elsewhere / "metrics/preprocess.json").exists()
+    assert (elsewhere / "plots/preprocess/test.png").exists()
+    # simulate with another source's data.root: its archives still go to paths.sim.
+    other = workdir / "kitti"
+    cfg = compose_conf(
+        [
+            *tiny_sim_overrides,
+            "tracking.enabled=false",
+            f"data.root={other}",
+            "data.sim.num_segments=1",
+        ]
+    )
+    hydra_entry(simulate.run, cfg)
+    assert not other.exists()
+    assert (workdir / "data/sim/manifest.json").exists()

@@ -143,7 +143,10 @@ def test_simulate_writes_archives_metrics_figure_and_mlflow_run(simulated, check
     assert [s["frames"] for s in manifest["segments"]] == [FRAMES] * SEGMENTS
     assert simulated["frames"] == SEGMENTS * FRAMES and simulated["points_per_sweep"] > 100
     assert 0.05 < simulated["ground_point_fraction"] < 0.95
-    assert json.loads((checkout / "metrics/simulate.json").read_text()) == simulated
+    saved = json.loads((checkout / "metrics/simulate.json").read_text())
+    assert saved == {k: v for k, v in simulated.items() if k != "timings"}
+    timings = json.loads((checkout / "metrics/timings/simulate.json").read_text())
+    assert timings == simulated["timings"] and timings["wall_seconds"] > 0
     assert (checkout / "plots/simulate/sweep.png").stat().st_size > 10_000
     (run,) = runs(checkout, "simulate")
     assert run.data.params["data.sim.lidar.num_beams"] == "16"
@@ -183,7 +186,17 @@ def test_preprocess_writes_store_manifest_metrics_and_figures(preprocessed, chec
     # Seeded simulation and deterministic ground removal: the tiny run's values.
     assert preprocessed["ground_precision"] == pytest.approx(0.97441, abs=1e-5)
     assert preprocessed["ground_recall"] == pytest.approx(0.99989, abs=1e-5)
-    assert set(preprocessed["ms_per_frame"]) == {"ground", "sgm", "dynamic", "rgm", "eogm"}
+    assert set(preprocessed["timings"]["ms_per_frame"]) == {
+        "ground",
+        "sgm",
+        "dynamic",
+        "rgm",
+        "eogm",
+    }
+    saved = json.loads((checkout / "metrics/preprocess.json").read_text())
+    assert "timings" not in saved and "wall_seconds" not in saved, "timings are not metrics"
+    timings = json.loads((checkout / "metrics/timings/preprocess.json").read_text())
+    assert set(timings["ms_per_frame"]) == {"ground", "sgm", "dynamic", "rgm", "eogm"}
     assert any((checkout / "plots/preprocess").glob("*.png"))
 
     # The free-space options on one segment: every return frees more than obstacles alone,
@@ -289,7 +302,9 @@ def test_train_predictor_two_modes_checkpoints_and_one_parent(predictors, checko
         )
         assert drift < 7e-4
         saved = json.loads((checkout / "metrics/predictor" / f"{name}.json").read_text())
-        assert saved == predictors[name]
+        assert saved == {k: v for k, v in predictors[name].items() if k != "timings"}
+        timings = json.loads((checkout / f"metrics/predictor/timings/{name}.json").read_text())
+        assert timings == predictors[name]["timings"] and timings["mode1_seconds"] > 0
         assert saved["parameters"] == mode1["parameter_count"] == PINNED_PREDICTOR_PARAMETERS[name]
         for mode in ("mode1", "mode2"):
             assert saved[mode]["test_mse"] == pytest.approx(
@@ -301,10 +316,16 @@ def test_train_predictor_two_modes_checkpoints_and_one_parent(predictors, checko
     children = runs(checkout, "train_predictor[")
     assert len(children) == len(PREDICTORS)
     parents = {r.data.tags.get("mlflow.parentRunId") for r in children}
-    assert (
-        len(parents) == 1
-        and {r.info.run_id: r.info.run_name for r in runs(checkout)}[parents.pop()] == "predictors"
-    )
+    assert len(parents) == 1
+    parent_id = parents.pop()
+    (parent,) = [r for r in runs(checkout) if r.info.run_id == parent_id]
+    assert parent.info.run_name == "predictors"
+    # The parent is finished with its children and names the best one.
+    assert parent.info.status == "FINISHED"
+    assert parent.data.metrics["summary.children"] == len(PREDICTORS)
+    best = min(children, key=lambda r: r.data.metrics["mode2.test_mse"])
+    assert parent.data.tags["summary.best_child"] == best.info.run_name
+    assert parent.data.metrics["summary.best.mode2.test_mse"] == best.data.metrics["mode2.test_mse"]
     keys = set(children[0].data.metrics)
     assert {"mode1-train/loss_epoch", "mode2-train/loss_epoch", "mode1-val/mse"} <= keys, keys
 
@@ -367,10 +388,18 @@ def test_evaluate_writes_table_curves_report_and_figures(evaluated, checkout):
         "The paper's table",
         "qualitative.png",
         "eval_by_horizon.png",
+        "figures/window.gif",
         "Static / dynamic segmentation",
     ):
         assert text in report, text
     assert (checkout / "reports/figures/qualitative.png").stat().st_size > 1000
+    # The animated window (5 observed + 2 predicted frames here; the GIF writer merges
+    # identical neighbours), with the ground truth, the best learned model and the best
+    # baseline side by side.
+    from PIL import Image
+
+    with Image.open(checkout / "reports/figures/window.gif") as animation:
+        assert 2 <= animation.n_frames <= 7 and animation.size[0] > 2.5 * animation.size[1]
     assert (checkout / "plots/eval_by_horizon.png").stat().st_size > 1000
 
 

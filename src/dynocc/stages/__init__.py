@@ -14,6 +14,8 @@ from dynocc.errors import ConfigError
 if TYPE_CHECKING:
     import lightning
 
+    from dynocc.tracking import SweepContext
+
 
 def tracked_run(cfg: DictConfig, stage: str, sweep=None, params: dict | None = None):
     """The MLflow run of one stage execution, configured by ``cfg.tracking``.
@@ -41,17 +43,20 @@ def variant_parent(
     marker: str,
     name: str,
     tags: dict[str, str],
-):
+) -> SweepContext | None:
     """The MLflow parent run shared by every variant of one pipeline run (a ``foreach``
     stage's entries): keyed by the configuration the variants share, i.e. the composed
     config less ``<section>.<key>`` for each of ``variant_keys``, so one ``dvc repro`` gives one
     parent. ``marker``: the file name prefix under ``.dvc/tmp`` that hands the parent's id
-    to the other variants."""
+    to the other variants. None inside ``dvc exp run``: the variants nest under the
+    experiment's own parent, with every other stage of that experiment."""
     from omegaconf import OmegaConf
 
     from dynocc import io
-    from dynocc.tracking import SweepContext, repo_root
+    from dynocc.tracking import SweepContext, dvc_sweep_context, repo_root
 
+    if dvc_sweep_context(repo_root()) is not None:
+        return None  # inside `dvc exp run`: every stage nests under the experiment's parent
     shared = OmegaConf.to_container(cfg, resolve=True)
     for key in variant_keys:
         shared[section].pop(key, None)
@@ -114,6 +119,26 @@ def training_fingerprint(
     )
 
 
+TIMINGS = "timings"
+
+
+def write_metrics(path: Path, metrics: dict) -> Path:
+    """Write a stage's ``metrics`` to ``path`` (a declared DVC metric: the numbers people
+    compare) less its ``"timings"``, which go to ``<path's folder>/timings/<path's name>``
+    (a plain output: they change with the machine's load on every run). Returns the
+    timings file, or ``path`` when there are none."""
+    from dynocc import io
+
+    values = dict(metrics)
+    timings = values.pop(TIMINGS, None)
+    io.write_json(path, values)
+    if timings is None:
+        return path
+    timings_path = path.parent / TIMINGS / path.name
+    io.write_json(timings_path, timings)
+    return timings_path
+
+
 def mlflow_logger(tracker, cfg: DictConfig, prefix: str = ""):
     """Lightning's MLFlowLogger attached to the stage's own run (same tags, same parent);
     ``prefix`` is prepended to every metric and hyper-parameter key (``<prefix>-<key>``)."""
@@ -143,7 +168,7 @@ def hydra_entry(run: Callable[..., Any], cfg: DictConfig) -> Any:
     from dynocc.tracking import hydra_sweep_context
 
     sweep = hydra_sweep_context()
-    output_dir = Path(".")
+    output_dir = Path(cfg.paths.output_root) if "paths" in cfg else Path(".")
     if sweep is not None:
         from hydra.core.hydra_config import HydraConfig
 
@@ -152,12 +177,36 @@ def hydra_entry(run: Callable[..., Any], cfg: DictConfig) -> Any:
 
     try:
         return run(cfg, sweep=sweep, output_dir=output_dir)
-    except ConfigError as error:
-        print(f"dynocc: configuration error: {error}", file=sys.stderr)
-        sys.exit(2)
-    except INPUT_ERRORS as error:
-        print(f"dynocc: input error: {error}", file=sys.stderr)
-        sys.exit(3)
-    except FloatingPointError as error:
-        print(f"dynocc: training diverged: {error}", file=sys.stderr)
-        sys.exit(4)
+    except BaseException as error:
+        _after_failure()
+        if isinstance(error, ConfigError):
+            print(f"dynocc: configuration error: {error}", file=sys.stderr)
+            sys.exit(2)
+        if isinstance(error, INPUT_ERRORS):
+            print(f"dynocc: input error: {error}", file=sys.stderr)
+            sys.exit(3)
+        if isinstance(error, FloatingPointError):
+            print(f"dynocc: training diverged: {error}", file=sys.stderr)
+            sys.exit(4)
+        raise
+
+
+def _after_failure() -> None:
+    """A stage of ``dvc exp run`` that fails puts ``params.yaml`` back to the composition of
+    ``conf/``, so that a later plain ``dvc repro`` never runs the failed experiment's
+    parameters (``make restore`` restores the deleted outputs too)."""
+    from dynocc.workspace import in_dvc_experiment, restore_params
+
+    if not in_dvc_experiment():
+        return
+    from dynocc.tracking import repo_root
+
+    try:
+        restore_params(repo_root())
+        print(
+            "dynocc: params.yaml is the composition of conf/ again; `make restore` restores "
+            "the outputs this failed run deleted",
+            file=sys.stderr,
+        )
+    except Exception as failure:  # never hide the stage's own error
+        print(f"dynocc: could not restore params.yaml: {failure}", file=sys.stderr)

@@ -1,6 +1,7 @@
 """The ``simulate`` stage: the embedded default dataset, written as frame archives.
 
-Outputs (under ``data.root``, default ``data/sim``):
+Outputs (under ``paths.sim``, default ``data/sim``: its own folder, never the ``data.root``
+of another source; the ``sim`` source reads it as its ``data.root``):
     segments/<name>.npz     one frame archive per segment (see ``dynocc.data.archive``)
     manifest.json           the segments, their frame and point counts
 and ``metrics/simulate.json`` plus ``plots/simulate/sweep.png`` (also MLflow artifacts).
@@ -25,14 +26,14 @@ from dynocc import io
 from dynocc.config import validate_config
 from dynocc.data import archive
 from dynocc.data.sim.source import object_is_moving, segment_name, simulate_segment
-from dynocc.stages import tracked_run
+from dynocc.stages import tracked_run, write_metrics
 from dynocc.stages.pool import run_segments
 from dynocc.tracking import SweepContext
 
 log = logging.getLogger(__name__)
 
-METRICS_PATH = Path("metrics/simulate.json")
-FIGURE_PATH = Path("plots/simulate/sweep.png")
+# Outputs, under paths.output_root: <paths.sim>/, <paths.metrics>/simulate.json,
+# <paths.plots>/simulate/sweep.png.
 
 
 def fingerprint(sim_cfg: Any, seed: int) -> str:
@@ -82,8 +83,9 @@ def run(
     """
     cfg = validate_config(cfg)
     sim_cfg = OmegaConf.to_object(cfg.data.sim)
-    root = output_dir / cfg.data.root
-    metrics_path, figure_path = output_dir / METRICS_PATH, output_dir / FIGURE_PATH
+    root = output_dir / cfg.paths.sim  # its own folder, whatever data.root another source uses
+    metrics_path = output_dir / cfg.paths.metrics / "simulate.json"
+    figure_path = output_dir / cfg.paths.plots / "simulate" / "sweep.png"
     paths = [
         root / "segments" / f"{segment_name(cfg.seed, i)}.npz" for i in range(sim_cfg.num_segments)
     ]
@@ -119,9 +121,11 @@ def run(
         io.write_json(manifest_path, manifest)
 
         metrics = _summarise(per_segment, wall_s, simulated_now)
-        io.write_json(metrics_path, metrics)
-        tracker.log_metrics(metrics)
+        timings_path = write_metrics(metrics_path, metrics)
+        tracker.log_metrics({k: v for k, v in metrics.items() if k != "timings"})
+        tracker.log_metrics({f"timings.{k}": v for k, v in metrics["timings"].items()})
         tracker.log_artifact(metrics_path)
+        tracker.log_artifact(timings_path)
 
         from dynocc.viz.sweep import render_sweep_figure
 
@@ -148,10 +152,14 @@ def _summarise(
         "segments": len(per_segment),
         "frames": frames,
         "segments_simulated_now": len(simulated_now),
-        "wall_seconds": round(wall_s, 3),
-        "seconds_per_frame_per_worker": (
-            round(sum(s["seconds"] for s in simulated_now) / frames_now, 4) if frames_now else None
-        ),
+        "timings": {
+            "wall_seconds": round(wall_s, 3),
+            "seconds_per_frame_per_worker": (
+                round(sum(s["seconds"] for s in simulated_now) / frames_now, 4)
+                if frames_now
+                else None
+            ),
+        },
         "points_per_sweep": round(points / frames, 1),
         "ground_point_fraction": round(
             sum(s["ground_points"] for s in per_segment) / max(points, 1), 4
