@@ -132,6 +132,7 @@ stages:
         segmenter.max_epochs=${segmenter_ablation.max_epochs}
         segmenter.max_frames_per_split=${segmenter_ablation.max_frames_per_split}
         segmenter.width=${segmenter_ablation.width}
+        segmenter.lr=${segmenter_ablation.lr}
         segmenter.checkpoint_dir=models/segmenter_ablation/${key}
         segmenter.metrics_path=metrics/segmenter_ablation/${key}.json
       deps:

@@ -142,6 +142,7 @@ segmenter_ablation:
   max_epochs: 6
   max_frames_per_split: 100
   width: 0.125
+  lr: 0.01
 masks:
   out_dir: data/masks
   checkpoint: models/segmenter/best.ckpt

@@ -84,6 +84,7 @@ segmenter_ablation:
   max_epochs: 6
   max_frames_per_split: 100
   width: 0.125                # (at 3 epochs of width 0.25 the variants ranked nothing)
+  lr: 0.01                    # 6 epochs at the main segmenter's 0.005 left every variant near the all-dynamic start (dynamic IoU 0.07-0.14)
 
 masks:
   out_dir: ${paths.masks}

@@ -91,6 +91,7 @@ def ablation(preprocessed):
                     f"segmenter.max_epochs={cfg.segmenter_ablation.max_epochs}",
                     f"segmenter.max_frames_per_split={cfg.segmenter_ablation.max_frames_per_split}",
                     f"segmenter.width={cfg.segmenter_ablation.width}",
+                    f"segmenter.lr={cfg.segmenter_ablation.lr}",
                     f"segmenter.checkpoint_dir=models/segmenter_ablation/{variant}",
                     f"segmenter.metrics_path=metrics/segmenter_ablation/{variant}.json",
                 ]

@@ -84,10 +84,12 @@ class SegmenterAblationConfig:
     max_epochs: int = 6
     max_frames_per_split: int | None = 100
     width: float = 0.125
+    lr: float = 0.01
 
     def validate(self) -> None:
         _require(self.max_epochs >= 1, "segmenter_ablation.max_epochs", self.max_epochs, ">= 1")
         _require(self.width > 0, "segmenter_ablation.width", self.width, "> 0")
+        _require(self.lr > 0, "segmenter_ablation.lr", self.lr, "> 0")
 
 
 @dataclass
