@@ -57,6 +57,7 @@ ABLATION_VARIANT_KEYS = (
     "max_epochs",
     "max_frames_per_split",
     "width",
+    "lr",
 )
 
 
