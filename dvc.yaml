@@ -293,6 +293,8 @@ stages:
     metrics:
       - metrics/eval.json:
           cache: false
+      - metrics/headline.json:
+          cache: false
     plots:
       - plots/eval_by_horizon.png:
           cache: false

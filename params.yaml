@@ -262,6 +262,15 @@ evaluate:
   max_test_windows: null
   latency_repeats: 3
   report_path: reports/results.md
+  headline:
+    mse:
+      dp_ego: double_prong_predicted_ego
+      cv_last: constant_velocity_last_frame
+      dp: double_prong_predicted
+      last: last_frame
+    is:
+      dp_ego: double_prong_predicted_ego
+      cv_last: constant_velocity_last_frame
 tracking:
   enabled: true
   experiment: dynocc

@@ -157,6 +157,11 @@ evaluate:
   max_test_windows: null      # null: every non-overlapping test window
   latency_repeats: 3          # 15-step predictions of one window timed per model
   report_path: ${paths.reports}/results.md
+  # metrics/headline.json, the columns `dvc exp show` keeps (README, Evaluation):
+  # {metric: {column: table row}}; metrics: mse | dyn_mse | is | latency_ms
+  headline:
+    mse: {dp_ego: double_prong_predicted_ego, cv_last: constant_velocity_last_frame, dp: double_prong_predicted, last: last_frame}
+    is: {dp_ego: double_prong_predicted_ego, cv_last: constant_velocity_last_frame}
 
 tracking:
   enabled: true

@@ -34,6 +34,7 @@ def test_default_config_validates():
         ("data.sim.frames_per_segment=0", "data.sim.frames_per_segment"),
         ("data.source=nuscenes", "data.source"),
         ("grid.resolution_m=abc", "grid.resolution_m"),
+        ("+evaluate.headline.iou={dp: double_prong_predicted}", "evaluate.headline"),
     ],
 )
 def test_bad_value_is_named(override, named):

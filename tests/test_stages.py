@@ -365,6 +365,19 @@ def test_evaluate_writes_table_curves_report_and_figures(evaluated, checkout):
     )
     assert saved["last_frame"]["params_m"] == 0 and saved["prednet"]["params_m"] == 0.0029
     assert evaluated == saved
+    # The headline: the configured columns of the rows this run has (no compensated double
+    # prong in the tiny table), and the segmenter's dynamic IoU.
+    headline = json.loads((checkout / "metrics/headline.json").read_text())
+    segmenter = json.loads((checkout / "metrics/segmenter.json").read_text())
+    assert headline == {
+        "mse": {
+            "cv_last": saved["constant_velocity_last_frame"]["mse"],
+            "dp": saved["double_prong_predicted"]["mse"],
+            "last": saved["last_frame"]["mse"],
+        },
+        "is": {"cv_last": saved["constant_velocity_last_frame"]["image_similarity"]},
+        "seg_iou_dyn": segmenter["iou_dynamic"],
+    }
     # One compensated model, two pose sources: the same weights, different rows; the residual
     # head adds 2 x 4 x 9 + 2 = 74 parameters to PredNet's.
     assert saved["prednet_ego"]["mse"] != saved["prednet_ego_planned"]["mse"]

@@ -268,6 +268,15 @@ class PredictorConfig:
         )
 
 
+# The short names of evaluate.headline -> the metrics/eval.json field they read.
+HEADLINE_METRICS = {
+    "mse": "mse",
+    "dyn_mse": "dynamic_mse",
+    "is": "image_similarity",
+    "latency_ms": "latency_ms",
+}
+
+
 @dataclass
 class EvaluateConfig:
     """``evaluate``: the trained predictors and trivial baselines on the test windows."""
@@ -282,8 +291,31 @@ class EvaluateConfig:
     max_test_windows: int | None = None
     latency_repeats: int = 3
     report_path: str = "${paths.reports}/results.md"
+    # metrics/headline.json: {metric: {column: table row}}, the few numbers `dvc exp show`
+    # keeps (the README's filter); metrics are short names of HEADLINE_METRICS.
+    headline: dict[str, dict[str, str]] = field(
+        default_factory=lambda: {
+            "mse": {
+                "dp_ego": "double_prong_predicted_ego",
+                "cv_last": "constant_velocity_last_frame",
+                "dp": "double_prong_predicted",
+                "last": "last_frame",
+            },
+            "is": {
+                "dp_ego": "double_prong_predicted_ego",
+                "cv_last": "constant_velocity_last_frame",
+            },
+        }
+    )
 
     def validate(self) -> None:
+        bad_metrics = [m for m in self.headline if m not in HEADLINE_METRICS]
+        _require(
+            not bad_metrics,
+            "evaluate.headline",
+            bad_metrics,
+            f"metrics among {list(HEADLINE_METRICS)}",
+        )
         bad = [b for b in self.baselines if b not in BASELINE_KINDS]
         _require(not bad, "evaluate.baselines", bad, f"among {list(BASELINE_KINDS)}")
         _require(

@@ -14,6 +14,9 @@ Image Similarity counts missing classes by ``evaluate.image_similarity_rule`` (d
     metrics/eval.json              model -> params_m, mse, mse_se, dynamic_mse,
                                    dynamic_mse_se, image_similarity, image_similarity_se,
                                    latency_ms, test_windows
+    metrics/headline.json          the few numbers of ``evaluate.headline`` ({metric:
+                                   {column: value}}) and the segmenter's test dynamic IoU
+                                   (``seg_iou_dyn``): what ``dvc exp show`` keeps
     plots/eval_by_horizon.json     rows: model, step, seconds, mse, dynamic_mse,
                                    image_similarity
     plots/eval_by_horizon/<metric>.json   the same per metric, one column per model (DVC plots)
@@ -31,6 +34,7 @@ The figures and the report are drawn by :mod:`dynocc.report`.
 
 from __future__ import annotations
 
+import json
 import logging
 import math
 import time
@@ -42,6 +46,7 @@ from omegaconf import DictConfig
 
 from dynocc import io
 from dynocc.config import validate_config
+from dynocc.config.sections_models import HEADLINE_METRICS
 from dynocc.ego_motion import PLANNED_SUFFIX
 from dynocc.errors import ConfigError
 from dynocc.lit.checkpoints import module_from_checkpoint
@@ -116,6 +121,26 @@ def _summary_row(module: OccupancyForecaster, params: int, latency: float) -> di
     row["latency_ms"] = round(latency, 2)
     row["test_windows"] = int(s["num_sequences"])
     return row
+
+
+def headline(spec: dict, results: dict, segmenter_metrics: Path) -> dict:
+    """``metrics/headline.json`` from ``evaluate.headline`` ({metric short name: {column:
+    row of results}}) and the results rows; a row this run did not evaluate is left out.
+    ``seg_iou_dyn`` is the segmenter's test dynamic IoU (occupied cells) when its metrics
+    file exists."""
+    out: dict = {}
+    for short, columns in spec.items():
+        field_name = HEADLINE_METRICS[short]
+        values = {
+            column: results[row][field_name] for column, row in columns.items() if row in results
+        }
+        if values:
+            out[short] = values
+    try:
+        out["seg_iou_dyn"] = json.loads(segmenter_metrics.read_text())["iou_dynamic"]
+    except (OSError, ValueError, KeyError, TypeError):
+        pass
+    return out
 
 
 def _most_dynamic_window(datamodule: PredictorDataModule, observed: int) -> int:
@@ -211,6 +236,10 @@ def run(
         metrics_path = output_dir / cfg.paths.metrics / "eval.json"
         plots_dir = output_dir / cfg.paths.plots
         io.write_json(metrics_path, results)
+        io.write_json(
+            output_dir / cfg.paths.metrics / "headline.json",
+            headline(ev.headline, results, Path(cfg.paths.metrics) / "segmenter.json"),
+        )
         io.write_json(plots_dir / "eval_by_horizon.json", curves)
         for metric in METRIC_NAMES:
             wide = [
