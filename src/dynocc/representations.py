@@ -53,6 +53,17 @@ class RepresentationParams:
     dynamic_other_mps: float
     box_enlarge_m: float
 
+    @staticmethod
+    def from_dict(values: dict) -> RepresentationParams:
+        """The inverse of ``dataclasses.asdict`` (as a manifest or a checkpoint records it)."""
+        values = dict(values)
+        spec = values.pop("spec")
+        values["spec"] = spec if isinstance(spec, GridSpec) else GridSpec(**spec)
+        values["ego_x_m"] = tuple(values["ego_x_m"])
+        values["ego_y_m"] = tuple(values["ego_y_m"])
+        values["rgm_offsets"] = [int(k) for k in values["rgm_offsets"]]
+        return RepresentationParams(**values)
+
 
 @dataclass
 class SegmentStats:
@@ -116,11 +127,39 @@ def _drop_nonfinite(frame: Frame) -> tuple[Frame, int]:
     )
 
 
-def _split_returns(points: np.ndarray, params: RepresentationParams):
-    """``(is_ground, is_obstacle)`` (N,) bool: ground returns, and the non-ground returns
-    under the height limit (the ones that occupy cells)."""
+def split_returns(points: np.ndarray, params: RepresentationParams):
+    """``(is_ground, is_obstacle)`` (N,) bool of finite ``(N, 3)`` vehicle-frame returns:
+    ground returns, and the non-ground returns under the height limit (the ones that
+    occupy cells)."""
     is_ground = remove_ground(points, params.ground_method)
     return is_ground, ~is_ground & height_filter(points, params.max_point_height_m)
+
+
+def frame_sgm(
+    points: np.ndarray,
+    is_ground: np.ndarray,
+    is_obstacle: np.ndarray,
+    sensor_origin: np.ndarray,
+    params: RepresentationParams,
+    ego_mask: np.ndarray,
+) -> np.ndarray:
+    """``(H, W)`` uint8 SGM of one sweep from :func:`split_returns`; ``sensor_origin`` ``(3,)``
+    the LiDAR in the vehicle frame, metres. Shared by ``preprocess`` and
+    :mod:`dynocc.runtime`."""
+    return sensor_grid_map_from_returns(
+        points,
+        is_obstacle,
+        is_ground,
+        np.asarray(sensor_origin)[:2],
+        params.spec,
+        ego_mask,
+        free_space=params.free_space,
+    )
+
+
+def representation_ego_mask(params: RepresentationParams) -> np.ndarray:
+    """``(H, W)`` bool ego footprint of the grid of ``params``."""
+    return ego_footprint_mask(params.spec, tuple(params.ego_x_m), tuple(params.ego_y_m))
 
 
 def free_space_comparison(
@@ -139,7 +178,7 @@ def free_space_comparison(
     last = min(max(frame_index, 0), segment.num_frames - 1)
     for index, frame in enumerate(segment):
         frame, _ = _drop_nonfinite(frame)
-        is_ground, keep = _split_returns(frame.points, params)
+        is_ground, keep = split_returns(frame.points, params)
         for option in FREE_SPACE_OPTIONS:
             sgm = sensor_grid_map_from_returns(
                 frame.points,
@@ -170,7 +209,7 @@ def segment_representations(
             timestamp that does not increase; the message names segment and frame.
     """
     spec = params.spec
-    ego_mask = ego_footprint_mask(spec, tuple(params.ego_x_m), tuple(params.ego_y_m))
+    ego_mask = representation_ego_mask(params)
     half = spec.half_extent_m
     stats = SegmentStats()
     sgms, masks, poses, timestamps = [], [], [], []
@@ -185,7 +224,7 @@ def segment_representations(
         points = frame.points
 
         started = time.perf_counter()
-        is_ground, keep = _split_returns(points, params)
+        is_ground, keep = split_returns(points, params)
         stats.seconds["ground"] += time.perf_counter() - started
         if frame.ground is not None:
             in_grid = (np.abs(points[:, 0]) < half) & (np.abs(points[:, 1]) < half)
@@ -195,15 +234,7 @@ def segment_representations(
             stats.ground_fn += int((truth & ~guess).sum())
 
         started = time.perf_counter()
-        sgm = sensor_grid_map_from_returns(
-            points,
-            keep,
-            is_ground,
-            frame.sensor_origin[:2],
-            spec,
-            ego_mask,
-            free_space=params.free_space,
-        )
+        sgm = frame_sgm(points, is_ground, keep, frame.sensor_origin, params, ego_mask)
         stats.seconds["sgm"] += time.perf_counter() - started
 
         started = time.perf_counter()

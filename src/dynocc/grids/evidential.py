@@ -295,28 +295,79 @@ def evidential_ogms(
     if poses.shape != (sgms.shape[0], 4, 4):
         raise ValueError(f"poses must be ({sgms.shape[0]}, 4, 4), got {poses.shape}")
     out = np.empty((sgms.shape[0], 2, *spec.shape), np.float32)
-    posterior = None
+    evidential_filter = EvidentialFilter(
+        spec, alpha, warp_method, occupied_mass, free_mass, ego_occupied_mass, forget_past_ego
+    )
     for t in range(sgms.shape[0]):
-        transform = relative_se2(poses[t - 1], poses[t]) if t > 0 else None
-        posterior = evidential_update(
-            posterior,
-            sgms[t],
-            transform,
-            spec,
-            alpha,
-            warp_method,
-            occupied_mass,
-            free_mass,
-            ego_occupied_mass,
-            prev_ego_mask=(sgms[t - 1] == Cell.EGO) if (t > 0 and forget_past_ego) else None,
-        )
-        m_o, m_f = posterior
-        out[t] = _finalise(m_o, m_f, np.float32, 0)
+        out[t] = evidential_filter.update(sgms[t], poses[t])
     return out
 
 
+class EvidentialFilter:
+    """The recursive eOGM filter of :func:`evidential_ogms`, one frame at a time (the one
+    implementation behind it and the streaming forecaster, :mod:`dynocc.runtime`).
+
+    :meth:`update` takes the frame's ``(H, W)`` uint8 SGM and world_from_vehicle ``(4, 4)``
+    pose and returns its ``(2, H, W)`` float32 posterior (m_O, m_F) in that frame's vehicle
+    frame; the recursion itself is carried in float64. :meth:`reset` forgets everything (the
+    next frame is a first frame); :meth:`age` applies the aging of ``frames`` frames without
+    a measurement (e.g. dropped sweeps). Arguments as :func:`evidential_ogms`.
+    """
+
+    def __init__(
+        self,
+        spec: GridSpec,
+        alpha: float = 0.9,
+        warp_method: str = "bilinear",
+        occupied_mass: float = 0.95,
+        free_mass: float = 0.95,
+        ego_occupied_mass: float = 1.0,
+        forget_past_ego: bool = True,
+    ) -> None:
+        _check_measurement_masses(occupied_mass, free_mass, ego_occupied_mass)
+        if not 0.0 <= alpha <= 1.0:
+            raise ValueError(f"alpha must be in [0, 1], got {alpha}")
+        self.spec = spec
+        self.alpha = float(alpha)
+        self.warp_method = warp_method
+        self.occupied_mass = float(occupied_mass)
+        self.free_mass = float(free_mass)
+        self.ego_occupied_mass = float(ego_occupied_mass)
+        self.forget_past_ego = forget_past_ego
+        self.reset()
+
+    def reset(self) -> None:
+        self.posterior: np.ndarray | None = None  # (2, H, W) float64, previous vehicle frame
+        self.pose: np.ndarray | None = None
+        self.sgm: np.ndarray | None = None
+
+    def age(self, frames: int) -> None:
+        """Age the posterior by ``alpha ** frames`` (no-op before the first frame)."""
+        if self.posterior is not None and frames > 0:
+            self.posterior = age_masses(self.posterior, self.alpha**frames)
+
+    def update(self, sgm: np.ndarray, pose: np.ndarray) -> np.ndarray:
+        pose = np.asarray(pose, dtype=np.float64)
+        first = self.posterior is None
+        self.posterior = evidential_update(
+            self.posterior,
+            sgm,
+            None if first else relative_se2(self.pose, pose),
+            self.spec,
+            self.alpha,
+            self.warp_method,
+            self.occupied_mass,
+            self.free_mass,
+            self.ego_occupied_mass,
+            prev_ego_mask=(self.sgm == Cell.EGO) if (not first and self.forget_past_ego) else None,
+        )
+        self.pose, self.sgm = pose, np.asarray(sgm)
+        m_o, m_f = self.posterior
+        return _finalise(m_o, m_f, np.float32, 0)
+
 __all__ = [
     "TOTAL_CONFLICT_EPS",
+    "EvidentialFilter",
     "age_masses",
     "conflict_mass",
     "dempster_combine",

@@ -101,14 +101,34 @@ def residual_grid_maps(
     rgms = np.zeros((num_frames, len(offsets), *spec.shape), np.uint8)
     valid = np.zeros((num_frames, len(offsets)), bool)
     for t in range(num_frames):
-        for n, k in enumerate(offsets):
-            if t - k < 0:
-                continue
-            transform = relative_se2(poses[t - k], poses[t])
-            past = warp_classes(sgms[t - k], transform, spec)
-            rgms[t, n] = residual_grid_map(sgms[t], past, tolerance_cells)
-            valid[t, n] = True
+        past = [(sgms[t - k], poses[t - k]) if t - k >= 0 else None for k in offsets]
+        rgms[t], valid[t] = residual_grid_maps_at(sgms[t], poses[t], past, spec, tolerance_cells)
     return rgms, valid
 
 
-__all__ = ["residual_grid_map", "residual_grid_maps"]
+def residual_grid_maps_at(
+    current: np.ndarray,
+    pose: np.ndarray,
+    past: Sequence[tuple[np.ndarray, np.ndarray] | None],
+    spec: GridSpec,
+    tolerance_cells: int = 0,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The RGMs of one frame: ``current`` ``(H, W)`` uint8 SGM at world_from_vehicle
+    ``pose`` ``(4, 4)`` against each past ``(sgm, pose)`` (one per offset; None where that
+    past frame does not exist). Returns ``(K, H, W)`` uint8 and ``valid`` ``(K,)`` bool (False
+    and all zero where ``past[n]`` is None). The one implementation behind
+    :func:`residual_grid_maps` and the streaming forecaster (:mod:`dynocc.runtime`)."""
+    rgms = np.zeros((len(past), *spec.shape), np.uint8)
+    valid = np.zeros(len(past), bool)
+    for n, entry in enumerate(past):
+        if entry is None:
+            continue
+        past_sgm, past_pose = entry
+        transform = relative_se2(np.asarray(past_pose, np.float64), np.asarray(pose, np.float64))
+        rgms[n] = residual_grid_map(
+            current, warp_classes(past_sgm, transform, spec), tolerance_cells
+        )
+        valid[n] = True
+    return rgms, valid
+
+__all__ = ["residual_grid_map", "residual_grid_maps", "residual_grid_maps_at"]

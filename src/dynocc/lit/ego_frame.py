@@ -163,6 +163,17 @@ def from_reference_frame(
     return out
 
 
+def into_frame(
+    frames: torch.Tensor, poses: torch.Tensor, target_pose: torch.Tensor, resolution_m: float
+) -> torch.Tensor:
+    """``frames (B, F, C, H, W)``, each in the vehicle frame of its pose ``poses (B, F, 4, 4)``,
+    warped (bilinear, vacuous outside) into the vehicle frame of ``target_pose (B, 4, 4)``
+    (all world-from-vehicle, metres); same shape. E.g. an implicit model's future frames
+    brought back into the current vehicle frame."""
+    target = target_pose[:, None].expand(-1, frames.shape[1], -1, -1)
+    return _frames_warp(frames, relative_se2(poses, target), resolution_m, "bilinear")
+
+
 def valid_masses(masses: torch.Tensor, channel_dim: int = -3) -> torch.Tensor:
     """Project ``(..., 2, H, W)`` masses onto the valid set (each in [0, 1], ``m_O + m_F <=
     1``): clamp, then scale a pair whose sum exceeds 1 down onto the simplex face."""
@@ -200,6 +211,7 @@ __all__ = [
     "ResidualMassHead",
     "from_reference_frame",
     "future_poses",
+    "into_frame",
     "relative_se2",
     "to_reference_frame",
     "valid_masses",

@@ -33,6 +33,7 @@ from dynocc.lit.ego_frame import (
     ResidualMassHead,
     from_reference_frame,
     future_poses,
+    into_frame,
     to_reference_frame,
 )
 from dynocc.lit.forecasters import ForecasterFamily, family_class, family_names
@@ -75,6 +76,11 @@ class PredictorModule(OccupancyForecaster):
             without retraining.
         resolution_m, ego_x_m, ego_y_m: the grid resolution (metres per cell) and the ego
             footprint (vehicle frame, metres) of the compensated warps.
+        window: frames per training window (observed + predicted); recorded so that an
+            online forecaster (:mod:`dynocc.runtime`) predicts as many frames. None: unknown.
+        representation: the grid store's representation parameters the model was trained
+            on (``dataclasses.asdict`` of :class:`dynocc.representations.RepresentationParams`),
+            recorded for :mod:`dynocc.runtime`; None: not recorded.
 
     Gradient clipping is the Trainer's (``gradient_clip_val``).
     """
@@ -100,6 +106,8 @@ class PredictorModule(OccupancyForecaster):
         ego_x_m: tuple[float, float] = EGO_FOOTPRINT_X_M,
         ego_y_m: tuple[float, float] = EGO_FOOTPRINT_Y_M,
         output: str = "direct",
+        window: int | None = None,
+        representation: dict | None = None,
     ):
         super().__init__()
         if model_name not in family_names():
@@ -217,12 +225,29 @@ class PredictorModule(OccupancyForecaster):
         their own vehicle frames, free-running after ``observed`` frames (frames
         ``>= observed`` and, with ``future_pose_source="constant_velocity"``, their poses
         are never read)."""
-        if not self.compensated:
-            return self.family.predict_future(self, batch)
+        return self.forecast(batch, in_current_frame=False)[0]
+
+    def forecast(
+        self, batch: dict, in_current_frame: bool = True
+    ) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor]:
+        """``(own, current, poses)``: the predictions of :meth:`predict_future`; the same
+        frames in the vehicle frame of the last observed frame ``observed - 1`` (None unless
+        ``in_current_frame``): a compensated model's own fixed-frame output, an implicit
+        model's predictions warped back with the future poses; and the ``(B, T, 4, 4)``
+        world-from-vehicle poses of the window with the future ones from
+        :attr:`future_pose_source` (what an online forecaster reports)."""
         k = int(self.hparams.observed)
-        predicted = self.family.predict_future(self, self.network_batch(batch))
         poses = future_poses(batch["poses"], k, self.future_pose_source)
-        return from_reference_frame(
+        if not self.compensated:
+            own = self.family.predict_future(self, batch)
+            current = (
+                into_frame(own, poses[:, k:], poses[:, k - 1], float(self.hparams.resolution_m))
+                if in_current_frame
+                else None
+            )
+            return own, current, poses
+        predicted = self.family.predict_future(self, self.network_batch(batch))
+        own = from_reference_frame(
             predicted,
             poses,
             k,
@@ -230,6 +255,7 @@ class PredictorModule(OccupancyForecaster):
             self._ego_mask(predicted.shape[-1]),
             batch["masses"][:, k - 1],
         )
+        return own, predicted if in_current_frame else None, poses
 
     def compute_loss(self, batch: dict, training: bool = False) -> tuple[torch.Tensor, dict]:
         """``(loss, parts)`` of the mode (the family's, on :meth:`network_batch`: in the

@@ -87,6 +87,10 @@ class SegmenterModule(L.LightningModule):
         decision_threshold: an occupied cell is dynamic where its softmax probability of
             "dynamic" exceeds this (0.5: argmax). ``train_segmenter`` can calibrate it on the
             validation split (:func:`calibrate_threshold`) and stores it in the checkpoint.
+        rgm_offsets: the RGM offsets (frames) of the input channels, in order; recorded for
+            :mod:`dynocc.runtime`. None: not recorded.
+        representation: the grid store's representation parameters (see
+            :class:`dynocc.lit.predictor.PredictorModule`); None: not recorded.
     """
 
     def __init__(
@@ -107,6 +111,8 @@ class SegmenterModule(L.LightningModule):
         network: str = "salsanext",
         channels_last: bool = False,
         decision_threshold: float = 0.5,
+        rgm_offsets: list[int] | None = None,
+        representation: dict | None = None,
     ):
         super().__init__()
         if not 0.0 < decision_threshold < 1.0:

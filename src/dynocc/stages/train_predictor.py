@@ -59,7 +59,7 @@ from dynocc.stages import (
     variant_parent,
     write_metrics,
 )
-from dynocc.stages.preprocess import checked_store
+from dynocc.stages.preprocess import checked_store, store_identity
 from dynocc.store.masks import MANIFEST as MASKS_MANIFEST
 from dynocc.store.masks import check_masks
 from dynocc.tracking import SweepContext
@@ -152,6 +152,8 @@ def build_module(cfg: DictConfig, mode: int) -> PredictorModule:
         resolution_m=cfg.grid.resolution_m,
         ego_x_m=tuple(cfg.grid.ego_footprint_x_m),
         ego_y_m=tuple(cfg.grid.ego_footprint_y_m),
+        window=pred.window,
+        representation=store_identity(cfg)["params"],
     )
 
 

@@ -41,7 +41,7 @@ from dynocc.stages import (
     training_fingerprint,
     variant_parent,
 )
-from dynocc.stages.preprocess import checked_store
+from dynocc.stages.preprocess import checked_store, store_identity
 from dynocc.tracking import SweepContext
 
 log = logging.getLogger(__name__)
@@ -137,6 +137,8 @@ def run(
         weight_decay=seg.weight_decay,
         warmup_epochs=seg.warmup_epochs,
         decay_per_epoch=seg.decay_per_epoch,
+        rgm_offsets=[int(k) for k in seg.rgm_offsets],
+        representation=store_identity(cfg)["params"],
     )
     with tracked_run(
         cfg, f"train_segmenter[{seg.variant}]", sweep=sweep or ablation_sweep(cfg)

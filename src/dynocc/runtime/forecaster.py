@@ -1,0 +1,571 @@
+"""The streaming occupancy forecaster: one LiDAR sweep in, the grids and 15 future frames out.
+
+:class:`StreamingForecaster` runs the pipeline's own code on one sweep at a time, with
+incremental state instead of whole segments:
+
+* ground removal and the SGM: :func:`dynocc.representations.split_returns` and
+  :func:`~dynocc.representations.frame_sgm` (what ``preprocess`` runs per frame);
+* RGMs: a ring buffer of the last ``max(rgm_offsets)`` SGMs and poses, compared by
+  :func:`dynocc.grids.rgm.residual_grid_maps_at` (what ``preprocess`` runs per frame);
+* the eOGM: :class:`dynocc.grids.evidential.EvidentialFilter`, the recursive Dempster-Shafer
+  filter with ego-motion warp and aging (what ``preprocess`` runs per segment);
+* the predicted dynamic mask: the trained segmenter (``SegmenterModule.predict_step``) on
+  :func:`dynocc.lit.segmenter_data.encode_input` (what ``generate_masks`` runs);
+* the forecast: the trained predictor (``PredictorModule.forecast``) on a window of the last
+  ``observed`` eOGMs (rounded to float16 as the grid store keeps them) and masks (what
+  ``evaluate`` runs), with future poses extrapolated at constant velocity from the observed
+  ones, or a planner's poses when the caller passes them.
+
+Streaming a segment therefore gives the stages' grids (SGM and RGM bit-equal, eOGM equal to
+float32 rounding) and ``evaluate``'s predictions (``tests/test_runtime.py``).
+
+A stream misbehaves in ways a segment on disk does not; each case has a documented answer
+(``StreamFlags`` says what happened to every sweep; nothing here raises on bad input):
+
+* **start-up**: until ``max(rgm_offsets)`` sweeps have passed, the missing RGMs are all zero
+  and flagged invalid (the segmenter sees "no change", as for a segment's first frames);
+  until ``observed`` sweeps are in the window there is no forecast (``future`` None).
+* **a dropped sweep or a timestamp gap** (more than ``gap_tolerance`` periods): the RGM
+  history and the observed window restart (RGM offsets and the predictor's 0.1 s steps
+  count frames, which a gap would make wrong); the eOGM is kept and aged once per missing
+  sweep. A gap longer than ``max_gap_s`` resets everything.
+* **a timestamp that goes backwards or repeats**: the sweep is rejected, the state is kept.
+* **a pose jump** (a relocalisation: faster than ``max_speed_mps`` or ``max_yaw_rate_rad_s``
+  between consecutive sweeps): everything resets, with a warning; the sweep starts afresh.
+* **bad points or pose**: non-finite returns are dropped (counted); an empty sweep is a valid
+  sweep (every cell occluded); points of another dtype are cast to float32; ``(N, C > 3)``
+  keeps the first three columns; any other shape, a non-numeric array, or a pose that is not
+  a finite rigid ``(4, 4)`` transform rejects the sweep, with the reason, the state kept.
+
+Units and frames: points ``(N, 3)`` in the vehicle frame (x forward, y left, z up, metres,
+origin below the rear axle); poses ``(4, 4)`` world-from-vehicle; timestamps in microseconds.
+Every grid of a record is in the current sweep's vehicle frame, :mod:`dynocc.grids`
+convention (row ``u = (half - x) / res``, column ``v = (half - y) / res``).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections import deque
+from contextlib import nullcontext
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from dynocc.data.frame import check_rigid
+from dynocc.errors import ConfigError, FrameError
+from dynocc.grids import Cell
+from dynocc.grids.evidential import EvidentialFilter
+from dynocc.grids.rgm import residual_grid_maps_at
+from dynocc.grids.warp import relative_se2
+from dynocc.lit.checkpoints import CheckpointError, module_from_checkpoint
+from dynocc.lit.precision import cpu_supports_bf16
+from dynocc.lit.predictor import PredictorModule
+from dynocc.lit.segmenter import SegmenterModule
+from dynocc.lit.segmenter_data import encode_input
+from dynocc.metrics.baselines import constant_velocity_poses
+from dynocc.representations import (
+    RepresentationParams,
+    frame_sgm,
+    representation_ego_mask,
+    split_returns,
+)
+from dynocc.store.grids import masses_to_float16
+
+log = logging.getLogger(__name__)
+
+#: The per-sweep steps :attr:`ForecastRecord.timings_ms` reports (and ``total``).
+STEPS = ("ground", "sgm", "rgm", "eogm", "segmenter", "predictor")
+PERIOD_US = 100_000  # 10 Hz, the sweep rate every model here was trained at
+PRECISIONS = ("32", "bf16")
+
+
+@dataclass
+class StreamFlags:
+    """What happened to one sweep.
+
+    Attributes:
+        accepted: False when the sweep was rejected (``reason`` says why); the forecaster's
+            state is then exactly as before the call.
+        reason: why the sweep was rejected, or None.
+        reset: the state was reset at this sweep (a pose jump or a long gap; ``warnings``).
+        gap_frames: sweeps missing before this one (0: none).
+        dropped_points: non-finite returns removed.
+        rgm_valid: ``(K,)`` bool per ``rgm_offsets``: False where that past sweep is not in
+            the history yet (start-up or after a gap); that RGM is all zero.
+        window_frames: observed frames in the predictor's window after this sweep.
+        warnings: human-readable notes (also logged).
+    """
+
+    accepted: bool = True
+    reason: str | None = None
+    reset: bool = False
+    gap_frames: int = 0
+    dropped_points: int = 0
+    rgm_valid: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
+    window_frames: int = 0
+    warnings: list[str] = field(default_factory=list)
+
+
+@dataclass
+class ForecastRecord:
+    """The output of one :meth:`StreamingForecaster.update`.
+
+    Attributes:
+        timestamp_us: the sweep's time (None when it was not an integer).
+        pose: ``(4, 4)`` float64 world-from-vehicle pose of the sweep (None if rejected).
+        sgm: ``(H, W)`` uint8 SGM (:class:`dynocc.grids.Cell` codes).
+        rgm: ``(K, H, W)`` uint8 RGMs, one per ``rgm_offsets`` (see ``flags.rgm_valid``).
+        rgm_offsets: the offsets of ``rgm``, frames.
+        eogm: ``(2, H, W)`` float32 posterior masses (m_O, m_F).
+        dynamic_probability: ``(H, W)`` float32 segmenter probability of "dynamic" (0 off the
+            occupied cells); None without a segmenter.
+        dynamic_mask: ``(H, W)`` bool predicted dynamic cells; None without a segmenter.
+        future: ``(S, 2, H, W)`` float32 predicted masses of the next ``S`` sweeps (0.1 s
+            apart) in the *current* vehicle frame; None until the window is full.
+        future_own_frames: the same, each in its own future vehicle frame (what ``evaluate``
+            scores).
+        future_poses: ``(S, 4, 4)`` float64 world-from-vehicle poses those frames assume.
+        future_pose_source: ``"constant_velocity"`` or ``"recorded"`` (the caller's planned
+            poses).
+        timings_ms: wall time per step of :data:`STEPS` and ``total``, milliseconds.
+        flags: :class:`StreamFlags`.
+    """
+
+    timestamp_us: int | None
+    pose: np.ndarray | None = None
+    sgm: np.ndarray | None = None
+    rgm: np.ndarray | None = None
+    rgm_offsets: list[int] = field(default_factory=list)
+    eogm: np.ndarray | None = None
+    dynamic_probability: np.ndarray | None = None
+    dynamic_mask: np.ndarray | None = None
+    future: np.ndarray | None = None
+    future_own_frames: np.ndarray | None = None
+    future_poses: np.ndarray | None = None
+    future_pose_source: str | None = None
+    timings_ms: dict[str, float] = field(default_factory=dict)
+    flags: StreamFlags = field(default_factory=StreamFlags)
+
+    @property
+    def future_seconds(self) -> np.ndarray:
+        """``(S,)`` seconds ahead of each predicted frame."""
+        steps = 0 if self.future is None else len(self.future)
+        return np.arange(1, steps + 1) * PERIOD_US / 1e6
+
+
+def _representation_of(module, path: Path) -> RepresentationParams:
+    recorded = module.hparams.get("representation")
+    if not recorded:
+        raise CheckpointError(
+            f"checkpoint {path} does not record the representation it was trained on "
+            "(written before dynocc.runtime): re-run its training stage, or pass "
+            "representation= to StreamingForecaster"
+        )
+    return RepresentationParams.from_dict(recorded)
+
+
+class StreamingForecaster:
+    """Online occupancy forecasting over a stream of sweeps (see the module doc).
+
+    Args:
+        params: the representation (grid, ground method, free-space option, RGM offsets,
+            eOGM parameters) the models were trained on.
+        segmenter: a trained :class:`SegmenterModule` (its ``rgm_offsets`` hyper-parameter
+            names its input channels), or None: no dynamic mask (only a predictor that reads
+            no mask can then run).
+        predictor: a trained :class:`PredictorModule`, or None: grids and masks only.
+        sensor_origin_m: ``(3,)`` the LiDAR's origin in the vehicle frame, metres, used when
+            :meth:`update` gets none.
+        precision: ``"32"`` or ``"bf16"`` (networks under bf16 autocast; only where the CPU
+            computes bf16 natively, else 32 with a warning).
+        gap_tolerance: a sweep more than this many periods (0.1 s) after the previous one
+            counts as a gap.
+        max_gap_s: a gap longer than this resets everything.
+        max_speed_mps, max_yaw_rate_rad_s: ego motion between consecutive sweeps beyond these
+            is a pose jump.
+    """
+
+    def __init__(
+        self,
+        params: RepresentationParams,
+        segmenter: SegmenterModule | None = None,
+        predictor: PredictorModule | None = None,
+        sensor_origin_m=(0.0, 0.0, 0.0),
+        precision: str = "32",
+        gap_tolerance: float = 1.5,
+        max_gap_s: float = 1.0,
+        max_speed_mps: float = 60.0,
+        max_yaw_rate_rad_s: float = 3.0,
+    ) -> None:
+        if precision not in PRECISIONS:
+            raise ConfigError(f"precision must be one of {PRECISIONS}, got {precision!r}")
+        if precision == "bf16" and not cpu_supports_bf16():
+            log.warning("precision=bf16: this CPU has no native bf16; running in 32 bits")
+            precision = "32"
+        self.params = params
+        self.spec = params.spec
+        self.rgm_offsets = [int(k) for k in params.rgm_offsets]
+        self.segmenter = segmenter.eval() if segmenter is not None else None
+        self.predictor = predictor.eval() if predictor is not None else None
+        self.precision = precision
+        self.sensor_origin_m = np.asarray(sensor_origin_m, np.float64).reshape(3)
+        self.gap_tolerance = float(gap_tolerance)
+        self.max_gap_s = float(max_gap_s)
+        self.max_speed_mps = float(max_speed_mps)
+        self.max_yaw_rate_rad_s = float(max_yaw_rate_rad_s)
+        self._ego_mask = representation_ego_mask(params)
+        self._segmenter_channels: list[int] = []
+        if segmenter is not None:
+            offsets = segmenter.hparams.get("rgm_offsets")
+            if offsets is None:
+                raise CheckpointError(
+                    "the segmenter does not record its rgm_offsets (trained before "
+                    "dynocc.runtime): re-run train_segmenter"
+                )
+            missing = [k for k in offsets if k not in self.rgm_offsets]
+            if missing:
+                raise ConfigError(
+                    f"the segmenter reads RGM offsets {list(offsets)}, the representation "
+                    f"makes {self.rgm_offsets}"
+                )
+            self._segmenter_channels = [self.rgm_offsets.index(int(k)) for k in offsets]
+        self.observed = 0
+        self.horizon = 0
+        self.mask_source = None
+        if predictor is not None:
+            self.observed = int(predictor.hparams.observed)
+            window = predictor.hparams.get("window")
+            self.horizon = int(window) - self.observed if window else 15
+            self.mask_source = predictor.hparams.get("mask_source")
+            if self.mask_source == "gt":
+                raise ConfigError(
+                    "the predictor was trained on ground-truth masks, which a stream does not "
+                    "have: use one trained on predicted masks (or none)"
+                )
+            if self.mask_source == "predicted" and segmenter is None:
+                raise ConfigError("the predictor reads predicted masks: pass the segmenter")
+        self.reset()
+
+    # -- construction from a pipeline's outputs
+
+    @classmethod
+    def from_checkpoints(
+        cls,
+        segmenter_checkpoint: Path | str | None,
+        predictor_checkpoint: Path | str | None,
+        representation: RepresentationParams | None = None,
+        **kwargs,
+    ) -> StreamingForecaster:
+        """Load both checkpoints (safely: :func:`dynocc.lit.checkpoints.module_from_checkpoint`)
+        and take the representation they record (they must agree); ``kwargs`` go to the
+        constructor."""
+        segmenter = predictor = None
+        recorded: dict[str, RepresentationParams] = {}
+        if segmenter_checkpoint is not None:
+            segmenter = module_from_checkpoint(SegmenterModule, segmenter_checkpoint)
+            if representation is None:
+                recorded[str(segmenter_checkpoint)] = _representation_of(
+                    segmenter, Path(segmenter_checkpoint)
+                )
+        if predictor_checkpoint is not None:
+            predictor = module_from_checkpoint(PredictorModule, predictor_checkpoint)
+            if representation is None:
+                recorded[str(predictor_checkpoint)] = _representation_of(
+                    predictor, Path(predictor_checkpoint)
+                )
+        if representation is None:
+            if not recorded:
+                raise ConfigError("no checkpoint given and no representation")
+            (first_path, representation), *others = recorded.items()
+            for path, other in others:
+                if other != representation:
+                    differing = [
+                        key
+                        for key in representation.__dataclass_fields__
+                        if getattr(other, key) != getattr(representation, key)
+                    ]
+                    raise CheckpointError(
+                        f"{path} and {first_path} were trained on different representations "
+                        f"(differing: {', '.join(differing)})"
+                    )
+        return cls(representation, segmenter, predictor, **kwargs)
+
+    @classmethod
+    def from_run(
+        cls,
+        models_dir: Path | str = "models",
+        predictor: str | None = "double_prong_predicted_ego",
+        **kwargs,
+    ) -> StreamingForecaster:
+        """From a pipeline's model folder: ``<models_dir>/segmenter/best.ckpt`` and
+        ``<models_dir>/predictor/<predictor>/mode2.ckpt`` (``predictor`` None: grids and
+        masks only). A predictor that reads no mask runs without the segmenter if its
+        checkpoint is missing."""
+        models_dir = Path(models_dir)
+        segmenter_path: Path | None = models_dir / "segmenter" / "best.ckpt"
+        predictor_path = None
+        if predictor is not None:
+            predictor_path = models_dir / "predictor" / predictor / "mode2.ckpt"
+            if not predictor_path.exists():
+                available = sorted(
+                    p.parent.name for p in (models_dir / "predictor").glob("*/mode2.ckpt")
+                )
+                raise ConfigError(
+                    f"{predictor_path} does not exist (trained predictors under "
+                    f"{models_dir}: {available or 'none'}): run `dvc repro` first"
+                )
+        if not segmenter_path.exists():
+            if predictor is None:
+                raise ConfigError(f"{segmenter_path} does not exist: run `dvc repro` first")
+            segmenter_path = None  # the constructor refuses a mask-reading predictor
+        return cls.from_checkpoints(segmenter_path, predictor_path, **kwargs)
+
+    # -- state
+
+    def reset(self) -> None:
+        """Forget the stream: the next sweep is a first sweep."""
+        self._filter = EvidentialFilter(
+            self.spec,
+            alpha=self.params.alpha,
+            occupied_mass=self.params.occupied_mass,
+            free_mass=self.params.free_mass,
+        )
+        self._restart_history()
+        self._last_timestamp_us: int | None = None
+        self._last_pose: np.ndarray | None = None
+
+    def _restart_history(self) -> None:
+        depth = max(self.rgm_offsets, default=0)
+        self._history: deque[tuple[np.ndarray, np.ndarray]] = deque(maxlen=max(depth, 1))
+        # (masses (2, H, W) float32 as the store rounds them, mask (H, W) bool, pose (4, 4))
+        self._window: deque[tuple[np.ndarray, np.ndarray, np.ndarray]] = deque(
+            maxlen=max(self.observed, 1)
+        )
+
+    # -- one sweep
+
+    def update(
+        self,
+        points,
+        pose,
+        timestamp_us: int,
+        sensor_origin=None,
+        planned_poses=None,
+    ) -> ForecastRecord:
+        """Process one sweep; never raises on bad input (see the module doc).
+
+        Args:
+            points: ``(N, 3)`` returns in the vehicle frame, metres (float32; other numeric
+                dtypes are cast; extra columns are ignored).
+            pose: ``(4, 4)`` world-from-vehicle pose of the sweep.
+            timestamp_us: sweep time, microseconds, increasing.
+            sensor_origin: ``(3,)`` LiDAR origin in the vehicle frame; None: the
+                constructor's.
+            planned_poses: optional ``(S, 4, 4)`` world-from-vehicle poses of the next ``S``
+                sweeps (a planner's intent): a compensated predictor then warps its forecast
+                with them (``future_pose_source="recorded"``) instead of extrapolating.
+        """
+        started = time.perf_counter()
+        timings = dict.fromkeys(STEPS, 0.0)
+        try:
+            stamp = int(timestamp_us)
+        except (TypeError, ValueError, OverflowError):
+            stamp = None
+        checked = self._check_input(points, pose, stamp, sensor_origin, planned_poses)
+        if stamp is None:
+            checked = f"timestamp {timestamp_us!r} is not an integer number of microseconds"
+        record = ForecastRecord(timestamp_us=stamp, rgm_offsets=list(self.rgm_offsets))
+        flags = record.flags
+        if isinstance(checked, str):
+            flags.accepted, flags.reason = False, checked
+            flags.window_frames = len(self._window) if self.predictor is not None else 0
+            log.warning("sweep at %r us rejected: %s", timestamp_us, checked)
+            record.timings_ms = {**timings, "total": (time.perf_counter() - started) * 1e3}
+            return record
+        points, pose, origin, planned, dropped = checked
+        flags.dropped_points = dropped
+        self._handle_discontinuity(pose, stamp, flags)
+        record.pose = pose
+
+        t = time.perf_counter()
+        is_ground, is_obstacle = split_returns(points, self.params)
+        timings["ground"] = time.perf_counter() - t
+        t = time.perf_counter()
+        sgm = frame_sgm(points, is_ground, is_obstacle, origin, self.params, self._ego_mask)
+        timings["sgm"] = time.perf_counter() - t
+
+        t = time.perf_counter()
+        history = list(self._history)  # oldest first; history[-k] is k sweeps ago
+        past = [history[-k] if k <= len(history) else None for k in self.rgm_offsets]
+        rgm, rgm_valid = residual_grid_maps_at(
+            sgm, pose, past, self.spec, self.params.rgm_tolerance_cells
+        )
+        self._history.append((sgm, pose))
+        timings["rgm"] = time.perf_counter() - t
+
+        t = time.perf_counter()
+        eogm = self._filter.update(sgm, pose)
+        timings["eogm"] = time.perf_counter() - t
+        record.sgm, record.rgm, record.eogm = sgm, rgm, eogm
+        flags.rgm_valid = rgm_valid
+
+        mask = np.zeros(self.spec.shape, bool)
+        if self.segmenter is not None:
+            t = time.perf_counter()
+            probability, mask = self._segment(sgm, rgm)
+            record.dynamic_probability, record.dynamic_mask = probability, mask
+            timings["segmenter"] = time.perf_counter() - t
+
+        if self.predictor is not None:
+            window_mask = mask if self.mask_source == "predicted" else np.zeros_like(mask)
+            self._window.append(
+                (masses_to_float16(eogm, axis=0).astype(np.float32), window_mask, pose)
+            )
+            flags.window_frames = len(self._window)
+            if len(self._window) == self.observed:
+                t = time.perf_counter()
+                self._predict(record, planned)
+                timings["predictor"] = time.perf_counter() - t
+        self._last_timestamp_us, self._last_pose = stamp, pose
+        record.timings_ms = {k: v * 1e3 for k, v in timings.items()}
+        record.timings_ms["total"] = (time.perf_counter() - started) * 1e3
+        return record
+
+    def _check_input(self, points, pose, timestamp_us, sensor_origin, planned_poses):
+        """The cleaned inputs, or a string saying why the sweep is rejected."""
+        if timestamp_us is None:
+            return "no timestamp"
+        if self._last_timestamp_us is not None and timestamp_us <= self._last_timestamp_us:
+            return (
+                f"timestamp {timestamp_us} us does not follow the previous sweep's "
+                f"{self._last_timestamp_us} us"
+            )
+        try:
+            pose = np.array(pose, dtype=np.float64)
+            check_rigid(pose, "pose: ")
+        except (FrameError, TypeError, ValueError) as error:
+            return str(error) if isinstance(error, FrameError) else f"pose: {error}"
+        try:
+            points = np.asarray(points)
+        except (TypeError, ValueError) as error:
+            return f"points: {error}"
+        if not (np.issubdtype(points.dtype, np.number) or points.dtype == bool):
+            return f"points have dtype {points.dtype}, expected a numeric (N, 3) array"
+        if points.ndim != 2 or points.shape[1] < 3:
+            return f"points have shape {points.shape}, expected (N, 3)"
+        points = np.ascontiguousarray(points[:, :3], dtype=np.float32)
+        finite = np.isfinite(points).all(axis=1)
+        dropped = int(points.shape[0] - finite.sum())
+        if dropped:
+            points = points[finite]
+        origin = self.sensor_origin_m if sensor_origin is None else sensor_origin
+        try:
+            origin = np.asarray(origin, np.float64).reshape(3)
+        except (TypeError, ValueError):
+            return f"sensor_origin {sensor_origin!r} is not a (3,) vector"
+        if not np.isfinite(origin).all():
+            return "sensor_origin has non-finite entries"
+        planned = None
+        if planned_poses is not None:
+            try:
+                planned = np.array(planned_poses, dtype=np.float64)
+            except (TypeError, ValueError) as error:
+                return f"planned_poses: {error}"
+            if planned.ndim != 3 or planned.shape[1:] != (4, 4) or len(planned) < self.horizon:
+                return f"planned_poses have shape {planned.shape}, expected ({self.horizon}, 4, 4)"
+            try:
+                for n, planned_pose in enumerate(planned[: self.horizon]):
+                    check_rigid(planned_pose, f"planned_poses[{n}]: ")
+            except FrameError as error:
+                return str(error)
+            planned = planned[: self.horizon]
+        return points, pose, origin, planned, dropped
+
+    def _handle_discontinuity(self, pose: np.ndarray, timestamp_us: int, flags: StreamFlags):
+        """Gaps and pose jumps against the previous accepted sweep (see the module doc)."""
+        if self._last_timestamp_us is None:
+            return
+        elapsed_s = (timestamp_us - self._last_timestamp_us) / 1e6
+        missing = max(int(round(elapsed_s * 1e6 / PERIOD_US)) - 1, 0)
+        if elapsed_s > self.max_gap_s:
+            self._reset_with(flags, f"{elapsed_s:.2f} s since the previous sweep: reset")
+            flags.gap_frames = missing
+            return
+        motion = relative_se2(self._last_pose, pose)
+        distance = float(np.hypot(motion[0, 2], motion[1, 2]))
+        yaw = abs(math.atan2(motion[1, 0], motion[0, 0]))
+        if distance > self.max_speed_mps * elapsed_s or yaw > self.max_yaw_rate_rad_s * elapsed_s:
+            self._reset_with(
+                flags,
+                f"pose jump of {distance:.2f} m and {math.degrees(yaw):.1f} deg in "
+                f"{elapsed_s:.3f} s (relocalised?): reset",
+            )
+            return
+        if elapsed_s * 1e6 > self.gap_tolerance * PERIOD_US:
+            flags.gap_frames = missing
+            self._filter.age(missing)
+            self._restart_history()
+            message = (
+                f"{missing} sweep(s) missing ({elapsed_s:.3f} s since the previous one): "
+                "RGM history and forecast window restart"
+            )
+            flags.warnings.append(message)
+            log.warning(message)
+
+    def _reset_with(self, flags: StreamFlags, message: str) -> None:
+        self.reset()
+        flags.reset = True
+        flags.warnings.append(message)
+        log.warning(message)
+
+    def _autocast(self):
+        if self.precision == "bf16":
+            return torch.autocast("cpu", dtype=torch.bfloat16)
+        return nullcontext()
+
+    def _segment(self, sgm: np.ndarray, rgm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        inputs = torch.from_numpy(encode_input(sgm, rgm[self._segmenter_channels])[None])
+        with torch.inference_mode(), self._autocast():
+            out = self.segmenter.predict_step(inputs, 0)
+        return out["probability"][0].float().numpy(), out["mask"][0].numpy()
+
+    def _predict(self, record: ForecastRecord, planned: np.ndarray | None) -> None:
+        masses, masks, poses = (np.stack(x) for x in zip(*self._window))
+        k, steps = self.observed, self.horizon
+        total = k + steps
+        if planned is not None:
+            window_poses = np.concatenate([poses, planned])
+            source = "recorded"
+        else:  # only the observed poses are read
+            window_poses = constant_velocity_poses(
+                np.concatenate([poses, np.repeat(poses[-1:], steps, axis=0)]), k
+            )
+            source = "constant_velocity"
+        batch = {
+            "masses": torch.from_numpy(
+                np.concatenate([masses, np.zeros((steps, *masses.shape[1:]), np.float32)])
+            )[None],
+            "mask": torch.from_numpy(
+                np.concatenate([masks, np.zeros((steps, *masks.shape[1:]), bool)]).astype(
+                    np.float32
+                )
+            )[None, :, None],
+            "poses": torch.from_numpy(window_poses)[None],
+        }
+        batch["true_mask"] = torch.zeros_like(batch["mask"])
+        assert batch["masses"].shape[1] == total
+        self.predictor.future_pose_source = source
+        with torch.inference_mode(), self._autocast():
+            own, current, used = self.predictor.forecast(batch)
+        record.future_own_frames = own[0].float().numpy()
+        record.future = current[0].float().numpy()
+        record.future_poses = used[0, k:].numpy()
+        record.future_pose_source = source
+
+
+__all__ = ["PERIOD_US", "STEPS", "ForecastRecord", "StreamFlags", "StreamingForecaster"]

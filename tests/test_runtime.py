@@ -1,0 +1,377 @@
+"""The streaming forecaster (:mod:`dynocc.runtime`) against the batch pipeline, and every way
+a stream misbehaves.
+
+A tiny pipeline (``experiment=tiny`` with 12-frame segments) runs once in a scratch checkout;
+streaming its segments sweep by sweep must give the stages' own grids (SGM and RGM
+bit-equal, eOGM to float32 rounding, masks equal to ``generate_masks``'s) and ``evaluate``'s
+predictions on the same windows.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from dynocc.config.compose import compose_conf
+from dynocc.data.sources import open_segments
+from dynocc.grids import Cell
+from dynocc.grids.evidential import evidential_ogms
+from dynocc.runtime import PERIOD_US, StreamingForecaster
+from dynocc.store import grids as store
+from dynocc.store.grids import masses_to_float16
+from dynocc.store.masks import read_segment_masks
+
+CONFIG = [
+    "experiment=tiny",
+    "data.sim.frames_per_segment=12",
+    "segmenter.rgm_offsets=[2]",  # the second stored offset: channel selection is tested
+]
+PREDICTORS = {  # name -> (family, mask source, ego motion)
+    "double_prong_predicted": ("double_prong", "predicted", "implicit"),
+    "prednet_ego": ("prednet", "none", "compensated"),
+}
+
+
+@pytest.fixture(scope="module")
+def pipeline(tmp_path_factory):
+    """simulate, preprocess, train_segmenter, generate_masks and two predictors, run in a
+    scratch checkout; yields its root (the working directory of this module's tests)."""
+    from dynocc.stages import (
+        generate_masks,
+        preprocess,
+        simulate,
+        train_predictor,
+        train_segmenter,
+    )
+
+    root = tmp_path_factory.mktemp("runtime")
+    (root / "dvc.yaml").write_text("stages: {}\n")
+    with pytest.MonkeyPatch.context() as patch:
+        patch.chdir(root)
+        for name in ("DVC_ROOT", "DVC_EXP_NAME", "DVC_EXP_BASELINE_REV"):
+            patch.delenv(name, raising=False)
+        cfg = compose_conf(CONFIG)
+        simulate.run(cfg)
+        preprocess.run(cfg)
+        train_segmenter.run(cfg)
+        generate_masks.run(cfg)
+        for name, (model, mask, ego_motion) in PREDICTORS.items():
+            train_predictor.run(
+                compose_conf(
+                    [
+                        *CONFIG,
+                        f"predictor.model={model}",
+                        f"predictor.mask_source={mask}",
+                        f"predictor.name={name}",
+                        f"predictor.ego_motion={ego_motion}",
+                    ]
+                )
+            )
+        yield root
+
+
+@pytest.fixture(scope="module")
+def cfg(pipeline):
+    return compose_conf(CONFIG)
+
+
+@pytest.fixture(scope="module")
+def segments(cfg):
+    return open_segments(cfg.data)
+
+
+def stream(forecaster: StreamingForecaster, segment) -> list:
+    return [
+        forecaster.update(f.points, f.pose, f.timestamp_us, sensor_origin=f.sensor_origin)
+        for f in segment
+    ]
+
+
+# ----------------------------------------------------------------------------- equivalence
+
+
+def test_streamed_grids_equal_the_stages(cfg, segments):
+    forecaster = StreamingForecaster.from_run("models", predictor="double_prong_predicted")
+    store_dir = Path(cfg.preprocess.out_dir)
+    manifest = store.read_manifest(store_dir / "manifest.json")
+    assert len(segments) == len(manifest["segments"]) == 3
+    for segment, entry in zip(segments, manifest["segments"]):
+        forecaster.reset()
+        records = stream(forecaster, segment)
+        grids = store.read_segment_grids(store_dir / entry["file"])
+        assert len(records) == grids.sgm.shape[0] == 12
+        assert all(r.flags.accepted and not r.flags.warnings for r in records)
+        np.testing.assert_array_equal(np.stack([r.sgm for r in records]), grids.sgm)
+        np.testing.assert_array_equal(np.stack([r.rgm for r in records]), grids.rgm)
+        np.testing.assert_array_equal(
+            np.stack([r.flags.rgm_valid for r in records]), grids.rgm_valid
+        )
+        eogm = np.stack([r.eogm for r in records])
+        reference = evidential_ogms(
+            grids.sgm, grids.poses, forecaster.spec, alpha=cfg.preprocess.alpha
+        )
+        np.testing.assert_allclose(eogm, reference, rtol=0, atol=1e-6)
+        np.testing.assert_array_equal(masses_to_float16(eogm, axis=1), grids.eogm)
+        masks = read_segment_masks(cfg.masks.out_dir, entry["name"], grids.sgm.shape)
+        np.testing.assert_array_equal(np.stack([r.dynamic_mask for r in records]), masks)
+        occupied = grids.sgm == Cell.OCCUPIED
+        probability = np.stack([r.dynamic_probability for r in records])
+        assert np.all(probability[~occupied] == 0)
+
+
+@pytest.mark.parametrize("name", list(PREDICTORS))
+def test_streamed_forecasts_equal_evaluate(cfg, segments, name):
+    from dynocc.stages.evaluate import _datamodule, _load_model
+
+    forecaster = StreamingForecaster.from_run("models", predictor=name)
+    module, mask_source = _load_model(cfg, name)
+    dataset = _datamodule(cfg, mask_source).dataset("test")
+    assert len(dataset) >= 2
+    observed = cfg.predictor.observed
+    by_name = {s.name: s for s in segments}
+    streamed: dict[str, list] = {}
+    for index in range(len(dataset)):
+        item = dataset[index]
+        if item["segment"] not in streamed:
+            forecaster.reset()
+            streamed[item["segment"]] = stream(forecaster, by_name[item["segment"]])
+        record = streamed[item["segment"]][item["start"] + observed - 1]
+        batch = {k: (v[None] if torch.is_tensor(v) else [v]) for k, v in item.items()}
+        with torch.inference_mode():
+            expected = module.predict_future(batch)[0].numpy()
+        assert record.future_pose_source == "constant_velocity"
+        assert record.future_own_frames.shape == expected.shape
+        np.testing.assert_allclose(record.future_own_frames, expected, rtol=0, atol=1e-5)
+        assert record.future.shape == expected.shape
+        assert record.future_poses.shape == (cfg.predictor.window - observed, 4, 4)
+
+
+def test_a_planned_trajectory_replaces_the_extrapolation(cfg, segments):
+    """Planned poses equal to the recorded ones give evaluate's ``_planned`` row."""
+    from dynocc.stages.evaluate import _datamodule, _load_model
+
+    forecaster = StreamingForecaster.from_run("models", predictor="prednet_ego")
+    module, _ = _load_model(cfg, "prednet_ego")
+    module.future_pose_source = "recorded"
+    item = _datamodule(cfg, "none").dataset("test")[0]
+    frames = list(next(s for s in segments if s.name == item["segment"]))
+    observed, start = cfg.predictor.observed, item["start"]
+    record = None
+    for t, frame in enumerate(frames[: start + observed]):
+        planned = np.stack([f.pose for f in frames[t + 1 : t + 1 + forecaster.horizon]])
+        if len(planned) < forecaster.horizon:
+            planned = None
+        record = forecaster.update(
+            frame.points, frame.pose, frame.timestamp_us, frame.sensor_origin, planned
+        )
+    batch = {k: (v[None] if torch.is_tensor(v) else [v]) for k, v in item.items()}
+    with torch.inference_mode():
+        expected = module.predict_future(batch)[0].numpy()
+    assert record.future_pose_source == "recorded"
+    np.testing.assert_allclose(record.future_own_frames, expected, rtol=0, atol=1e-5)
+    np.testing.assert_allclose(record.future_poses, item["poses"][observed:].numpy())
+
+
+def test_a_still_ego_predicts_the_same_in_current_and_own_frames(pipeline):
+    """With the ego standing still every future vehicle frame is the current one."""
+    forecaster = StreamingForecaster.from_run("models", predictor="double_prong_predicted")
+    points = _block_points()
+    for t in range(forecaster.observed):
+        record = forecaster.update(points, np.eye(4), t * PERIOD_US)
+    np.testing.assert_allclose(record.future_poses, np.broadcast_to(np.eye(4), (2, 4, 4)))
+    np.testing.assert_allclose(record.future, record.future_own_frames, atol=1e-6)
+
+
+# ----------------------------------------------------------------------------- a stream misbehaves
+
+
+def _block_points(x: float = 8.0, y: float = 3.0) -> np.ndarray:
+    """A wall of returns 1 m wide around ``(x, y)`` and ground returns around the ego."""
+    rng = np.random.default_rng(0)
+    wall = np.column_stack(
+        [
+            x + rng.uniform(-0.5, 0.5, 200),
+            y + rng.uniform(-0.5, 0.5, 200),
+            rng.uniform(0.3, 2.0, 200),
+        ]
+    )
+    ground = np.column_stack(
+        [rng.uniform(-15, 15, 800), rng.uniform(-15, 15, 800), rng.normal(0.0, 0.02, 800)]
+    )
+    return np.concatenate([wall, ground]).astype(np.float32)
+
+
+def _pose(x_m: float, yaw_rad: float = 0.0) -> np.ndarray:
+    pose = np.eye(4)
+    pose[:2, :2] = [[np.cos(yaw_rad), -np.sin(yaw_rad)], [np.sin(yaw_rad), np.cos(yaw_rad)]]
+    pose[0, 3] = x_m
+    return pose
+
+
+def _sweeps(count: int, speed_mps: float = 5.0):
+    """(points, pose, timestamp) of a drive at ``speed_mps`` past a wall, 10 Hz."""
+    return [
+        (_block_points(x=20.0 - speed_mps * 0.1 * t), _pose(speed_mps * 0.1 * t), t * PERIOD_US)
+        for t in range(count)
+    ]
+
+
+@pytest.fixture(scope="module")
+def forecaster_factory(pipeline):
+    return lambda: StreamingForecaster.from_run("models", predictor="double_prong_predicted")
+
+
+def _same(a, b) -> None:
+    for key in ("sgm", "rgm", "eogm", "dynamic_mask", "future"):
+        x, y = getattr(a, key), getattr(b, key)
+        assert (x is None) == (y is None), key
+        if x is not None:
+            np.testing.assert_array_equal(x, y, err_msg=key)
+
+
+def test_start_up_returns_what_it_can_with_flags(forecaster_factory):
+    forecaster = forecaster_factory()
+    records = [forecaster.update(*sweep) for sweep in _sweeps(6)]
+    offsets = forecaster.rgm_offsets  # [1, 2, 5]
+    for t, record in enumerate(records):
+        assert record.flags.accepted
+        assert record.sgm is not None and record.eogm is not None
+        assert list(record.flags.rgm_valid) == [t >= k for k in offsets]
+        assert not record.rgm[~record.flags.rgm_valid].any()  # missing RGMs are all zero
+        assert record.flags.window_frames == min(t + 1, forecaster.observed)
+        assert (record.future is None) == (t + 1 < forecaster.observed)
+    assert records[-1].future.shape == (forecaster.horizon, 2, 128, 128)
+    assert set(records[-1].timings_ms) == {
+        "ground",
+        "sgm",
+        "rgm",
+        "eogm",
+        "segmenter",
+        "predictor",
+        "total",
+    }
+
+
+def test_bad_sweeps_are_rejected_and_leave_no_trace(forecaster_factory):
+    """Each bad sweep between good ones is rejected with its reason; the good sweeps then
+    give exactly what a clean stream gives."""
+    sweeps = _sweeps(8)
+    reference = forecaster_factory()
+    clean = [reference.update(*s) for s in sweeps]
+    points, pose, _ = sweeps[2]
+    bad_inputs = {
+        "timestamp 100000 us does not follow": (points, pose, sweeps[1][2]),
+        "timestamp 0 us does not follow": (points, pose, 0),
+        "points have shape (1000, 2)": (points[:, :2], pose, sweeps[1][2] + 1),
+        "points have dtype <U3": (np.full((5, 3), "abc"), pose, sweeps[1][2] + 1),
+        "pose has non-finite entries": (points, np.full((4, 4), np.nan), sweeps[1][2] + 1),
+        "pose has shape (3, 3)": (points, np.eye(3), sweeps[1][2] + 1),
+        "not a rigid transform": (points, 2 * np.eye(4), sweeps[1][2] + 1),
+        "not an integer": (points, pose, "soon"),
+    }
+    forecaster = forecaster_factory()
+    got = []
+    for t, sweep in enumerate(sweeps):
+        if t == 2:
+            for reason, bad in bad_inputs.items():
+                record = forecaster.update(*bad)
+                assert not record.flags.accepted and reason in record.flags.reason, (
+                    reason,
+                    record.flags.reason,
+                )
+                assert record.sgm is None and record.future is None
+        got.append(forecaster.update(*sweep))
+    for a, b in zip(got, clean):
+        _same(a, b)
+
+
+def test_bad_points_are_cleaned(forecaster_factory):
+    sweeps = _sweeps(2)
+    reference = forecaster_factory()
+    clean = [reference.update(*s) for s in sweeps]
+    points, pose, stamp = sweeps[1]
+    variants = {
+        "non-finite rows": np.concatenate(
+            [points, [[np.nan, 0, 0], [np.inf, 1, 1], [0, -np.inf, 2]]]
+        ).astype(np.float32),
+        "float64": points.astype(np.float64),
+        "intensity column": np.column_stack([points, np.ones(len(points))]),
+    }
+    for name, variant in variants.items():
+        forecaster = forecaster_factory()
+        forecaster.update(*sweeps[0])
+        record = forecaster.update(variant, pose, stamp)
+        assert record.flags.accepted, name
+        assert record.flags.dropped_points == (3 if name == "non-finite rows" else 0)
+        _same(record, clean[1])
+
+
+def test_an_empty_sweep_is_a_sweep(forecaster_factory):
+    forecaster = forecaster_factory()
+    forecaster.update(*_sweeps(1)[0])
+    record = forecaster.update(np.zeros((0, 3), np.float32), _pose(0.5), PERIOD_US)
+    assert record.flags.accepted
+    assert not (record.sgm == Cell.OCCUPIED).any()
+    assert np.isfinite(record.eogm).all()
+    assert not record.dynamic_mask.any()
+    record = forecaster.update(*_sweeps(3)[2])  # and the stream goes on
+    assert record.flags.accepted and record.future is not None
+
+
+def test_a_dropped_sweep_restarts_the_history_and_ages_the_eogm(forecaster_factory):
+    sweeps = _sweeps(12)
+    forecaster = forecaster_factory()
+    for sweep in sweeps[:6]:
+        before = forecaster.update(*sweep)
+    record = forecaster.update(*sweeps[7])  # sweep 6 never came
+    assert record.flags.accepted and record.flags.gap_frames == 1 and not record.flags.reset
+    assert not record.flags.rgm_valid.any()
+    assert record.flags.window_frames == 1 and record.future is None
+    assert record.flags.warnings
+    # the eOGM is kept: the wall seen before the gap still has evidence of being occupied
+    assert record.eogm[0].max() > 0.9 and before.eogm[0].max() > 0.9
+    # one more sweep completes the (observed = 2) window again; outputs are finite
+    record = forecaster.update(*sweeps[8])
+    assert record.future is not None and np.isfinite(record.future).all()
+    assert list(record.flags.rgm_valid) == [True, False, False]
+
+
+def test_a_long_gap_and_a_pose_jump_reset(forecaster_factory):
+    sweeps = _sweeps(4)
+    fresh = forecaster_factory().update(*sweeps[3])
+    for case in ("gap", "jump"):
+        forecaster = forecaster_factory()
+        for sweep in sweeps[:2]:
+            forecaster.update(*sweep)
+        points, pose, stamp = sweeps[3]
+        if case == "gap":  # 3 s later
+            record = forecaster.update(points, pose, stamp + 3_000_000)
+        else:  # 40 m away 0.2 s later: a relocalisation, not a drive
+            jumped = pose.copy()
+            jumped[1, 3] += 40.0
+            record = forecaster.update(points, jumped, stamp)
+        assert record.flags.accepted and record.flags.reset, case
+        assert any("reset" in w for w in record.flags.warnings)
+        assert not record.flags.rgm_valid.any() and record.future is None
+        for key in ("sgm", "eogm"):  # the sweep is a first sweep
+            np.testing.assert_array_equal(getattr(record, key), getattr(fresh, key))
+
+
+def test_checkpoints_without_a_representation_are_refused(pipeline, tmp_path):
+    from dynocc.lit.checkpoints import CheckpointError, read_checkpoint
+
+    state = read_checkpoint("models/segmenter/best.ckpt")
+    state["hyper_parameters"]["representation"] = None
+    torch.save(state, tmp_path / "old.ckpt")
+    with pytest.raises(CheckpointError, match="does not record the representation"):
+        StreamingForecaster.from_checkpoints(tmp_path / "old.ckpt", None)
+
+
+def test_a_missing_predictor_names_the_trained_ones(pipeline):
+    from dynocc.errors import ConfigError
+
+    with pytest.raises(ConfigError, match=r"double_prong_predicted.*prednet_ego"):
+        StreamingForecaster.from_run("models", predictor="mim_ego")
