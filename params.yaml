@@ -271,6 +271,19 @@ evaluate:
     is:
       dp_ego: double_prong_predicted_ego
       cv_last: constant_velocity_last_frame
+stream:
+  models_dir: models
+  predictor: double_prong_predicted_ego
+  segment: '0'
+  max_frames: null
+  realtime: false
+  precision: '32'
+  backend: torch
+  summary_every: 10
+  viewer: false
+  recording: null
+  gif: null
+  summary_path: null
 tracking:
   enabled: true
   experiment: dynocc

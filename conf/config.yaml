@@ -163,6 +163,22 @@ evaluate:
     mse: {dp_ego: double_prong_predicted_ego, cv_last: constant_velocity_last_frame, dp: double_prong_predicted, last: last_frame}
     is: {dp_ego: double_prong_predicted_ego, cv_last: constant_velocity_last_frame}
 
+# Online use (python pipelines/stream.py; not a DVC stage): one segment of data.source replayed
+# through dynocc.runtime.StreamingForecaster, built from the pipeline's models.
+stream:
+  models_dir: ${paths.models}
+  predictor: double_prong_predicted_ego   # a folder of <models_dir>/predictor; null: grids and masks only
+  segment: "0"                # index into the source's segments, or a segment name
+  max_frames: null            # null: the whole segment
+  realtime: false             # true: paced at the sensor's 10 Hz; false: as fast as possible
+  precision: "32"             # 32 | bf16 (the networks under bf16 autocast, where the CPU has it)
+  backend: torch              # torch | onnxruntime (the networks exported once, parity 1e-4; dynocc[onnx])
+  summary_every: 10           # sweeps between live latency lines (0: only the final one)
+  viewer: false               # open the live rerun viewer (a display and dynocc[viewer])
+  recording: null             # write a rerun recording (.rrd) here (dynocc[viewer])
+  gif: null                   # write an animated GIF of the replay here
+  summary_path: null          # write the latency summary (JSON) here
+
 tracking:
   enabled: true
   experiment: dynocc

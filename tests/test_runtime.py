@@ -9,6 +9,7 @@ predictions on the same windows.
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -321,6 +322,19 @@ def test_an_empty_sweep_is_a_sweep(forecaster_factory):
     assert record.flags.accepted and record.future is not None
 
 
+def test_extreme_coordinates_are_far_returns(forecaster_factory):
+    """Finite but absurd coordinates (float32's range) are returns far outside the grid: no
+    cell of theirs, no crash, finite grids, and the stream goes on."""
+    forecaster = forecaster_factory()
+    points, pose, stamp = _sweeps(1)[0]
+    absurd = np.array([[1e30, 1e30, 1.0], [-3e38, 2e38, 5e37], [1e9, 0.0, 0.0]], np.float32)
+    record = forecaster.update(np.concatenate([points, absurd]), pose, stamp)
+    assert record.flags.accepted and np.isfinite(record.eogm).all()
+    clean = forecaster_factory().update(points, pose, stamp)
+    assert (record.sgm == Cell.OCCUPIED).sum() == (clean.sgm == Cell.OCCUPIED).sum()
+    assert forecaster.update(*_sweeps(2)[1]).future is not None
+
+
 def test_a_dropped_sweep_restarts_the_history_and_ages_the_eogm(forecaster_factory):
     sweeps = _sweeps(12)
     forecaster = forecaster_factory()
@@ -375,3 +389,87 @@ def test_a_missing_predictor_names_the_trained_ones(pipeline):
 
     with pytest.raises(ConfigError, match=r"double_prong_predicted.*prednet_ego"):
         StreamingForecaster.from_run("models", predictor="mim_ego")
+
+
+# ----------------------------------------------------------------------------- replay and viewer
+
+
+def test_replay_writes_a_summary_a_gif_and_a_recording_that_reads_back(pipeline, capsys):
+    from PIL import Image
+
+    from dynocc.runtime import replay
+
+    rerun = pytest.importorskip("rerun", reason="the viewer extra (rerun-sdk) is not installed")
+    from rerun.chunk import RrdReader
+
+    sweeps = 6
+    cfg = compose_conf(
+        [
+            *CONFIG,
+            "stream.predictor=double_prong_predicted",
+            "stream.segment=1",
+            f"stream.max_frames={sweeps}",
+            "stream.summary_every=3",
+            "stream.gif=outputs/stream/replay.gif",
+            "stream.recording=outputs/stream/replay.rrd",
+            "stream.summary_path=outputs/stream/latency.json",
+        ]
+    )
+    summary = replay.run(cfg)
+    printed = capsys.readouterr().out
+    assert "sweep 3/6: total p50" in printed and "sweep 6/6" in printed
+    assert summary["sweeps"] == summary["accepted"] == sweeps
+    assert summary["forecasts"] == sweeps - (cfg.predictor.observed - 1)
+    assert summary["segment"] == open_segments(cfg.data)[1].name
+    for step in ("ground", "sgm", "rgm", "eogm", "segmenter", "predictor", "total"):
+        assert 0 <= summary[f"{step}_ms_p50"] <= summary[f"{step}_ms_p99"]
+    assert summary["total_ms_p50"] >= summary["predictor_ms_p50"]
+    saved = json.loads(Path("outputs/stream/latency.json").read_text())
+    assert saved == summary
+    with Image.open("outputs/stream/replay.gif") as gif:
+        assert gif.n_frames == sweeps
+        assert gif.size == (2 * (6 * 128 + 5 * 2), 2 * 128 + 14)
+    # the recording: every entity, one row per sweep on the sweep timeline
+    assert rerun.__version__
+    reader = RrdReader("outputs/stream/replay.rrd")
+    assert [r.application_id for r in reader.recordings()] == ["dynocc"]
+    rows: dict[str, int] = {}
+    for chunk in reader.stream():
+        if not chunk.is_static:
+            rows[str(chunk.entity_path)] = rows.get(str(chunk.entity_path), 0) + chunk.num_rows
+    for entity in ("/lidar/points", "/grid/sgm", "/grid/occupancy", "/grid/dynamic_mask"):
+        assert rows.get(entity) == sweeps, (entity, rows)
+    assert rows["/latency/total"] == sweeps
+    # the tiny predictor's horizon is 2 sweeps: its last frame is shown (no +0.5 s)
+    assert rows["/forecast/200ms"] == summary["forecasts"]
+    assert not any(entity.startswith("/forecast/500") for entity in rows)
+    assert not list(Path("outputs/stream").glob(".*tmp*"))
+
+
+def test_replay_names_a_missing_segment(pipeline):
+    from dynocc.errors import ConfigError
+    from dynocc.runtime import replay
+
+    with pytest.raises(ConfigError, match="stream.segment='nowhere' is not a segment"):
+        replay.run(compose_conf([*CONFIG, "stream.predictor=null", "stream.segment=nowhere"]))
+
+
+def test_the_onnxruntime_backend_forecasts_as_torch_does(pipeline, segments):
+    pytest.importorskip("onnxruntime", reason="the onnx extra is not installed")
+    torch_backend = StreamingForecaster.from_run("models", predictor="double_prong_predicted")
+    ort_backend = StreamingForecaster.from_run(
+        "models", predictor="double_prong_predicted", backend="onnxruntime"
+    )
+    assert ort_backend.segmenter.net.parity <= 1e-4
+    assert ort_backend.predictor.family.parity <= 1e-4
+    assert type(torch_backend.predictor.family).__name__ == "DoubleProngFamily"  # untouched
+    forecasts = 0
+    for a, b in zip(stream(torch_backend, segments[0]), stream(ort_backend, segments[0])):
+        np.testing.assert_array_equal(a.sgm, b.sgm)
+        if a.dynamic_probability is not None:
+            np.testing.assert_allclose(a.dynamic_probability, b.dynamic_probability, atol=1e-4)
+        if a.future is not None:
+            forecasts += 1
+            np.testing.assert_allclose(a.future_own_frames, b.future_own_frames, atol=1e-4)
+            np.testing.assert_allclose(a.future, b.future, atol=1e-4)
+    assert forecasts == 12 - (torch_backend.observed - 1)  # 12 sweeps, a forecast from the 2nd

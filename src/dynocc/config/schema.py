@@ -38,6 +38,7 @@ from dynocc.config.sections_models import (
     PredictorModeConfig,
     SegmenterAblationConfig,
     SegmenterConfig,
+    StreamConfig,
     TrackingConfig,
     TrainerConfig,
 )
@@ -63,6 +64,7 @@ class RootConfig:
     )
     predictor: PredictorConfig = field(default_factory=PredictorConfig)
     evaluate: EvaluateConfig = field(default_factory=EvaluateConfig)
+    stream: StreamConfig = field(default_factory=StreamConfig)
     tracking: TrackingConfig = field(default_factory=TrackingConfig)
 
     def validate(self) -> None:

@@ -343,6 +343,40 @@ class EvaluateConfig:
 
 
 @dataclass
+class StreamConfig:
+    """``stream``: the replay of one segment through :mod:`dynocc.runtime` (not a DVC stage)."""
+
+    models_dir: str = "${paths.models}"
+    predictor: str | None = "double_prong_predicted_ego"
+    segment: str = "0"
+    max_frames: int | None = None
+    realtime: bool = False
+    precision: str = "32"
+    backend: str = "torch"
+    summary_every: int = 10
+    viewer: bool = False
+    recording: str | None = None
+    gif: str | None = None
+    summary_path: str | None = None
+
+    def validate(self) -> None:
+        _require(self.precision in ("32", "bf16"), "stream.precision", self.precision, "32 or bf16")
+        _require(
+            self.backend in ("torch", "onnxruntime"),
+            "stream.backend",
+            self.backend,
+            "torch or onnxruntime",
+        )
+        _require(
+            self.max_frames is None or self.max_frames >= 1,
+            "stream.max_frames",
+            self.max_frames,
+            "null or >= 1",
+        )
+        _require(self.summary_every >= 0, "stream.summary_every", self.summary_every, ">= 0")
+
+
+@dataclass
 class TrackingConfig:
     """MLflow: ``uri`` null means the checkout's ``sqlite:///<root>/mlflow.db``."""
 

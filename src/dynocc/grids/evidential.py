@@ -365,6 +365,7 @@ class EvidentialFilter:
         m_o, m_f = self.posterior
         return _finalise(m_o, m_f, np.float32, 0)
 
+
 __all__ = [
     "TOTAL_CONFLICT_EPS",
     "EvidentialFilter",

@@ -131,4 +131,5 @@ def residual_grid_maps_at(
         valid[n] = True
     return rgms, valid
 
+
 __all__ = ["residual_grid_map", "residual_grid_maps", "residual_grid_maps_at"]

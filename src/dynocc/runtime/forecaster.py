@@ -45,6 +45,7 @@ convention (row ``u = (half - x) / res``, column ``v = (half - y) / res``).
 
 from __future__ import annotations
 
+import copy
 import logging
 import math
 import time
@@ -58,7 +59,6 @@ import torch
 
 from dynocc.data.frame import check_rigid
 from dynocc.errors import ConfigError, FrameError
-from dynocc.grids import Cell
 from dynocc.grids.evidential import EvidentialFilter
 from dynocc.grids.rgm import residual_grid_maps_at
 from dynocc.grids.warp import relative_se2
@@ -82,6 +82,7 @@ log = logging.getLogger(__name__)
 STEPS = ("ground", "sgm", "rgm", "eogm", "segmenter", "predictor")
 PERIOD_US = 100_000  # 10 Hz, the sweep rate every model here was trained at
 PRECISIONS = ("32", "bf16")
+BACKENDS = ("torch", "onnxruntime")
 
 
 @dataclass
@@ -183,6 +184,9 @@ class StreamingForecaster:
             :meth:`update` gets none.
         precision: ``"32"`` or ``"bf16"`` (networks under bf16 autocast; only where the CPU
             computes bf16 natively, else 32 with a warning).
+        backend: ``"torch"`` (eager) or ``"onnxruntime"`` (the networks exported once and run
+            by ONNX Runtime, parity-checked to 1e-4: :mod:`dynocc.runtime.onnx`; 32 bits;
+            the modules passed in are left as they are).
         gap_tolerance: a sweep more than this many periods (0.1 s) after the previous one
             counts as a gap.
         max_gap_s: a gap longer than this resets everything.
@@ -197,6 +201,7 @@ class StreamingForecaster:
         predictor: PredictorModule | None = None,
         sensor_origin_m=(0.0, 0.0, 0.0),
         precision: str = "32",
+        backend: str = "torch",
         gap_tolerance: float = 1.5,
         max_gap_s: float = 1.0,
         max_speed_mps: float = 60.0,
@@ -204,6 +209,10 @@ class StreamingForecaster:
     ) -> None:
         if precision not in PRECISIONS:
             raise ConfigError(f"precision must be one of {PRECISIONS}, got {precision!r}")
+        if backend not in BACKENDS:
+            raise ConfigError(f"backend must be one of {BACKENDS}, got {backend!r}")
+        if backend == "onnxruntime" and precision != "32":
+            raise ConfigError("precision=bf16 applies to backend=torch; onnxruntime runs 32 bits")
         if precision == "bf16" and not cpu_supports_bf16():
             log.warning("precision=bf16: this CPU has no native bf16; running in 32 bits")
             precision = "32"
@@ -213,6 +222,7 @@ class StreamingForecaster:
         self.segmenter = segmenter.eval() if segmenter is not None else None
         self.predictor = predictor.eval() if predictor is not None else None
         self.precision = precision
+        self.backend = backend
         self.sensor_origin_m = np.asarray(sensor_origin_m, np.float64).reshape(3)
         self.gap_tolerance = float(gap_tolerance)
         self.max_gap_s = float(max_gap_s)
@@ -249,7 +259,21 @@ class StreamingForecaster:
                 )
             if self.mask_source == "predicted" and segmenter is None:
                 raise ConfigError("the predictor reads predicted masks: pass the segmenter")
+        if backend == "onnxruntime":
+            self._use_onnxruntime()
         self.reset()
+
+    def _use_onnxruntime(self) -> None:
+        from dynocc.runtime.onnx import OnnxFamily, OnnxSegmenterNetwork
+
+        size = self.spec.size
+        if self.segmenter is not None:
+            self.segmenter = copy.deepcopy(self.segmenter)
+            channels = 4 + len(self._segmenter_channels)
+            self.segmenter.net = OnnxSegmenterNetwork(self.segmenter.net, channels, size)
+        if self.predictor is not None:
+            self.predictor = copy.deepcopy(self.predictor)
+            self.predictor.family = OnnxFamily(self.predictor, self.observed + self.horizon, size)
 
     # -- construction from a pipeline's outputs
 
@@ -454,7 +478,11 @@ class StreamingForecaster:
             points = np.asarray(points)
         except (TypeError, ValueError) as error:
             return f"points: {error}"
-        if not (np.issubdtype(points.dtype, np.number) or points.dtype == bool):
+        if not (
+            np.issubdtype(points.dtype, np.integer)
+            or np.issubdtype(points.dtype, np.floating)
+            or points.dtype == bool
+        ):
             return f"points have dtype {points.dtype}, expected a numeric (N, 3) array"
         if points.ndim != 2 or points.shape[1] < 3:
             return f"points have shape {points.shape}, expected (N, 3)"
@@ -568,4 +596,11 @@ class StreamingForecaster:
         record.future_pose_source = source
 
 
-__all__ = ["PERIOD_US", "STEPS", "ForecastRecord", "StreamFlags", "StreamingForecaster"]
+__all__ = [
+    "BACKENDS",
+    "PERIOD_US",
+    "STEPS",
+    "ForecastRecord",
+    "StreamFlags",
+    "StreamingForecaster",
+]

@@ -64,9 +64,11 @@ from dynocc.tracking import SweepContext
 log = logging.getLogger(__name__)
 
 
-def _datamodule(cfg: DictConfig, mask_source: str | None) -> PredictorDataModule:
+def _datamodule(
+    cfg: DictConfig, mask_source: str | None, verify_files: bool = True
+) -> PredictorDataModule:
     pred, ev = cfg.predictor, cfg.evaluate
-    check_inputs(cfg, ev.store_dir, ev.masks_dir, mask_source)
+    check_inputs(cfg, ev.store_dir, ev.masks_dir, mask_source, verify_files)
     return PredictorDataModule(
         ev.store_dir,
         window=pred.window,
@@ -170,8 +172,8 @@ def run(
 
     def datamodule_for(mask_source: str | None) -> PredictorDataModule:
         mask_source = mask_source or "none"  # a model that reads no mask gets the all-static one
-        if mask_source not in datamodules:
-            datamodules[mask_source] = _datamodule(cfg, mask_source)
+        if mask_source not in datamodules:  # the store's files are verified once
+            datamodules[mask_source] = _datamodule(cfg, mask_source, not datamodules)
             if len(datamodules[mask_source].dataset("test")) == 0:
                 raise ConfigError(f"no test windows of {pred.window} frames in {ev.store_dir}")
         return datamodules[mask_source]

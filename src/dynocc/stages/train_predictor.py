@@ -95,10 +95,17 @@ def mask_source(cfg: DictConfig) -> str | None:
     return pred.mask_source if reads_masks(pred.model) else None
 
 
-def check_inputs(cfg: DictConfig, store_dir: str, masks_dir: str, source: str | None) -> None:
-    """Refuse a grid store that does not fit the configuration or is damaged, and masks
-    made from another store (:class:`dynocc.errors.StoreError`), before any training."""
-    manifest = checked_store(cfg, store_dir)
+def check_inputs(
+    cfg: DictConfig,
+    store_dir: str,
+    masks_dir: str,
+    source: str | None,
+    verify_files: bool = True,
+) -> None:
+    """Refuse a grid store that does not fit the configuration or is damaged (every file's
+    CRC unless ``verify_files`` is False: already checked), and masks made from another
+    store (:class:`dynocc.errors.StoreError`), before any training."""
+    manifest = checked_store(cfg, store_dir, verify_files=verify_files)
     if source == "predicted":
         check_masks(masks_dir, manifest)
 

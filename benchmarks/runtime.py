@@ -1,0 +1,147 @@
+"""Latency of the streaming forecaster (dynocc.runtime) per sweep, at Waymo scale.
+
+Simulates one segment with the Waymo top-LiDAR geometry (64 x 2650 returns per sweep) and
+streams it through :class:`dynocc.runtime.StreamingForecaster` with the networks of a
+configuration (``demo``: conf/ as committed; ``paper``: ``experiment=paper``), freshly
+initialised: latency does not depend on the weights, so no trained run is needed. Prints one
+JSON line per (configuration, lever): ``total_ms_p50`` / ``_p99``, the same per step
+(ground, sgm, rgm, eogm, segmenter, predictor), the precision and the threads. The first
+``--warmup`` sweeps (JIT compilation, caches) are not timed.
+
+Levers, measured against each other in one run (``--levers``):
+
+* ``fp32``: the networks as trained, 32 bits;
+* ``bf16``: bf16 autocast (only where the CPU has native bf16; else reported as fp32);
+* ``compile``: ``torch.compile`` of the segmenter's and the predictor's networks;
+* ``onnxruntime``: the forecaster's ``backend="onnxruntime"`` (the segmenter's network and
+  the predictor's forecast exported to ONNX, parity checked to 1e-4 first; needs
+  ``pip install 'dynocc[onnx]'``).
+
+    python benchmarks/runtime.py --config demo paper [--frames 40] [--levers fp32 bf16 ...]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+os.environ.setdefault("NUMBA_NUM_THREADS", "1")
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src"))
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+from omegaconf import OmegaConf  # noqa: E402
+
+from dynocc.config import validate_config  # noqa: E402
+from dynocc.config.compose import compose_conf  # noqa: E402
+from dynocc.data.sim.source import simulate_segment  # noqa: E402
+from dynocc.errors import ConfigError  # noqa: E402
+from dynocc.lit.segmenter import SegmenterModule  # noqa: E402
+from dynocc.lit.segmenter_data import segmenter_in_channels  # noqa: E402
+from dynocc.runtime import StreamingForecaster  # noqa: E402
+from dynocc.runtime.replay import latency_summary  # noqa: E402
+from dynocc.stages.preprocess import representation_params, store_identity  # noqa: E402
+from dynocc.stages.train_predictor import build_module  # noqa: E402
+
+CONFIGS = {"demo": [], "paper": ["experiment=paper"]}
+LEVERS = ("fp32", "bf16", "compile", "onnxruntime")
+
+
+def build_forecaster(overrides: list[str], entry: str, lever: str) -> StreamingForecaster:
+    cfg = compose_conf(overrides)
+    item = cfg.predictors[entry]
+    cfg = validate_config(
+        compose_conf(
+            [
+                *overrides,
+                f"predictor.model={item.model}",
+                f"predictor.mask_source={item.mask_source}",
+                f"predictor.ego_motion={item.ego_motion}",
+            ]
+        )
+    )
+    torch.manual_seed(0)
+    seg = cfg.segmenter
+    representation = store_identity(cfg)["params"]
+    segmenter = SegmenterModule(
+        in_channels=segmenter_in_channels(list(seg.rgm_offsets)),
+        width=seg.width,
+        dropout=seg.dropout,
+        rgm_offsets=[int(k) for k in seg.rgm_offsets],
+        representation=representation,
+    )
+    predictor = build_module(cfg, 2)
+    if lever == "compile":
+        segmenter.net = torch.compile(segmenter.net)
+        predictor.model = torch.compile(predictor.model)
+    return StreamingForecaster(
+        representation_params(cfg),
+        segmenter,
+        predictor,
+        precision="bf16" if lever == "bf16" else "32",
+        backend="onnxruntime" if lever == "onnxruntime" else "torch",
+    )
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--config", nargs="+", default=["demo"], choices=sorted(CONFIGS))
+    parser.add_argument("--levers", nargs="+", default=["fp32", "bf16"], choices=LEVERS)
+    parser.add_argument("--predictor", default="double_prong_predicted_ego")
+    parser.add_argument("--frames", type=int, default=40)
+    parser.add_argument("--warmup", type=int, default=6)
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--azimuth-steps", type=int, default=2650)
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+
+    sim = validate_config(
+        compose_conf(
+            [
+                f"data.sim.lidar.azimuth_steps={args.azimuth_steps}",
+                f"data.sim.frames_per_segment={args.frames + args.warmup}",
+            ]
+        )
+    )
+    frames = list(simulate_segment(OmegaConf.to_object(sim.data.sim), seed=0, index=0))
+    points = int(np.mean([f.num_points for f in frames]))
+    for config in args.config:
+        for lever in args.levers:
+            try:
+                forecaster = build_forecaster(CONFIGS[config], args.predictor, lever)
+            except ConfigError as error:  # e.g. onnxruntime not installed
+                print(json.dumps({"config": config, "lever": lever, "skipped": str(error)}))
+                continue
+            started = time.perf_counter()
+            records = [
+                forecaster.update(f.points, f.pose, f.timestamp_us, sensor_origin=f.sensor_origin)
+                for f in frames
+            ]
+            wall_s = time.perf_counter() - started
+            summary = latency_summary(records, args.warmup)
+            line = {
+                "config": config,
+                "lever": lever,
+                "predictor": args.predictor,
+                "precision": forecaster.precision,
+                "threads": torch.get_num_threads(),
+                "points_per_sweep": points,
+                "wall_s": round(wall_s, 1),
+                **{k: v for k, v in summary.items() if k.endswith(("_p50", "_p99"))},
+                **summary,
+            }
+            if forecaster.backend == "onnxruntime":
+                line["onnx_parity_max_abs"] = max(
+                    forecaster.segmenter.net.parity, forecaster.predictor.family.parity
+                )
+            print(json.dumps(line), flush=True)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,180 @@
+"""Replay a recorded segment of any source through the streaming forecaster.
+
+``python pipelines/stream.py`` (a Hydra app, not a DVC stage) opens ``data.source`` as the
+stages do, builds :class:`~dynocc.runtime.StreamingForecaster` from the pipeline's models
+(``stream.models_dir``, ``stream.predictor``) and feeds it one segment sweep by sweep, at the
+sensor's 10 Hz (``stream.realtime=true``) or as fast as it goes, printing a latency line
+every ``stream.summary_every`` sweeps. Optional outputs: a live rerun viewer, a rerun
+recording, an animated GIF, and the latency summary as JSON; the summary is also logged to
+one MLflow run (``stream``).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from omegaconf import DictConfig
+
+from dynocc import io
+from dynocc.config import validate_config
+from dynocc.data.frame import Segment
+from dynocc.data.sources import open_segments
+from dynocc.errors import ConfigError
+from dynocc.runtime.forecaster import STEPS, ForecastRecord, StreamingForecaster
+from dynocc.tracking import SweepContext
+
+log = logging.getLogger(__name__)
+
+
+def latency_summary(records: list[ForecastRecord], warmup: int = 0) -> dict:
+    """p50 / p99 per step of :data:`STEPS` and ``total`` (milliseconds) over the accepted
+    sweeps after the first ``warmup`` (the first calls compile and fill caches), and the
+    counts of sweeps (all, accepted, forecasting)."""
+    timed = [r for r in records[warmup:] if r.flags.accepted]
+    summary: dict = {
+        "sweeps": len(records),
+        "accepted": sum(r.flags.accepted for r in records),
+        "forecasts": sum(r.future is not None for r in records),
+        "timed_sweeps": len(timed),
+    }
+    for step in (*STEPS, "total"):
+        values = np.array([r.timings_ms.get(step, 0.0) for r in timed])
+        if values.size:
+            summary[f"{step}_ms_p50"] = round(float(np.percentile(values, 50)), 3)
+            summary[f"{step}_ms_p99"] = round(float(np.percentile(values, 99)), 3)
+    return summary
+
+
+def _summary_line(done: int, total: int, summary: dict) -> str:
+    parts = ", ".join(
+        f"{step} {summary[f'{step}_ms_p50']:.1f}" for step in STEPS if f"{step}_ms_p50" in summary
+    )
+    return (
+        f"sweep {done}/{total}: total p50 {summary.get('total_ms_p50', 0):.1f} ms, "
+        f"p99 {summary.get('total_ms_p99', 0):.1f} ms ({parts} ms p50)"
+    )
+
+
+def pick_segment(segments: list[Segment], choice: int | str) -> Segment:
+    """The segment named ``choice``, or at index ``choice``; ConfigError naming the options."""
+    names = [s.name for s in segments]
+    if isinstance(choice, str) and not choice.lstrip("-").isdigit():
+        if choice not in names:
+            raise ConfigError(f"stream.segment={choice!r} is not a segment of the source: {names}")
+        return segments[names.index(choice)]
+    index = int(choice)
+    if not -len(segments) <= index < len(segments):
+        raise ConfigError(f"stream.segment={index}: the source has {len(segments)} segments")
+    return segments[index]
+
+
+def replay(
+    forecaster: StreamingForecaster,
+    segment: Segment,
+    max_frames: int | None = None,
+    realtime: bool = False,
+    sinks: list | None = None,
+    summary_every: int = 0,
+    warmup: int = 2,
+    echo=print,
+) -> tuple[list[ForecastRecord], dict]:
+    """Feed ``segment`` to ``forecaster`` sweep by sweep; each record also goes to every
+    sink's ``log(record, points)``. Returns the records (their grids dropped after the
+    sinks saw them, to keep memory flat) and :func:`latency_summary`."""
+    sinks = sinks or []
+    total = segment.num_frames if max_frames is None else min(segment.num_frames, max_frames)
+    records: list[ForecastRecord] = []
+    started = time.perf_counter()
+    for index, frame in enumerate(segment):
+        if index >= total:
+            break
+        if realtime:  # the sweep arrives at its own time after the first one
+            due = started + index * 0.1
+            time.sleep(max(0.0, due - time.perf_counter()))
+        record = forecaster.update(
+            frame.points, frame.pose, frame.timestamp_us, sensor_origin=frame.sensor_origin
+        )
+        for sink in sinks:
+            sink.log(record, frame.points)
+        records.append(_light(record))
+        if summary_every and (index + 1) % summary_every == 0:
+            echo(_summary_line(index + 1, total, latency_summary(records, warmup)))
+    summary = latency_summary(records, warmup)
+    return records, summary
+
+
+def _light(record: ForecastRecord) -> ForecastRecord:
+    """The record without its grids (flags, timings and poses kept)."""
+    return ForecastRecord(
+        timestamp_us=record.timestamp_us,
+        pose=record.pose,
+        rgm_offsets=record.rgm_offsets,
+        future=None if record.future is None else np.empty((len(record.future), 0)),
+        future_poses=record.future_poses,
+        future_pose_source=record.future_pose_source,
+        timings_ms=record.timings_ms,
+        flags=record.flags,
+    )
+
+
+def run(
+    cfg: DictConfig | dict, sweep: SweepContext | None = None, output_dir: Path = Path(".")
+) -> dict:
+    """The replay of ``cfg.stream`` (see the module doc); returns the latency summary."""
+    from dynocc.runtime.viewer import GifWriter, RerunViewer
+    from dynocc.stages import tracked_run
+
+    cfg = validate_config(cfg)
+    st = cfg.stream
+    torch.set_num_threads(int(cfg.trainer.num_threads))
+    forecaster = StreamingForecaster.from_run(
+        st.models_dir, predictor=st.predictor, precision=str(st.precision), backend=st.backend
+    )
+    segment = pick_segment(open_segments(cfg.data), st.segment)
+    sinks: list = []
+    if st.viewer or st.recording:
+        sinks.append(
+            RerunViewer(
+                recording=output_dir / st.recording if st.recording else None, spawn=st.viewer
+            )
+        )
+    if st.gif:
+        sinks.append(GifWriter(output_dir / st.gif))
+    with tracked_run(cfg, "stream", sweep=sweep) as tracker:
+        print(
+            f"stream: segment {segment.name} ({segment.num_frames} sweeps) through "
+            f"{st.predictor or 'no predictor'}, {forecaster.backend} in {forecaster.precision} bits, "
+            f"{torch.get_num_threads()} threads, {'real time' if st.realtime else 'as fast as possible'}"
+        )
+        _, summary = replay(
+            forecaster,
+            segment,
+            max_frames=st.max_frames,
+            realtime=st.realtime,
+            sinks=sinks,
+            summary_every=st.summary_every,
+        )
+        for sink in sinks:
+            sink.close()
+        summary = {
+            "segment": segment.name,
+            "predictor": st.predictor,
+            "precision": forecaster.precision,
+            "backend": forecaster.backend,
+            "threads": torch.get_num_threads(),
+            **summary,
+        }
+        print(_summary_line(summary["sweeps"], summary["sweeps"], summary))
+        tracker.log_metrics({k: v for k, v in summary.items() if isinstance(v, int | float)})
+        if st.summary_path:
+            path = output_dir / st.summary_path
+            io.write_json(path, summary)
+            tracker.log_artifact(path)
+    return summary
+
+
+__all__ = ["latency_summary", "pick_segment", "replay", "run"]
