@@ -133,7 +133,8 @@ def main() -> None:
                 "threads": torch.get_num_threads(),
                 "points_per_sweep": points,
                 "wall_s": round(wall_s, 1),
-                **{k: v for k, v in summary.items() if k.endswith(("_p50", "_p99"))},
+                "total_ms_p50": summary["total_ms_p50"],
+                "total_ms_p99": summary["total_ms_p99"],
                 **summary,
             }
             if forecaster.backend == "onnxruntime":

@@ -63,6 +63,7 @@ from dynocc.grids.evidential import EvidentialFilter
 from dynocc.grids.rgm import residual_grid_maps_at
 from dynocc.grids.warp import relative_se2
 from dynocc.lit.checkpoints import CheckpointError, module_from_checkpoint
+from dynocc.lit.ego_frame import to_reference_frame
 from dynocc.lit.precision import cpu_supports_bf16
 from dynocc.lit.predictor import PredictorModule
 from dynocc.lit.segmenter import SegmenterModule
@@ -565,7 +566,6 @@ class StreamingForecaster:
     def _predict(self, record: ForecastRecord, planned: np.ndarray | None) -> None:
         masses, masks, poses = (np.stack(x) for x in zip(*self._window))
         k, steps = self.observed, self.horizon
-        total = k + steps
         if planned is not None:
             window_poses = np.concatenate([poses, planned])
             source = "recorded"
@@ -574,19 +574,30 @@ class StreamingForecaster:
                 np.concatenate([poses, np.repeat(poses[-1:], steps, axis=0)]), k
             )
             source = "constant_velocity"
+        def padded(frames: np.ndarray) -> torch.Tensor:  # (1, k + steps, ...): zero future
+            future = np.zeros((steps, *frames.shape[1:]), np.float32)
+            return torch.from_numpy(np.concatenate([frames.astype(np.float32), future]))[None]
+
         batch = {
-            "masses": torch.from_numpy(
-                np.concatenate([masses, np.zeros((steps, *masses.shape[1:]), np.float32)])
-            )[None],
-            "mask": torch.from_numpy(
-                np.concatenate([masks, np.zeros((steps, *masks.shape[1:]), bool)]).astype(
-                    np.float32
-                )
-            )[None, :, None],
+            "masses": padded(masses),
+            "mask": padded(masks[:, None]),
             "poses": torch.from_numpy(window_poses)[None],
         }
-        batch["true_mask"] = torch.zeros_like(batch["mask"])
-        assert batch["masses"].shape[1] == total
+        if self.predictor.compensated:
+            # The network's inputs in the current vehicle frame: only the observed frames are
+            # read, so only they are warped (what the dataset's fixed_* tensors hold).
+            res = float(self.predictor.hparams.resolution_m)
+            observed_poses = batch["poses"][:, :k]
+            fixed = {
+                "masses": to_reference_frame(batch["masses"][:, :k], observed_poses, k - 1, res),
+                "mask": to_reference_frame(
+                    batch["mask"][:, :k], observed_poses, k - 1, res, "nearest"
+                ),
+            }
+            for key, value in fixed.items():
+                zeros = torch.zeros((1, steps, *value.shape[2:]), dtype=value.dtype)
+                batch[f"fixed_{key}"] = torch.cat([value, zeros], dim=1)
+            batch["fixed_true_mask"] = torch.zeros_like(batch["fixed_mask"])
         self.predictor.future_pose_source = source
         with torch.inference_mode(), self._autocast():
             own, current, used = self.predictor.forecast(batch)

@@ -107,9 +107,10 @@ class OnnxFamily:
         self.parity = _check_parity("predictor", expected, self._run(masses, mask))
 
     def _run(self, masses: torch.Tensor, mask: torch.Tensor) -> np.ndarray:
+        feeds = {"masses": masses, "mask": mask}  # a family that reads no mask has no "mask"
+        inputs = [i.name for i in self.session.get_inputs()]
         return self.session.run(
-            None,
-            {"masses": masses.detach().float().numpy(), "mask": mask.detach().float().numpy()},
+            None, {name: feeds[name].detach().float().numpy() for name in inputs}
         )[0]
 
     def predict_future(self, module, batch: dict) -> torch.Tensor:
