@@ -67,3 +67,13 @@ def test_schema_defaults_match_conf_except_the_demo_sensor():
         return a == pytest.approx(b) if isinstance(a, float) else a == b
 
     assert same(schema, conf)
+
+
+def test_a_misspelt_headline_row_is_named():
+    from dynocc.stages.evaluate import check_headline, headline_rows
+
+    cfg = validate_config(compose_conf([]))
+    check_headline(cfg.evaluate.headline, headline_rows(cfg))  # the committed one is fine
+    assert "double_prong_predicted_ego_planned" in headline_rows(cfg)
+    with pytest.raises(ConfigError, match=r"\['last_frme'\]"):
+        check_headline({"mse": {"last": "last_frme"}}, headline_rows(cfg))

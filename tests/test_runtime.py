@@ -19,7 +19,8 @@ import torch
 from dynocc.config.compose import compose_conf
 from dynocc.data.sources import open_segments
 from dynocc.grids import Cell
-from dynocc.grids.evidential import evidential_ogms
+from dynocc.grids.evidential import EvidentialFilter, evidential_ogms
+from dynocc.grids.warp import relative_se2, warp_masses
 from dynocc.runtime import PERIOD_US, StreamingForecaster
 from dynocc.store import grids as store
 from dynocc.store.grids import masses_to_float16
@@ -146,8 +147,25 @@ def test_streamed_forecasts_equal_evaluate(cfg, segments, name):
         assert record.future_pose_source == "constant_velocity"
         assert record.future_own_frames.shape == expected.shape
         np.testing.assert_allclose(record.future_own_frames, expected, rtol=0, atol=1e-5)
-        assert record.future.shape == expected.shape
         assert record.future_poses.shape == (cfg.predictor.window - observed, 4, 4)
+        # `future` is `own` in the current vehicle frame (the numpy warp, independently)
+        spec, size = forecaster.spec, forecaster.spec.size
+        inside = np.zeros((size, size), bool)
+        inside[8:-8, 8:-8] = True  # away from the border, where cells enter vacuous
+        for j, pose in enumerate(record.future_poses):
+            if forecaster.predictor.compensated:  # current (fixed) frame -> frame j
+                footprint = forecaster._ego_mask  # vacuous before the warp, the ego's after
+                source = np.where(footprint, 0.0, record.future[j])
+                moved = warp_masses(source, relative_se2(record.pose, pose), spec)
+                keep = inside & ~footprint
+                np.testing.assert_allclose(
+                    moved[:, keep], record.future_own_frames[j][:, keep], atol=1e-5
+                )
+            else:  # frame j -> current frame
+                moved = warp_masses(
+                    record.future_own_frames[j], relative_se2(pose, record.pose), spec
+                )
+                np.testing.assert_allclose(moved[:, inside], record.future[j][:, inside], atol=1e-5)
 
 
 def test_a_planned_trajectory_replaces_the_extrapolation(cfg, segments):
@@ -266,19 +284,26 @@ def test_bad_sweeps_are_rejected_and_leave_no_trace(forecaster_factory):
     bad_inputs = {
         "timestamp 100000 us does not follow": (points, pose, sweeps[1][2]),
         "timestamp 0 us does not follow": (points, pose, 0),
-        "points have shape (1000, 2)": (points[:, :2], pose, sweeps[1][2] + 1),
-        "points have dtype <U3": (np.full((5, 3), "abc"), pose, sweeps[1][2] + 1),
-        "pose has non-finite entries": (points, np.full((4, 4), np.nan), sweeps[1][2] + 1),
-        "pose has shape (3, 3)": (points, np.eye(3), sweeps[1][2] + 1),
-        "not a rigid transform": (points, 2 * np.eye(4), sweeps[1][2] + 1),
+        "points have shape (1000, 2)": (points[:, :2], pose, sweeps[2][2]),
+        "points have dtype <U3": (np.full((5, 3), "abc"), pose, sweeps[2][2]),
+        "pose has non-finite entries": (points, np.full((4, 4), np.nan), sweeps[2][2]),
+        "pose has shape (3, 3)": (points, np.eye(3), sweeps[2][2]),
+        "not a rigid transform": (points, 2 * np.eye(4), sweeps[2][2]),
         "not an integer": (points, pose, "soon"),
+        "timestamp 100000.5 is not an integer": (points, pose, 100000.5),
+        "timestamp True is not": (points, pose, True),
+        "timestamp '200000' is not": (points, pose, "200000"),
+        "outside int64": (points, pose, 10**30),
+        "ms after the previous one": (points, pose, sweeps[1][2] + 30_000),  # 33 Hz
+        "sensor_origin [100.0, 0.0, 1.8] m is not inside the grid": (points, pose, sweeps[2][2]),
     }
     forecaster = forecaster_factory()
     got = []
     for t, sweep in enumerate(sweeps):
         if t == 2:
             for reason, bad in bad_inputs.items():
-                record = forecaster.update(*bad)
+                origin = [100.0, 0.0, 1.8] if reason.startswith("sensor_origin") else None
+                record = forecaster.update(*bad, sensor_origin=origin)
                 assert not record.flags.accepted and reason in record.flags.reason, (
                     reason,
                     record.flags.reason,
@@ -287,6 +312,47 @@ def test_bad_sweeps_are_rejected_and_leave_no_trace(forecaster_factory):
         got.append(forecaster.update(*sweep))
     for a, b in zip(got, clean):
         _same(a, b)
+
+
+def test_a_failure_inside_a_step_rejects_the_sweep_and_restores_the_state(forecaster_factory):
+    sweeps = _sweeps(8)
+    reference = forecaster_factory()
+    clean = [reference.update(*s) for s in sweeps]
+    forecaster = forecaster_factory()
+    got = [forecaster.update(*s) for s in sweeps[:3]]
+    segment = forecaster._segment
+    forecaster._segment = lambda *a: (_ for _ in ()).throw(RuntimeError("out of memory"))
+    record = forecaster.update(*sweeps[3])  # fails after the SGM, RGM and eOGM steps ran
+    assert not record.flags.accepted
+    assert "processing failed (RuntimeError: out of memory)" in record.flags.reason
+    forecaster._segment = segment
+    got += [forecaster.update(*s) for s in sweeps[3:]]
+    for a, b in zip(got, clean):
+        _same(a, b)
+
+
+def test_integral_timestamps_of_any_type_are_accepted(forecaster_factory):
+    sweeps = _sweeps(3)
+    reference = forecaster_factory()
+    clean = [reference.update(*s) for s in sweeps]
+    forecaster = forecaster_factory()
+    for (points, pose, stamp), cast, expected in zip(sweeps, (np.int64, float, np.float32), clean):
+        record = forecaster.update(points, pose, cast(stamp))
+        assert record.flags.accepted and record.timestamp_us == stamp
+        _same(record, expected)
+
+
+def test_bad_planned_poses_are_ignored_with_a_warning(forecaster_factory):
+    forecaster = StreamingForecaster.from_run("models", predictor="prednet_ego")
+    sweeps = _sweeps(3)
+    forecaster.update(*sweeps[0])
+    record = forecaster.update(*sweeps[1], planned_poses=np.eye(4)[None])  # 1 pose, not 2
+    assert record.flags.accepted and record.future_pose_source == "constant_velocity"
+    assert any("planned_poses ignored" in w for w in record.flags.warnings)
+    planned = np.stack([_pose(0.5 * (2 + n)) for n in range(forecaster.horizon)])
+    record = forecaster.update(*sweeps[2], planned_poses=planned)
+    assert record.future_pose_source == "recorded"
+    np.testing.assert_allclose(record.future_poses, planned)
 
 
 def test_bad_points_are_cleaned(forecaster_factory):
@@ -345,8 +411,17 @@ def test_a_dropped_sweep_restarts_the_history_and_ages_the_eogm(forecaster_facto
     assert not record.flags.rgm_valid.any()
     assert record.flags.window_frames == 1 and record.future is None
     assert record.flags.warnings
-    # the eOGM is kept: the wall seen before the gap still has evidence of being occupied
-    assert record.eogm[0].max() > 0.9 and before.eogm[0].max() > 0.9
+    # the eOGM is kept and aged once for the missing sweep: a filter fed the same sweeps
+    # (the forecaster's own SGMs) and aged by one frame gives it; a reset one does not
+    reference = EvidentialFilter(forecaster.spec, alpha=forecaster.params.alpha)
+    replay = forecaster_factory()
+    for sweep in sweeps[:6]:
+        reference.update(replay.update(*sweep).sgm, sweep[1])
+    reference.age(1)
+    np.testing.assert_array_equal(record.eogm, reference.update(record.sgm, sweeps[7][1]))
+    fresh = EvidentialFilter(forecaster.spec, alpha=forecaster.params.alpha)
+    assert np.abs(record.eogm - fresh.update(record.sgm, sweeps[7][1])).max() > 0.1
+    assert before.eogm is not None
     # one more sweep completes the (observed = 2) window again; outputs are finite
     record = forecaster.update(*sweeps[8])
     assert record.future is not None and np.isfinite(record.future).all()
@@ -356,22 +431,28 @@ def test_a_dropped_sweep_restarts_the_history_and_ages_the_eogm(forecaster_facto
 def test_a_long_gap_and_a_pose_jump_reset(forecaster_factory):
     sweeps = _sweeps(4)
     fresh = forecaster_factory().update(*sweeps[3])
-    for case in ("gap", "jump"):
+    for case in ("gap", "jump", "spin", "new clock"):
         forecaster = forecaster_factory()
         for sweep in sweeps[:2]:
             forecaster.update(*sweep)
         points, pose, stamp = sweeps[3]
         if case == "gap":  # 3 s later
             record = forecaster.update(points, pose, stamp + 3_000_000)
-        else:  # 40 m away 0.2 s later: a relocalisation, not a drive
+        elif case == "jump":  # 40 m away 0.2 s later: a relocalisation, not a drive
             jumped = pose.copy()
             jumped[1, 3] += 40.0
             record = forecaster.update(points, jumped, stamp)
+        elif case == "spin":  # a half turn in 0.2 s
+            record = forecaster.update(points, pose @ _pose(0.0, np.pi), stamp)
+            fresh_spin = forecaster_factory().update(points, pose @ _pose(0.0, np.pi), stamp)
+        else:  # the clock starts again 5 s back (a new recording)
+            record = forecaster.update(points, pose, stamp - 5_000_000)
         assert record.flags.accepted and record.flags.reset, case
         assert any("reset" in w for w in record.flags.warnings)
         assert not record.flags.rgm_valid.any() and record.future is None
+        first = fresh_spin if case == "spin" else fresh
         for key in ("sgm", "eogm"):  # the sweep is a first sweep
-            np.testing.assert_array_equal(getattr(record, key), getattr(fresh, key))
+            np.testing.assert_array_equal(getattr(record, key), getattr(first, key))
 
 
 def test_checkpoints_without_a_representation_are_refused(pipeline, tmp_path):
@@ -457,12 +538,18 @@ def test_replay_names_a_missing_segment(pipeline):
 def test_the_onnxruntime_backend_forecasts_as_torch_does(pipeline, segments):
     pytest.importorskip("onnxruntime", reason="the onnx extra is not installed")
     torch_backend = StreamingForecaster.from_run("models", predictor="double_prong_predicted")
-    ort_backend = StreamingForecaster.from_run(
-        "models", predictor="double_prong_predicted", backend="onnxruntime"
+    ort_backend = StreamingForecaster(
+        torch_backend.params,
+        torch_backend.segmenter,
+        torch_backend.predictor,
+        backend="onnxruntime",
     )
     assert ort_backend.segmenter.net.parity <= 1e-4
     assert ort_backend.predictor.family.parity <= 1e-4
-    assert type(torch_backend.predictor.family).__name__ == "DoubleProngFamily"  # untouched
+    # the modules passed in are untouched (the backend works on copies)
+    assert type(torch_backend.predictor.family).__name__ == "DoubleProngFamily"
+    assert isinstance(torch_backend.segmenter.net, torch.nn.Module)
+    assert type(torch_backend.segmenter.net).__name__ != "OnnxSegmenterNetwork"
     forecasts = 0
     for a, b in zip(stream(torch_backend, segments[0]), stream(ort_backend, segments[0])):
         np.testing.assert_array_equal(a.sgm, b.sgm)

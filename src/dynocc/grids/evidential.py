@@ -347,6 +347,8 @@ class EvidentialFilter:
             self.posterior = age_masses(self.posterior, self.alpha**frames)
 
     def update(self, sgm: np.ndarray, pose: np.ndarray) -> np.ndarray:
+        """``(2, H, W)`` float32 posterior of the frame with ``(H, W)`` uint8 ``sgm`` and
+        world_from_vehicle ``(4, 4)`` ``pose`` (metres), in its vehicle frame."""
         pose = np.asarray(pose, dtype=np.float64)
         first = self.posterior is None
         self.posterior = evidential_update(

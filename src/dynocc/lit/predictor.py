@@ -228,16 +228,19 @@ class PredictorModule(OccupancyForecaster):
         return self.forecast(batch, in_current_frame=False)[0]
 
     def forecast(
-        self, batch: dict, in_current_frame: bool = True
+        self, batch: dict, in_current_frame: bool = True, pose_source: str | None = None
     ) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor]:
-        """``(own, current, poses)``: the predictions of :meth:`predict_future`; the same
-        frames in the vehicle frame of the last observed frame ``observed - 1`` (None unless
-        ``in_current_frame``): a compensated model's own fixed-frame output, an implicit
-        model's predictions warped back with the future poses; and the ``(B, T, 4, 4)``
-        world-from-vehicle poses of the window with the future ones from
-        :attr:`future_pose_source` (what an online forecaster reports)."""
+        """``(own, current, poses)``: ``own`` ``(B, T - observed, 2, H, W)``, the predictions
+        of :meth:`predict_future`; ``current``, the same frames in the vehicle frame of the
+        last observed frame ``observed - 1`` (None unless ``in_current_frame``): a
+        compensated model's own fixed-frame output (where the ego's future footprint is not
+        marked: ``own`` fills each future footprint with the last observed masses), an
+        implicit model's predictions warped back with the future poses; and ``poses``
+        ``(B, T, 4, 4)``, the world-from-vehicle poses of the window with the future ones
+        from ``pose_source`` (default :attr:`future_pose_source`), what an online forecaster
+        reports."""
         k = int(self.hparams.observed)
-        poses = future_poses(batch["poses"], k, self.future_pose_source)
+        poses = future_poses(batch["poses"], k, pose_source or self.future_pose_source)
         if not self.compensated:
             own = self.family.predict_future(self, batch)
             current = (

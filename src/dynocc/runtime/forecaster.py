@@ -20,7 +20,8 @@ Streaming a segment therefore gives the stages' grids (SGM and RGM bit-equal, eO
 float32 rounding) and ``evaluate``'s predictions (``tests/test_runtime.py``).
 
 A stream misbehaves in ways a segment on disk does not; each case has a documented answer
-(``StreamFlags`` says what happened to every sweep; nothing here raises on bad input):
+(``StreamFlags`` says what happened to every sweep; :meth:`StreamingForecaster.update`
+never raises):
 
 * **start-up**: until ``max(rgm_offsets)`` sweeps have passed, the missing RGMs are all zero
   and flagged invalid (the segmenter sees "no change", as for a segment's first frames);
@@ -29,13 +30,22 @@ A stream misbehaves in ways a segment on disk does not; each case has a document
   history and the observed window restart (RGM offsets and the predictor's 0.1 s steps
   count frames, which a gap would make wrong); the eOGM is kept and aged once per missing
   sweep. A gap longer than ``max_gap_s`` resets everything.
-* **a timestamp that goes backwards or repeats**: the sweep is rejected, the state is kept.
+* **a timestamp that goes backwards or repeats** (by up to ``max_gap_s``): the sweep is
+  rejected, the state is kept. Further back: a new clock (a new recording), everything
+  resets.
+* **a sweep too early** (less than ``1 / gap_tolerance`` periods after the previous one, e.g.
+  a 20 Hz sensor): rejected, since every offset and step here counts 0.1 s sweeps.
 * **a pose jump** (a relocalisation: faster than ``max_speed_mps`` or ``max_yaw_rate_rad_s``
   between consecutive sweeps): everything resets, with a warning; the sweep starts afresh.
 * **bad points or pose**: non-finite returns are dropped (counted); an empty sweep is a valid
-  sweep (every cell occluded); points of another dtype are cast to float32; ``(N, C > 3)``
-  keeps the first three columns; any other shape, a non-numeric array, or a pose that is not
-  a finite rigid ``(4, 4)`` transform rejects the sweep, with the reason, the state kept.
+  sweep (no return: every cell occluded, the ego's own cells marked); points of another
+  dtype are cast to float32; ``(N, C > 3)`` keeps the first three columns; any other shape, a
+  non-numeric array, a pose that is not a finite rigid ``(4, 4)`` transform, a sensor
+  origin outside the grid or a timestamp that is not an integral number of microseconds
+  rejects the sweep, with the reason, the state kept. Bad ``planned_poses`` are ignored
+  with a warning (constant velocity instead).
+* **anything else that fails inside a step** (e.g. out of memory in a network): the sweep
+  is rejected with the error, and the state is restored to what it was before the sweep.
 
 Units and frames: points ``(N, 3)`` in the vehicle frame (x forward, y left, z up, metres,
 origin below the rear axle); poses ``(4, 4)`` world-from-vehicle; timestamps in microseconds.
@@ -48,6 +58,7 @@ from __future__ import annotations
 import copy
 import logging
 import math
+import numbers
 import time
 from collections import deque
 from contextlib import nullcontext
@@ -82,6 +93,7 @@ log = logging.getLogger(__name__)
 #: The per-sweep steps :attr:`ForecastRecord.timings_ms` reports (and ``total``).
 STEPS = ("ground", "sgm", "rgm", "eogm", "segmenter", "predictor")
 PERIOD_US = 100_000  # 10 Hz, the sweep rate every model here was trained at
+DEFAULT_HORIZON = 15  # predicted sweeps of a checkpoint that does not record its window
 PRECISIONS = ("32", "bf16")
 BACKENDS = ("torch", "onnxruntime")
 
@@ -160,6 +172,21 @@ class ForecastRecord:
         return np.arange(1, steps + 1) * PERIOD_US / 1e6
 
 
+def _timestamp(value) -> tuple[int | None, str | None]:
+    """``(microseconds, None)``, or ``(None, why not)``: an integer (or an integral float)
+    within int64; not a bool, a string or a fraction."""
+    problem = f"timestamp {value!r} is not an integer number of microseconds"
+    if isinstance(value, bool | np.bool_) or not isinstance(value, numbers.Real):
+        return None, problem
+    if not isinstance(value, numbers.Integral):
+        if not math.isfinite(float(value)) or float(value) != math.floor(float(value)):
+            return None, problem
+    stamp = int(value)
+    if not -(2**63) <= stamp < 2**63:
+        return None, f"timestamp {value!r} is outside int64 microseconds"
+    return stamp, None
+
+
 def _representation_of(module, path: Path) -> RepresentationParams:
     recorded = module.hparams.get("representation")
     if not recorded:
@@ -210,6 +237,15 @@ class StreamingForecaster:
     ) -> None:
         if precision not in PRECISIONS:
             raise ConfigError(f"precision must be one of {PRECISIONS}, got {precision!r}")
+        if not gap_tolerance >= 1.0:
+            raise ConfigError(f"gap_tolerance must be >= 1 period, got {gap_tolerance}")
+        for name, value in (
+            ("max_gap_s", max_gap_s),
+            ("max_speed_mps", max_speed_mps),
+            ("max_yaw_rate_rad_s", max_yaw_rate_rad_s),
+        ):
+            if not value > 0:
+                raise ConfigError(f"{name} must be > 0, got {value}")
         if backend not in BACKENDS:
             raise ConfigError(f"backend must be one of {BACKENDS}, got {backend!r}")
         if backend == "onnxruntime" and precision != "32":
@@ -251,7 +287,13 @@ class StreamingForecaster:
         if predictor is not None:
             self.observed = int(predictor.hparams.observed)
             window = predictor.hparams.get("window")
-            self.horizon = int(window) - self.observed if window else 15
+            # A checkpoint written before the window was recorded: the paper's 5 + 15.
+            self.horizon = int(window) - self.observed if window else DEFAULT_HORIZON
+            if self.horizon < 1:
+                raise CheckpointError(
+                    f"the predictor's window {window} leaves no frame to predict after "
+                    f"{self.observed} observed"
+                )
             self.mask_source = predictor.hparams.get("mask_source")
             if self.mask_source == "gt":
                 raise ConfigError(
@@ -396,24 +438,63 @@ class StreamingForecaster:
                 with them (``future_pose_source="recorded"``) instead of extrapolating.
         """
         started = time.perf_counter()
-        timings = dict.fromkeys(STEPS, 0.0)
-        try:
-            stamp = int(timestamp_us)
-        except (TypeError, ValueError, OverflowError):
-            stamp = None
-        checked = self._check_input(points, pose, stamp, sensor_origin, planned_poses)
-        if stamp is None:
-            checked = f"timestamp {timestamp_us!r} is not an integer number of microseconds"
+        stamp, reason = _timestamp(timestamp_us)
+        checked = reason or self._check_input(points, pose, stamp, sensor_origin, planned_poses)
         record = ForecastRecord(timestamp_us=stamp, rgm_offsets=list(self.rgm_offsets))
-        flags = record.flags
         if isinstance(checked, str):
-            flags.accepted, flags.reason = False, checked
-            flags.window_frames = len(self._window) if self.predictor is not None else 0
-            log.warning("sweep at %r us rejected: %s", timestamp_us, checked)
-            record.timings_ms = {**timings, "total": (time.perf_counter() - started) * 1e3}
-            return record
-        points, pose, origin, planned, dropped = checked
+            return self._rejected(record, checked, started)
+        snapshot = self._snapshot()
+        try:
+            self._process(record, stamp, *checked)
+        except Exception as error:  # noqa: BLE001 - one bad sweep must not end the stream
+            self._restore(snapshot)
+            record = ForecastRecord(timestamp_us=stamp, rgm_offsets=list(self.rgm_offsets))
+            return self._rejected(
+                record, f"processing failed ({type(error).__name__}: {error})", started
+            )
+        record.timings_ms["total"] = (time.perf_counter() - started) * 1e3
+        return record
+
+    def _rejected(self, record: ForecastRecord, reason: str, started: float) -> ForecastRecord:
+        flags = record.flags
+        flags.accepted, flags.reason = False, reason
+        flags.window_frames = len(self._window) if self.predictor is not None else 0
+        flags.rgm_valid = np.zeros(len(self.rgm_offsets), bool)
+        log.warning("sweep at %s us rejected: %s", record.timestamp_us, reason)
+        record.timings_ms = {
+            **dict.fromkeys(STEPS, 0.0),
+            "total": (time.perf_counter() - started) * 1e3,
+        }
+        return record
+
+    def _snapshot(self) -> tuple:
+        """Everything :meth:`_process` changes (arrays are replaced there, never mutated)."""
+        f = self._filter
+        return (
+            f,
+            (f.posterior, f.pose, f.sgm),
+            list(self._history),
+            list(self._window),
+            self._last_timestamp_us,
+            self._last_pose,
+        )
+
+    def _restore(self, snapshot: tuple) -> None:
+        self._filter, (posterior, pose, sgm), history, window, stamp, last_pose = snapshot
+        self._filter.posterior, self._filter.pose, self._filter.sgm = posterior, pose, sgm
+        self._restart_history()
+        self._history.extend(history)
+        self._window.extend(window)
+        self._last_timestamp_us, self._last_pose = stamp, last_pose
+
+    def _process(self, record, stamp, points, pose, origin, planned, dropped, notes) -> None:
+        """One accepted sweep: every grid, the mask and the forecast into ``record``."""
+        timings = dict.fromkeys(STEPS, 0.0)
+        flags = record.flags
         flags.dropped_points = dropped
+        for note in notes:
+            flags.warnings.append(note)
+            log.warning(note)
         self._handle_discontinuity(pose, stamp, flags)
         record.pose = pose
 
@@ -458,27 +539,24 @@ class StreamingForecaster:
                 timings["predictor"] = time.perf_counter() - t
         self._last_timestamp_us, self._last_pose = stamp, pose
         record.timings_ms = {k: v * 1e3 for k, v in timings.items()}
-        record.timings_ms["total"] = (time.perf_counter() - started) * 1e3
-        return record
 
-    def _check_input(self, points, pose, timestamp_us, sensor_origin, planned_poses):
-        """The cleaned inputs, or a string saying why the sweep is rejected."""
-        if timestamp_us is None:
-            return "no timestamp"
-        if self._last_timestamp_us is not None and timestamp_us <= self._last_timestamp_us:
-            return (
-                f"timestamp {timestamp_us} us does not follow the previous sweep's "
-                f"{self._last_timestamp_us} us"
-            )
+    def _check_input(self, points, pose, stamp: int, sensor_origin, planned_poses):
+        """``(points, pose, origin, planned, dropped, notes)`` cleaned, or a string saying why
+        the sweep is rejected."""
+        last = self._last_timestamp_us
+        if last is not None and stamp <= last and last - stamp <= self.max_gap_s * 1e6:
+            return f"timestamp {stamp} us does not follow the previous sweep's {last} us"
         try:
             pose = np.array(pose, dtype=np.float64)
             check_rigid(pose, "pose: ")
-        except (FrameError, TypeError, ValueError) as error:
-            return str(error) if isinstance(error, FrameError) else f"pose: {error}"
+        except FrameError as error:
+            return str(error)
+        except Exception as error:  # noqa: BLE001 - anything that is not a 4 x 4 of numbers
+            return f"pose: {type(error).__name__}: {error}"
         try:
             points = np.asarray(points)
-        except (TypeError, ValueError) as error:
-            return f"points: {error}"
+        except Exception as error:  # noqa: BLE001
+            return f"points: {type(error).__name__}: {error}"
         if not (
             np.issubdtype(points.dtype, np.integer)
             or np.issubdtype(points.dtype, np.floating)
@@ -487,39 +565,58 @@ class StreamingForecaster:
             return f"points have dtype {points.dtype}, expected a numeric (N, 3) array"
         if points.ndim != 2 or points.shape[1] < 3:
             return f"points have shape {points.shape}, expected (N, 3)"
-        points = np.ascontiguousarray(points[:, :3], dtype=np.float32)
+        with np.errstate(over="ignore", invalid="ignore"):  # beyond float32: non-finite
+            points = np.ascontiguousarray(points[:, :3], dtype=np.float32)
         finite = np.isfinite(points).all(axis=1)
         dropped = int(points.shape[0] - finite.sum())
         if dropped:
             points = points[finite]
         origin = self.sensor_origin_m if sensor_origin is None else sensor_origin
         try:
-            origin = np.asarray(origin, np.float64).reshape(3)
-        except (TypeError, ValueError):
+            origin = np.array(origin, dtype=np.float64).reshape(3)
+        except Exception:  # noqa: BLE001
             return f"sensor_origin {sensor_origin!r} is not a (3,) vector"
-        if not np.isfinite(origin).all():
-            return "sensor_origin has non-finite entries"
+        half = self.spec.half_extent_m
+        if not (np.isfinite(origin).all() and np.abs(origin[:2]).max() < half):
+            return (
+                f"sensor_origin {origin.tolist()} m is not inside the grid (|x|, |y| < {half:.1f} m): "
+                "it is the LiDAR in the vehicle frame"
+            )
+        if last is not None and 0 < stamp - last < PERIOD_US / self.gap_tolerance:
+            return (
+                f"sweep {(stamp - last) / 1e3:.1f} ms after the previous one: the models "
+                f"expect one every {PERIOD_US / 1e3:.0f} ms (dropped)"
+            )
+        notes: list[str] = []
         planned = None
         if planned_poses is not None:
-            try:
-                planned = np.array(planned_poses, dtype=np.float64)
-            except (TypeError, ValueError) as error:
-                return f"planned_poses: {error}"
-            if planned.ndim != 3 or planned.shape[1:] != (4, 4) or len(planned) < self.horizon:
-                return f"planned_poses have shape {planned.shape}, expected ({self.horizon}, 4, 4)"
-            try:
-                for n, planned_pose in enumerate(planned[: self.horizon]):
-                    check_rigid(planned_pose, f"planned_poses[{n}]: ")
-            except FrameError as error:
-                return str(error)
-            planned = planned[: self.horizon]
-        return points, pose, origin, planned, dropped
+            planned, problem = self._planned(planned_poses)
+            if problem:
+                notes.append(f"planned_poses ignored ({problem}): constant velocity instead")
+        return points, pose, origin, planned, dropped, notes
+
+    def _planned(self, planned_poses) -> tuple[np.ndarray | None, str | None]:
+        try:
+            planned = np.array(planned_poses, dtype=np.float64)
+        except Exception as error:  # noqa: BLE001
+            return None, f"{type(error).__name__}: {error}"
+        if planned.ndim != 3 or planned.shape[1:] != (4, 4) or len(planned) < self.horizon:
+            return None, f"shape {planned.shape}, expected ({self.horizon}, 4, 4)"
+        try:
+            for n, planned_pose in enumerate(planned[: self.horizon]):
+                check_rigid(planned_pose, f"planned_poses[{n}]: ")
+        except FrameError as error:
+            return None, str(error)
+        return planned[: self.horizon], None
 
     def _handle_discontinuity(self, pose: np.ndarray, timestamp_us: int, flags: StreamFlags):
         """Gaps and pose jumps against the previous accepted sweep (see the module doc)."""
         if self._last_timestamp_us is None:
             return
         elapsed_s = (timestamp_us - self._last_timestamp_us) / 1e6
+        if elapsed_s < 0:  # far back (a near step back is rejected): a new clock
+            self._reset_with(flags, f"timestamp went back {-elapsed_s:.2f} s (a new clock?): reset")
+            return
         missing = max(int(round(elapsed_s * 1e6 / PERIOD_US)) - 1, 0)
         if elapsed_s > self.max_gap_s:
             self._reset_with(flags, f"{elapsed_s:.2f} s since the previous sweep: reset")
@@ -574,6 +671,7 @@ class StreamingForecaster:
                 np.concatenate([poses, np.repeat(poses[-1:], steps, axis=0)]), k
             )
             source = "constant_velocity"
+
         def padded(frames: np.ndarray) -> torch.Tensor:  # (1, k + steps, ...): zero future
             future = np.zeros((steps, *frames.shape[1:]), np.float32)
             return torch.from_numpy(np.concatenate([frames.astype(np.float32), future]))[None]
@@ -598,9 +696,8 @@ class StreamingForecaster:
                 zeros = torch.zeros((1, steps, *value.shape[2:]), dtype=value.dtype)
                 batch[f"fixed_{key}"] = torch.cat([value, zeros], dim=1)
             batch["fixed_true_mask"] = torch.zeros_like(batch["fixed_mask"])
-        self.predictor.future_pose_source = source
         with torch.inference_mode(), self._autocast():
-            own, current, used = self.predictor.forecast(batch)
+            own, current, used = self.predictor.forecast(batch, pose_source=source)
         record.future_own_frames = own[0].float().numpy()
         record.future = current[0].float().numpy()
         record.future_poses = used[0, k:].numpy()

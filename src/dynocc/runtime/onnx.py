@@ -38,15 +38,16 @@ def _onnxruntime():
 
 def _session(module: torch.nn.Module, example: tuple[torch.Tensor, ...], names: list[str]):
     ort = _onnxruntime()
-    path = Path(tempfile.mkdtemp(prefix="dynocc-onnx-")) / "network.onnx"
-    with torch.no_grad():
-        torch.onnx.export(
-            module, example, str(path), input_names=names, output_names=["out"], dynamo=False
-        )
     options = ort.SessionOptions()
     options.intra_op_num_threads = torch.get_num_threads()
     options.inter_op_num_threads = 1
-    return ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
+    with tempfile.TemporaryDirectory(prefix="dynocc-onnx-") as folder:
+        path = Path(folder) / "network.onnx"
+        with torch.no_grad():
+            torch.onnx.export(
+                module, example, str(path), input_names=names, output_names=["out"], dynamo=False
+            )
+        return ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
 
 
 def _check_parity(what: str, expected: torch.Tensor, got: np.ndarray) -> float:

@@ -79,21 +79,27 @@ def replay(
     realtime: bool = False,
     sinks: list | None = None,
     summary_every: int = 0,
-    warmup: int = 2,
+    warmup: int | None = None,
     echo=print,
 ) -> tuple[list[ForecastRecord], dict]:
-    """Feed ``segment`` to ``forecaster`` sweep by sweep; each record also goes to every
-    sink's ``log(record, points)``. Returns the records (their grids dropped after the
-    sinks saw them, to keep memory flat) and :func:`latency_summary`."""
+    """Feed ``segment`` to ``forecaster`` sweep by sweep (``realtime``: each at its own
+    timestamp after the first); each record also goes to every sink's ``log(record,
+    points)``. Returns the records (their grids dropped after the sinks saw them, to keep
+    memory flat) and :func:`latency_summary` over the sweeps after ``warmup`` (default: the
+    first forecast's, so that every timed sweep runs every step)."""
     sinks = sinks or []
+    if warmup is None:
+        warmup = max(forecaster.observed, 2)
     total = segment.num_frames if max_frames is None else min(segment.num_frames, max_frames)
     records: list[ForecastRecord] = []
     started = time.perf_counter()
+    first_us = None
     for index, frame in enumerate(segment):
         if index >= total:
             break
         if realtime:  # the sweep arrives at its own time after the first one
-            due = started + index * 0.1
+            first_us = frame.timestamp_us if first_us is None else first_us
+            due = started + (frame.timestamp_us - first_us) / 1e6
             time.sleep(max(0.0, due - time.perf_counter()))
         record = forecaster.update(
             frame.points, frame.pose, frame.timestamp_us, sensor_origin=frame.sensor_origin

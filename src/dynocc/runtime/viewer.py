@@ -71,12 +71,15 @@ class RerunViewer:
             "grid/dynamic_mask", rr.AnnotationContext([(0, "static"), (1, "dynamic")]), static=True
         )
         self.sweep = 0
+        self._first_us: int | None = None
 
     def log(self, record: ForecastRecord, points: np.ndarray | None = None) -> None:
         rr, stream = self.rr, self.stream
         stream.set_time("sweep", sequence=self.sweep)
-        if record.timestamp_us is not None:
-            stream.set_time("time", duration=record.timestamp_us / 1e6)
+        if record.timestamp_us is not None:  # seconds since the first sweep
+            if self._first_us is None:
+                self._first_us = record.timestamp_us
+            stream.set_time("time", duration=(record.timestamp_us - self._first_us) / 1e6)
         self.sweep += 1
         for step in (*STEPS, "total"):
             stream.log(f"latency/{step}", rr.Scalars(float(record.timings_ms.get(step, 0.0))))

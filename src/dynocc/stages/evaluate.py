@@ -56,6 +56,7 @@ from dynocc.lit.precision import EVALUATION_PRECISION
 from dynocc.lit.predictor import PredictorModule
 from dynocc.lit.predictor_data import PredictorDataModule
 from dynocc.metrics import METRIC_NAMES, horizon_seconds
+from dynocc.metrics.baselines import BASELINE_KINDS
 from dynocc.report import draw_figures, render_report
 from dynocc.stages import make_trainer, tracked_run
 from dynocc.stages.train_predictor import check_inputs
@@ -125,6 +126,22 @@ def _summary_row(module: OccupancyForecaster, params: int, latency: float) -> di
     return row
 
 
+def headline_rows(cfg: DictConfig) -> set[str]:
+    """Every row a run of this configuration's ``predictors`` table can have."""
+    names = set(cfg.predictors) | set(BASELINE_KINDS)
+    return names | {n + PLANNED_SUFFIX for n in cfg.predictors}
+
+
+def check_headline(spec: dict, rows: set[str]) -> None:
+    """ConfigError for a row of ``evaluate.headline`` that no run can have (a misspelling)."""
+    unknown = sorted({row for columns in spec.values() for row in columns.values()} - rows)
+    if unknown:
+        raise ConfigError(
+            f"evaluate.headline names rows {unknown} that are neither predictors nor "
+            f"baselines: {sorted(rows)}"
+        )
+
+
 def headline(spec: dict, results: dict, segmenter_metrics: Path) -> dict:
     """``metrics/headline.json`` from ``evaluate.headline`` ({metric short name: {column:
     row of results}}) and the results rows; a row this run did not evaluate is left out.
@@ -157,6 +174,7 @@ def run(
     cfg = validate_config(cfg)
     check_families(cfg)
     ev, pred = cfg.evaluate, cfg.predictor
+    check_headline(ev.headline, headline_rows(cfg))
     torch.manual_seed(cfg.seed)
     observed = pred.observed
     steps = pred.window - observed
