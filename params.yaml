@@ -277,8 +277,8 @@ stream:
   segment: '0'
   max_frames: null
   realtime: false
-  precision: '32'
-  backend: torch
+  precision: bf16
+  backend: openvino
   summary_every: 10
   viewer: false
   recording: null

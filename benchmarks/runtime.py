@@ -13,9 +13,11 @@ Levers, measured against each other in one run (``--levers``):
 * ``fp32``: the networks as trained, 32 bits;
 * ``bf16``: bf16 autocast (only where the CPU has native bf16; else reported as fp32);
 * ``compile``: ``torch.compile`` of the segmenter's and the predictor's networks;
-* ``onnxruntime``: the forecaster's ``backend="onnxruntime"`` (the segmenter's network and
-  the predictor's forecast exported to ONNX, parity checked to 1e-4 first; needs
-  ``pip install 'dynocc[onnx]'``).
+* ``onnxruntime``, ``openvino``, ``openvino_bf16``: the forecaster's exported backends (the
+  segmenter's network and the predictor's forecast exported to ONNX and run by ONNX Runtime
+  or OpenVINO, parity-checked against torch first; ``pip install 'dynocc[onnx]'``). The
+  untrained residual head gets random weights, or the exporters would fold the network
+  away.
 
     python benchmarks/runtime.py --config demo paper [--frames 40] [--levers fp32 bf16 ...]
 """
@@ -48,7 +50,7 @@ from dynocc.stages.preprocess import representation_params, store_identity  # no
 from dynocc.stages.train_predictor import build_module  # noqa: E402
 
 CONFIGS = {"demo": [], "paper": ["experiment=paper"]}
-LEVERS = ("fp32", "bf16", "compile", "onnxruntime")
+LEVERS = ("fp32", "bf16", "compile", "onnxruntime", "openvino", "openvino_bf16")
 
 
 def build_forecaster(overrides: list[str], entry: str, lever: str) -> StreamingForecaster:
@@ -75,6 +77,9 @@ def build_forecaster(overrides: list[str], entry: str, lever: str) -> StreamingF
         representation=representation,
     )
     predictor = build_module(cfg, 2)
+    if predictor.residual_head is not None:
+        # Untrained, the residual head is zero and an exporter folds the network away.
+        torch.nn.init.normal_(predictor.residual_head.conv.weight, std=0.01)
     if lever == "compile":
         segmenter.net = torch.compile(segmenter.net)
         predictor.model = torch.compile(predictor.model)
@@ -82,8 +87,10 @@ def build_forecaster(overrides: list[str], entry: str, lever: str) -> StreamingF
         representation_params(cfg),
         segmenter,
         predictor,
-        precision="bf16" if lever == "bf16" else "32",
-        backend="onnxruntime" if lever == "onnxruntime" else "torch",
+        precision="bf16" if lever in ("bf16", "openvino_bf16") else "32",
+        backend={"onnxruntime": "onnxruntime", "openvino": "openvino"}.get(
+            lever.removesuffix("_bf16"), "torch"
+        ),
     )
 
 
@@ -92,7 +99,9 @@ def main() -> None:
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument("--config", nargs="+", default=["demo"], choices=sorted(CONFIGS))
-    parser.add_argument("--levers", nargs="+", default=["fp32", "bf16"], choices=LEVERS)
+    parser.add_argument(
+        "--levers", nargs="+", default=["fp32", "bf16", "openvino_bf16"], choices=LEVERS
+    )
     parser.add_argument("--predictor", default="double_prong_predicted_ego")
     parser.add_argument("--frames", type=int, default=40)
     parser.add_argument("--warmup", type=int, default=6)
@@ -137,8 +146,9 @@ def main() -> None:
                 "total_ms_p99": summary["total_ms_p99"],
                 **summary,
             }
-            if forecaster.backend == "onnxruntime":
-                line["onnx_parity_max_abs"] = max(
+            line["backend"] = forecaster.backend
+            if forecaster.backend != "torch":
+                line["parity_max_abs"] = max(
                     forecaster.segmenter.net.parity, forecaster.predictor.family.parity
                 )
             print(json.dumps(line), flush=True)

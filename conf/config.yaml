@@ -171,8 +171,8 @@ stream:
   segment: "0"                # index into the source's segments, or a segment name
   max_frames: null            # null: the whole segment
   realtime: false             # true: paced at the sensor's 10 Hz; false: as fast as possible
-  precision: "32"             # 32 | bf16 (the networks under bf16 autocast, where the CPU has it)
-  backend: torch              # torch | onnxruntime (the networks exported once, parity 1e-4; dynocc[onnx])
+  precision: bf16             # 32 | bf16 (where the CPU has native bf16; else 32, with a warning)
+  backend: openvino           # torch | onnxruntime | openvino: the networks exported once, parity-checked (dynocc[onnx]); openvino in bf16 was fastest here (README, Online use)
   summary_every: 10           # sweeps between live latency lines (0: only the final one)
   viewer: false               # open the live rerun viewer (a display and dynocc[viewer])
   recording: null             # write a rerun recording (.rrd) here (dynocc[viewer])

@@ -535,14 +535,15 @@ def test_replay_names_a_missing_segment(pipeline):
         replay.run(compose_conf([*CONFIG, "stream.predictor=null", "stream.segment=nowhere"]))
 
 
-def test_the_onnxruntime_backend_forecasts_as_torch_does(pipeline, segments):
-    pytest.importorskip("onnxruntime", reason="the onnx extra is not installed")
+@pytest.mark.parametrize("backend", ["onnxruntime", "openvino"])
+def test_an_exported_backend_forecasts_as_torch_does(pipeline, segments, backend):
+    pytest.importorskip(backend, reason="the onnx extra is not installed")
     torch_backend = StreamingForecaster.from_run("models", predictor="double_prong_predicted")
     ort_backend = StreamingForecaster(
         torch_backend.params,
         torch_backend.segmenter,
         torch_backend.predictor,
-        backend="onnxruntime",
+        backend=backend,
     )
     assert ort_backend.segmenter.net.parity <= 1e-4
     assert ort_backend.predictor.family.parity <= 1e-4

@@ -351,8 +351,8 @@ class StreamConfig:
     segment: str = "0"
     max_frames: int | None = None
     realtime: bool = False
-    precision: str = "32"
-    backend: str = "torch"
+    precision: str = "bf16"
+    backend: str = "openvino"
     summary_every: int = 10
     viewer: bool = False
     recording: str | None = None
@@ -362,10 +362,10 @@ class StreamConfig:
     def validate(self) -> None:
         _require(self.precision in ("32", "bf16"), "stream.precision", self.precision, "32 or bf16")
         _require(
-            self.backend in ("torch", "onnxruntime"),
+            self.backend in ("torch", "onnxruntime", "openvino"),
             "stream.backend",
             self.backend,
-            "torch or onnxruntime",
+            "torch, onnxruntime or openvino",
         )
         _require(
             self.max_frames is None or self.max_frames >= 1,

@@ -95,7 +95,7 @@ STEPS = ("ground", "sgm", "rgm", "eogm", "segmenter", "predictor")
 PERIOD_US = 100_000  # 10 Hz, the sweep rate every model here was trained at
 DEFAULT_HORIZON = 15  # predicted sweeps of a checkpoint that does not record its window
 PRECISIONS = ("32", "bf16")
-BACKENDS = ("torch", "onnxruntime")
+BACKENDS = ("torch", "onnxruntime", "openvino")
 
 
 @dataclass
@@ -212,9 +212,10 @@ class StreamingForecaster:
             :meth:`update` gets none.
         precision: ``"32"`` or ``"bf16"`` (networks under bf16 autocast; only where the CPU
             computes bf16 natively, else 32 with a warning).
-        backend: ``"torch"`` (eager) or ``"onnxruntime"`` (the networks exported once and run
-            by ONNX Runtime, parity-checked to 1e-4: :mod:`dynocc.runtime.onnx`; 32 bits;
-            the modules passed in are left as they are).
+        backend: ``"torch"`` (eager), ``"onnxruntime"`` (32 bits) or ``"openvino"`` (32 bits,
+            or bf16 with ``precision="bf16"``): the networks exported once and run by that
+            runtime, parity-checked against torch first (:mod:`dynocc.runtime.onnx`); the
+            modules passed in are left as they are.
         gap_tolerance: a sweep more than this many periods (0.1 s) after the previous one
             counts as a gap.
         max_gap_s: a gap longer than this resets everything.
@@ -249,7 +250,9 @@ class StreamingForecaster:
         if backend not in BACKENDS:
             raise ConfigError(f"backend must be one of {BACKENDS}, got {backend!r}")
         if backend == "onnxruntime" and precision != "32":
-            raise ConfigError("precision=bf16 applies to backend=torch; onnxruntime runs 32 bits")
+            raise ConfigError(
+                "backend=onnxruntime runs 32 bits: precision=bf16 needs torch or openvino"
+            )
         if precision == "bf16" and not cpu_supports_bf16():
             log.warning("precision=bf16: this CPU has no native bf16; running in 32 bits")
             precision = "32"
@@ -302,21 +305,25 @@ class StreamingForecaster:
                 )
             if self.mask_source == "predicted" and segmenter is None:
                 raise ConfigError("the predictor reads predicted masks: pass the segmenter")
-        if backend == "onnxruntime":
-            self._use_onnxruntime()
+        if backend != "torch":
+            self._use_exported(backend)
         self.reset()
 
-    def _use_onnxruntime(self) -> None:
+    def _use_exported(self, backend: str) -> None:
         from dynocc.runtime.onnx import OnnxFamily, OnnxSegmenterNetwork
 
-        size = self.spec.size
+        size, precision = self.spec.size, self.precision
         if self.segmenter is not None:
             self.segmenter = copy.deepcopy(self.segmenter)
             channels = 4 + len(self._segmenter_channels)
-            self.segmenter.net = OnnxSegmenterNetwork(self.segmenter.net, channels, size)
+            self.segmenter.net = OnnxSegmenterNetwork(
+                self.segmenter.net, channels, size, backend, precision
+            )
         if self.predictor is not None:
             self.predictor = copy.deepcopy(self.predictor)
-            self.predictor.family = OnnxFamily(self.predictor, self.observed + self.horizon, size)
+            self.predictor.family = OnnxFamily(
+                self.predictor, self.observed + self.horizon, size, backend, precision
+            )
 
     # -- construction from a pipeline's outputs
 
@@ -650,7 +657,7 @@ class StreamingForecaster:
         log.warning(message)
 
     def _autocast(self):
-        if self.precision == "bf16":
+        if self.precision == "bf16" and self.backend == "torch":
             return torch.autocast("cpu", dtype=torch.bfloat16)
         return nullcontext()
 

@@ -1,15 +1,17 @@
-"""ONNX Runtime for the streaming forecaster's networks (``backend="onnxruntime"``).
+"""Exported networks for the streaming forecaster: ONNX Runtime (``backend="onnxruntime"``)
+and OpenVINO (``backend="openvino"``).
 
 The segmenter's network and the predictor family's free-running forecast (the whole window,
 ``observed`` steps then the predicted ones, residual head included, as
 ``ForecasterFamily.predict_future`` computes it) are exported once with ``torch.onnx`` for
-the forecaster's fixed shapes and run by ONNX Runtime; everything around them (the
+the forecaster's fixed shapes and run by the chosen runtime; everything around them (the
 ego-motion warps, the grids) stays in torch and numpy. Each export is checked against torch
-on a random input before use: a difference above :data:`PARITY_TOLERANCE` refuses the
-backend. Needs ``pip install 'dynocc[onnx]'`` (onnxruntime and onnx).
+(32 bits) on a random input before use: a difference above :data:`PARITY_TOLERANCE`
+(:data:`BF16_PARITY_TOLERANCE` for OpenVINO in bf16) refuses the backend. Needs
+``pip install 'dynocc[onnx]'`` (onnxruntime, onnx, openvino).
 
-Measured on the 2-core reference CPU (see the README, *Online use*): the double prong's
-forecast about 1.5 to 2 times faster than eager torch in 32 bits.
+OpenVINO runs in bf16 (``precision="bf16"``, AMX / AVX-512 BF16 CPUs) or f32; ONNX Runtime
+in f32. Measured on the 2-core reference CPU: the README, *Online use*.
 """
 
 from __future__ import annotations
@@ -22,61 +24,117 @@ import torch
 
 from dynocc.errors import ConfigError
 
-PARITY_TOLERANCE = 1e-4
+PARITY_TOLERANCE = 1e-4  # 32 bits against torch's 32 bits
+BF16_PARITY_TOLERANCE = 5e-3  # OpenVINO in bf16 against torch's 32 bits (masses in [0, 1])
+EXPORTED_BACKENDS = ("onnxruntime", "openvino")
 
 
-def _onnxruntime():
+def _import(backend: str):
     try:
         import onnx  # noqa: F401  (torch.onnx.export needs it)
+
+        if backend == "openvino":
+            import openvino
+
+            return openvino
         import onnxruntime
+
+        return onnxruntime
     except ImportError:
         raise ConfigError(
-            "backend=onnxruntime needs onnxruntime and onnx: pip install 'dynocc[onnx]'"
+            f"backend={backend} needs onnx and {backend}: pip install 'dynocc[onnx]'"
         ) from None
-    return onnxruntime
 
 
-def _session(module: torch.nn.Module, example: tuple[torch.Tensor, ...], names: list[str]):
-    ort = _onnxruntime()
-    options = ort.SessionOptions()
-    options.intra_op_num_threads = torch.get_num_threads()
-    options.inter_op_num_threads = 1
-    with tempfile.TemporaryDirectory(prefix="dynocc-onnx-") as folder:
-        path = Path(folder) / "network.onnx"
-        with torch.no_grad():
-            torch.onnx.export(
-                module, example, str(path), input_names=names, output_names=["out"], dynamo=False
+class _Runner:
+    """One exported network in ONNX Runtime or OpenVINO: ``run({name: array}) -> array``."""
+
+    def __init__(
+        self,
+        module: torch.nn.Module,
+        example: tuple[torch.Tensor, ...],
+        names: list[str],
+        backend: str,
+        precision: str,
+    ) -> None:
+        runtime = _import(backend)
+        threads = torch.get_num_threads()
+        with tempfile.TemporaryDirectory(prefix="dynocc-onnx-") as folder:
+            path = Path(folder) / "network.onnx"
+            with torch.no_grad():
+                torch.onnx.export(
+                    module,
+                    example,
+                    str(path),
+                    input_names=names,
+                    output_names=["out"],
+                    dynamo=False,
+                )
+            if backend == "openvino":
+                core = runtime.Core()
+                model = core.read_model(str(path))
+                hint = "bf16" if precision == "bf16" else "f32"
+                compiled = core.compile_model(
+                    model,
+                    "CPU",
+                    {
+                        "INFERENCE_PRECISION_HINT": hint,
+                        "INFERENCE_NUM_THREADS": threads,
+                        "PERFORMANCE_HINT": "LATENCY",
+                    },
+                )
+                # a port may carry several tensor names; the one given at export is the key
+                self.inputs = [
+                    next(n for n in port.get_names() if n in names) for port in compiled.inputs
+                ]
+                self._request = compiled.create_infer_request()
+                self._output = compiled.output(0)
+                self._session = None
+            else:
+                options = runtime.SessionOptions()
+                options.intra_op_num_threads = threads
+                options.inter_op_num_threads = 1
+                self._session = runtime.InferenceSession(
+                    str(path), options, providers=["CPUExecutionProvider"]
+                )
+                self.inputs = [i.name for i in self._session.get_inputs()]
+        self.backend, self.precision = backend, precision
+
+    def run(self, feeds: dict[str, torch.Tensor]) -> np.ndarray:
+        """The output for ``feeds``; inputs the exported graph does not read (a family that
+        reads no mask has no ``mask``) are left out."""
+        arrays = {name: feeds[name].detach().float().numpy() for name in self.inputs}
+        if self._session is not None:
+            return self._session.run(None, arrays)[0]
+        return np.array(self._request.infer(arrays)[self._output], dtype=np.float32)
+
+    def check(self, what: str, expected: torch.Tensor, got: np.ndarray) -> float:
+        tolerance = BF16_PARITY_TOLERANCE if self.precision == "bf16" else PARITY_TOLERANCE
+        difference = float(np.abs(expected.numpy() - got).max()) if got.size else 0.0
+        if not difference <= tolerance:
+            raise ConfigError(
+                f"{self.backend}'s {what} ({self.precision}) differs from torch by "
+                f"{difference:.2e} (> {tolerance}): use backend=torch"
             )
-        return ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
-
-
-def _check_parity(what: str, expected: torch.Tensor, got: np.ndarray) -> float:
-    difference = float(np.abs(expected.numpy() - got).max()) if got.size else 0.0
-    if not difference <= PARITY_TOLERANCE:
-        raise ConfigError(
-            f"ONNX Runtime's {what} differs from torch by {difference:.2e} "
-            f"(> {PARITY_TOLERANCE}): use backend=torch"
-        )
-    return difference
+        return difference
 
 
 class OnnxSegmenterNetwork(torch.nn.Module):
     """Stands in for ``SegmenterModule.net`` (inference only, fixed input shape)."""
 
-    def __init__(self, net: torch.nn.Module, channels: int, size: int) -> None:
+    def __init__(
+        self, net: torch.nn.Module, channels: int, size: int, backend: str, precision: str
+    ) -> None:
         super().__init__()
         net = net.eval()
         example = torch.rand(1, channels, size, size)
-        self.session = _session(net, (example,), ["input"])
+        self.runner = _Runner(net, (example,), ["input"], backend, precision)
         with torch.inference_mode():
             expected = net(example)
-        self.parity = _check_parity("segmenter", expected, self._run(example))
-
-    def _run(self, inputs: torch.Tensor) -> np.ndarray:
-        return self.session.run(None, {"input": inputs.detach().float().numpy()})[0]
+        self.parity = self.runner.check("segmenter", expected, self.runner.run({"input": example}))
 
     def forward(self, inputs: torch.Tensor) -> torch.Tensor:
-        return torch.from_numpy(self._run(inputs))
+        return torch.from_numpy(self.runner.run({"input": inputs}))
 
 
 class _FamilyForecast(torch.nn.Module):
@@ -97,28 +155,28 @@ class OnnxFamily:
     exported forecast of windows of ``frames`` frames; every other attribute is the
     family's own."""
 
-    def __init__(self, module, frames: int, size: int) -> None:
+    def __init__(self, module, frames: int, size: int, backend: str, precision: str) -> None:
         self.family = module.family
         forecast = _FamilyForecast(module).eval()
         masses = torch.rand(1, frames, 2, size, size) * 0.5
         mask = (torch.rand(1, frames, 1, size, size) > 0.9).float()
-        self.session = _session(forecast, (masses, mask), ["masses", "mask"])
+        self.runner = _Runner(forecast, (masses, mask), ["masses", "mask"], backend, precision)
         with torch.inference_mode():
             expected = forecast(masses, mask)
-        self.parity = _check_parity("predictor", expected, self._run(masses, mask))
-
-    def _run(self, masses: torch.Tensor, mask: torch.Tensor) -> np.ndarray:
-        feeds = {"masses": masses, "mask": mask}  # a family that reads no mask has no "mask"
-        inputs = [i.name for i in self.session.get_inputs()]
-        return self.session.run(
-            None, {name: feeds[name].detach().float().numpy() for name in inputs}
-        )[0]
+        got = self.runner.run({"masses": masses, "mask": mask})
+        self.parity = self.runner.check("predictor", expected, got)
 
     def predict_future(self, module, batch: dict) -> torch.Tensor:
-        return torch.from_numpy(self._run(batch["masses"], batch["mask"]))
+        return torch.from_numpy(self.runner.run({"masses": batch["masses"], "mask": batch["mask"]}))
 
     def __getattr__(self, name: str):
         return getattr(self.family, name)
 
 
-__all__ = ["PARITY_TOLERANCE", "OnnxFamily", "OnnxSegmenterNetwork"]
+__all__ = [
+    "BF16_PARITY_TOLERANCE",
+    "EXPORTED_BACKENDS",
+    "PARITY_TOLERANCE",
+    "OnnxFamily",
+    "OnnxSegmenterNetwork",
+]
