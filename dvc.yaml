@@ -283,7 +283,11 @@ stages:
       - preprocess
       - data.source
     outs:
-      - reports:
+      # the report and its figures (not the whole folder: reports/cpu_long.md is a committed
+      # record of another run, which DVC would delete before every evaluate)
+      - reports/results.md:
+          cache: false
+      - reports/figures:
           cache: false
       # the per-horizon rows (the top-level plots below draw them) and per-metric tables
       - plots/eval_by_horizon.json:
