@@ -153,7 +153,8 @@ def run(
     with tracked_run(cfg, "stream", sweep=sweep) as tracker:
         print(
             f"stream: segment {segment.name} ({segment.num_frames} sweeps) through "
-            f"{st.predictor or 'no predictor'}, {forecaster.backend} in {forecaster.precision} bits, "
+            f"{st.predictor or 'no predictor'}, {forecaster.backend} in "
+            f"{'bf16' if forecaster.precision == 'bf16' else '32 bits'}, "
             f"{torch.get_num_threads()} threads, {'real time' if st.realtime else 'as fast as possible'}"
         )
         _, summary = replay(
@@ -174,7 +175,7 @@ def run(
             "threads": torch.get_num_threads(),
             **summary,
         }
-        print(_summary_line(summary["sweeps"], summary["sweeps"], summary))
+        print("replayed " + _summary_line(summary["sweeps"], summary["sweeps"], summary))
         tracker.log_metrics({k: v for k, v in summary.items() if isinstance(v, int | float)})
         if st.summary_path:
             path = output_dir / st.summary_path
