@@ -112,7 +112,9 @@ def test_a_real_checkpoint_round_trips_exactly(tmp_path):
         ("missing", "does not exist"),
         ("empty", "is empty"),
         ("truncated", "is not readable"),
-        ("random", "is not readable|is corrupt"),
+        # seeds whose bytes fail torch's weights-only unpickler as UnpicklingError (0),
+        # IndexError (17), UnicodeDecodeError (54) and KeyError (62)
+        *((f"random{seed}", "is not readable|is corrupt") for seed in (0, 17, 54, 62)),
         ("not-lightning", "not a dynocc Lightning checkpoint"),
         ("wrong-width", "weights do not fit"),
         ("wrong-hparams", "does not describe a SegmenterModule"),
@@ -126,8 +128,9 @@ def test_a_broken_checkpoint_is_one_line_naming_the_file(tmp_path, damage, messa
         path.write_bytes(b"")
     elif damage == "truncated":
         path.write_bytes(data[: len(data) // 2])
-    elif damage == "random":
-        path.write_bytes(os.urandom(4096))
+    elif damage.startswith("random"):  # seeded: random bytes fail in many ways
+        seed = int(damage.removeprefix("random"))
+        path.write_bytes(np.random.default_rng(seed).bytes(4096))
     elif damage == "not-lightning":
         torch.save({"weights": torch.zeros(3)}, path)
     elif damage == "wrong-width":

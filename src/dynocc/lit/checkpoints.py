@@ -15,7 +15,6 @@ with one line naming the file, which the stage entries turn into exit status 3.
 from __future__ import annotations
 
 import pickle
-import zipfile
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -62,7 +61,9 @@ def read_checkpoint(path: Path | str) -> dict[str, Any]:
             (line for line in lines if "unsupported" in line.lower()), lines[0] if lines else ""
         )
         raise CheckpointError(f"checkpoint {path} is corrupt: {detail}") from None
-    except (RuntimeError, EOFError, OSError, ValueError, zipfile.BadZipFile, KeyError) as error:
+    except Exception as error:  # noqa: BLE001 - bytes that are no checkpoint fail in any way
+        # (seen: RuntimeError, EOFError, ValueError, BadZipFile, KeyError, and IndexError from
+        # the weights-only unpickler on random bytes)
         raise CheckpointError(
             f"checkpoint {path} is not readable (truncated or not a checkpoint): {_first_line(error)}"
         ) from None
