@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
+from scratch import enter_scratch_checkout
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 
@@ -12,11 +13,7 @@ REPO_ROOT = Path(__file__).resolve().parents[1]
 @pytest.fixture
 def workdir(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
     """Run the test in ``tmp_path`` as if it were a checkout (it holds a dvc.yaml)."""
-    (tmp_path / "dvc.yaml").write_text("stages: {}\n")
-    monkeypatch.chdir(tmp_path)
-    for name in ("DVC_ROOT", "DVC_EXP_NAME", "DVC_EXP_BASELINE_REV"):
-        monkeypatch.delenv(name, raising=False)
-    return tmp_path
+    return enter_scratch_checkout(tmp_path, monkeypatch)
 
 
 @pytest.fixture

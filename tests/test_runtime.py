@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from scratch import enter_scratch_checkout
 
 from dynocc.config.compose import compose_conf
 from dynocc.data.sources import open_segments
@@ -49,12 +50,8 @@ def pipeline(tmp_path_factory):
         train_segmenter,
     )
 
-    root = tmp_path_factory.mktemp("runtime")
-    (root / "dvc.yaml").write_text("stages: {}\n")
     with pytest.MonkeyPatch.context() as patch:
-        patch.chdir(root)
-        for name in ("DVC_ROOT", "DVC_EXP_NAME", "DVC_EXP_BASELINE_REV"):
-            patch.delenv(name, raising=False)
+        root = enter_scratch_checkout(tmp_path_factory.mktemp("runtime"), patch)
         cfg = compose_conf(CONFIG)
         simulate.run(cfg)
         preprocess.run(cfg)
@@ -243,6 +240,12 @@ def forecaster_factory(pipeline):
     return lambda: StreamingForecaster.from_run("models", predictor="double_prong_predicted")
 
 
+def _clean_stream(factory, sweeps) -> list:
+    """The records of ``sweeps`` through a fresh forecaster, nothing else in between."""
+    reference = factory()
+    return [reference.update(*sweep) for sweep in sweeps]
+
+
 def _same(a, b) -> None:
     for key in ("sgm", "rgm", "eogm", "dynamic_mask", "future"):
         x, y = getattr(a, key), getattr(b, key)
@@ -278,8 +281,7 @@ def test_bad_sweeps_are_rejected_and_leave_no_trace(forecaster_factory):
     """Each bad sweep between good ones is rejected with its reason; the good sweeps then
     give exactly what a clean stream gives."""
     sweeps = _sweeps(8)
-    reference = forecaster_factory()
-    clean = [reference.update(*s) for s in sweeps]
+    clean = _clean_stream(forecaster_factory, sweeps)
     points, pose, _ = sweeps[2]
     bad_inputs = {
         "timestamp 100000 us does not follow": (points, pose, sweeps[1][2]),
@@ -316,8 +318,7 @@ def test_bad_sweeps_are_rejected_and_leave_no_trace(forecaster_factory):
 
 def test_a_failure_inside_a_step_rejects_the_sweep_and_restores_the_state(forecaster_factory):
     sweeps = _sweeps(8)
-    reference = forecaster_factory()
-    clean = [reference.update(*s) for s in sweeps]
+    clean = _clean_stream(forecaster_factory, sweeps)
     forecaster = forecaster_factory()
     got = [forecaster.update(*s) for s in sweeps[:3]]
     segment = forecaster._segment
@@ -333,8 +334,7 @@ def test_a_failure_inside_a_step_rejects_the_sweep_and_restores_the_state(foreca
 
 def test_integral_timestamps_of_any_type_are_accepted(forecaster_factory):
     sweeps = _sweeps(3)
-    reference = forecaster_factory()
-    clean = [reference.update(*s) for s in sweeps]
+    clean = _clean_stream(forecaster_factory, sweeps)
     forecaster = forecaster_factory()
     for (points, pose, stamp), cast, expected in zip(sweeps, (np.int64, float, np.float32), clean):
         record = forecaster.update(points, pose, cast(stamp))
@@ -357,8 +357,7 @@ def test_bad_planned_poses_are_ignored_with_a_warning(forecaster_factory):
 
 def test_bad_points_are_cleaned(forecaster_factory):
     sweeps = _sweeps(2)
-    reference = forecaster_factory()
-    clean = [reference.update(*s) for s in sweeps]
+    clean = _clean_stream(forecaster_factory, sweeps)
     points, pose, stamp = sweeps[1]
     variants = {
         "non-finite rows": np.concatenate(

@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from mlflow.tracking import MlflowClient
+from scratch import enter_scratch_checkout
 
 from dynocc.config.compose import compose_conf
 from dynocc.data import archive
@@ -32,13 +33,8 @@ SEGMENTS, FRAMES = 3, 4
 def checkout(tmp_path_factory):
     """A scratch folder that stands in for a checkout (it holds a dvc.yaml), as the working
     directory of every test of this module, with its own MLflow store."""
-    root = tmp_path_factory.mktemp("checkout")
-    (root / "dvc.yaml").write_text("stages: {}\n")
     with pytest.MonkeyPatch.context() as patch:
-        patch.chdir(root)
-        for name in ("DVC_ROOT", "DVC_EXP_NAME", "DVC_EXP_BASELINE_REV"):
-            patch.delenv(name, raising=False)
-        yield root
+        yield enter_scratch_checkout(tmp_path_factory.mktemp("checkout"), patch)
 
 
 def runs(checkout, name_prefix: str = "") -> list:

@@ -38,7 +38,7 @@ def latency_summary(records: list[ForecastRecord], warmup: int = 0) -> dict:
     summary: dict = {
         "sweeps": len(records),
         "accepted": sum(r.flags.accepted for r in records),
-        "forecasts": sum(r.future is not None for r in records),
+        "forecasts": sum(r.future_poses is not None for r in records),
         "timed_sweeps": len(timed),
     }
     for step in (*STEPS, "total"):
@@ -114,12 +114,12 @@ def replay(
 
 
 def _light(record: ForecastRecord) -> ForecastRecord:
-    """The record without its grids (flags, timings and poses kept)."""
+    """The record without its grids (flags, timings and poses kept; ``future_poses`` tells
+    whether it forecast)."""
     return ForecastRecord(
         timestamp_us=record.timestamp_us,
         pose=record.pose,
         rgm_offsets=record.rgm_offsets,
-        future=None if record.future is None else np.empty((len(record.future), 0)),
         future_poses=record.future_poses,
         future_pose_source=record.future_pose_source,
         timings_ms=record.timings_ms,

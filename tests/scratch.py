@@ -1,0 +1,17 @@
+"""A scratch folder standing in for a checkout, for tests that run stages."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+
+def enter_scratch_checkout(root: Path, patch: pytest.MonkeyPatch) -> Path:
+    """Make ``root`` stand in for a checkout (it holds a dvc.yaml) and the working directory,
+    with no DVC experiment in the environment; undone when ``patch`` is."""
+    (root / "dvc.yaml").write_text("stages: {}\n")
+    patch.chdir(root)
+    for name in ("DVC_ROOT", "DVC_EXP_NAME", "DVC_EXP_BASELINE_REV"):
+        patch.delenv(name, raising=False)
+    return root
