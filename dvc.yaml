@@ -221,6 +221,7 @@ stages:
         - predictor.masks_dir
         - predictor.output
         - predictor.future_poses
+        - predictor.outside_fill
         - predictor.checkpoint_root
         - predictor.metrics_dir
         - predictor.window

@@ -188,6 +188,7 @@ predictor:
   ego_motion: implicit
   output: residual
   future_poses: constant_velocity
+  outside_fill: border
   name: double_prong_predicted
   checkpoint_root: models/predictor
   metrics_dir: metrics/predictor
@@ -254,6 +255,8 @@ evaluate:
   - last_frame
   - constant_velocity_last_frame
   - ego_compensated_last_frame
+  - constant_velocity_last_frame_border
+  - ego_compensated_last_frame_border
   image_similarity_rule: reference
   checkpoint_root: models/predictor
   store_dir: data/grids
@@ -265,11 +268,13 @@ evaluate:
   headline:
     mse:
       dp_ego: double_prong_predicted_ego
+      cv_border: constant_velocity_last_frame_border
       cv_last: constant_velocity_last_frame
       dp: double_prong_predicted
       last: last_frame
     is:
       dp_ego: double_prong_predicted_ego
+      cv_border: constant_velocity_last_frame_border
       cv_last: constant_velocity_last_frame
 stream:
   models_dir: models

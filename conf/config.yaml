@@ -118,6 +118,7 @@ predictor:
   ego_motion: implicit        # implicit (the paper's) | compensated (dynocc.lit.ego_frame)
   output: residual            # an implicit model's output: residual (last real frame + a zero-initialised residual: untrained = last frame) | direct (the paper's); compensated is always residual
   future_poses: constant_velocity   # a compensated model's future poses when it predicts: constant_velocity | recorded
+  outside_fill: border        # a compensated model's future cells beyond its fixed frame's grid: border (its border cells extended) | vacuous (unknown)
   name: double_prong_predicted   # outputs: <checkpoint_root>/<name>/, <metrics_dir>/<name>.json
   checkpoint_root: ${paths.models}/predictor
   metrics_dir: ${paths.metrics}/predictor
@@ -148,7 +149,7 @@ predictor:
 # The evaluation of every trained predictor and of the trivial baselines on the test split.
 evaluate:
   models: ${oc.dict.keys:predictors}   # every entry of `predictors`
-  baselines: [last_frame, constant_velocity_last_frame, ego_compensated_last_frame]
+  baselines: [last_frame, constant_velocity_last_frame, ego_compensated_last_frame, constant_velocity_last_frame_border, ego_compensated_last_frame_border]
   image_similarity_rule: reference    # reference (the paper's code: H + W per missing class-direction) | once
   checkpoint_root: ${predictor.checkpoint_root}   # <checkpoint_root>/<model>/mode2.ckpt
   store_dir: ${paths.grids}
@@ -160,8 +161,8 @@ evaluate:
   # metrics/headline.json, the columns `dvc exp show` keeps (README, Evaluation):
   # {metric: {column: table row}}; metrics: mse | dyn_mse | is | latency_ms
   headline:
-    mse: {dp_ego: double_prong_predicted_ego, cv_last: constant_velocity_last_frame, dp: double_prong_predicted, last: last_frame}
-    is: {dp_ego: double_prong_predicted_ego, cv_last: constant_velocity_last_frame}
+    mse: {dp_ego: double_prong_predicted_ego, cv_border: constant_velocity_last_frame_border, cv_last: constant_velocity_last_frame, dp: double_prong_predicted, last: last_frame}
+    is: {dp_ego: double_prong_predicted_ego, cv_border: constant_velocity_last_frame_border, cv_last: constant_velocity_last_frame}
 
 # Online use (python pipelines/stream.py; not a DVC stage): one segment of data.source replayed
 # through dynocc.runtime.StreamingForecaster, built from the pipeline's models.

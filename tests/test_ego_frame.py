@@ -71,6 +71,16 @@ def test_torch_warp_matches_the_numpy_warps():
         expected = warp_masses(masses, transform, SPEC)
         got = warp(torch.tensor(masses[None]), torch.tensor(transform[None]), SPEC.resolution_m)
         np.testing.assert_allclose(got[0].numpy(), expected, atol=1e-12)
+        for method in ("bilinear", "nearest"):  # the border fill, as grid_sample's padding
+            expected = warp_masses(masses, transform, SPEC, method, outside="border")
+            got = warp(
+                torch.tensor(masses[None]),
+                torch.tensor(transform[None]),
+                SPEC.resolution_m,
+                method,
+                outside="border",
+            )
+            np.testing.assert_allclose(got[0].numpy(), expected, atol=1e-12)
         # Nearest cell, for 0/1 masks: the class warp's floor rule (fill 0).
         classes = (rng.random((64, 64)) < 0.3).astype(np.uint8)
         expected = warp_classes(classes, transform, SPEC, fill=0)
@@ -151,6 +161,18 @@ def test_untrained_compensated_model_is_the_static_world_baseline(family):
         planned, ego_compensated_last_frame(masses, poses, 4, ego_mask=ego), atol=1e-5
     )
     assert np.abs(planned - planned_free).max() > 0.1, "the two pose sources differ here"
+    # With the border fill: the border baselines, and no vacuous cell left in the future.
+    border = PredictorModule(
+        family, SMALL_NETWORKS[family], observed=4, ego_motion="compensated", outside_fill="border"
+    ).eval()
+    with torch.no_grad():
+        extended = border.predict_future(batch).numpy()
+    np.testing.assert_allclose(
+        extended,
+        constant_velocity_last_frame(masses, poses, 4, ego_mask=ego, outside="border"),
+        atol=1e-5,
+    )
+    assert (extended.sum(axis=2) > 0).mean() > (planned_free.sum(axis=2) > 0).mean()
     # The implicit model of the same family is not the static world.
     implicit = PredictorModule(family, SMALL_NETWORKS[family], observed=4).eval()
     with torch.no_grad():

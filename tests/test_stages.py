@@ -352,6 +352,8 @@ def test_evaluate_writes_table_curves_report_and_figures(evaluated, checkout):
         "last_frame",
         "constant_velocity_last_frame",
         "ego_compensated_last_frame",
+        "constant_velocity_last_frame_border",
+        "ego_compensated_last_frame_border",
     ]
     for name, row in saved.items():
         assert EVAL_FIELDS <= set(row), (name, row)
@@ -367,11 +369,15 @@ def test_evaluate_writes_table_curves_report_and_figures(evaluated, checkout):
     segmenter = json.loads((checkout / "metrics/segmenter.json").read_text())
     assert headline == {
         "mse": {
+            "cv_border": saved["constant_velocity_last_frame_border"]["mse"],
             "cv_last": saved["constant_velocity_last_frame"]["mse"],
             "dp": saved["double_prong_predicted"]["mse"],
             "last": saved["last_frame"]["mse"],
         },
-        "is": {"cv_last": saved["constant_velocity_last_frame"]["image_similarity"]},
+        "is": {
+            "cv_border": saved["constant_velocity_last_frame_border"]["image_similarity"],
+            "cv_last": saved["constant_velocity_last_frame"]["image_similarity"],
+        },
         "seg_iou_dyn": segmenter["iou_dynamic"],
     }
     # One compensated model, two pose sources: the same weights, different rows; the residual
@@ -381,7 +387,7 @@ def test_evaluate_writes_table_curves_report_and_figures(evaluated, checkout):
     assert saved["prednet_ego"]["params_m"] == round((2806 + 74) / 1e6, 4)
     curves = json.loads((checkout / "plots/eval_by_horizon.json").read_text())
     steps = 2  # window 4, observed 2
-    assert len(curves) == 7 * steps
+    assert len(curves) == len(saved) * steps
     assert {tuple(sorted(r)) for r in curves} == {
         ("dynamic_mse", "image_similarity", "model", "mse", "seconds", "step")
     }
@@ -473,6 +479,8 @@ def test_a_family_from_the_readme_trains_and_evaluates_as_one_new_file(
         "last_frame",
         "constant_velocity_last_frame",
         "ego_compensated_last_frame",
+        "constant_velocity_last_frame_border",
+        "ego_compensated_last_frame_border",
     ]
     # The same test window as train_predictor's own test of the mode-2 checkpoint.
     assert table["persistence"]["mse"] == pytest.approx(result["mode2"]["test_mse"], abs=1e-6)
@@ -590,27 +598,35 @@ PINNED_PREDICTOR_TEST_MSE = {
     # Implicit with the residual output: they start as the last frame (test MSE 0.0107295).
     "double_prong_predicted": {"mode1": 0.011087, "mode2": 0.010946},
     "prednet": {"mode1": 0.01099, "mode2": 0.01088},
-    # Starts as the constant-velocity baseline (test MSE 0.0061078); one tiny training
-    # window and a few steps leave it above that baseline.
-    "prednet_ego": {"mode1": 0.006598, "mode2": 0.006455},
+    # Starts as the constant-velocity baseline with the border fill (test MSE 0.0050281);
+    # one tiny training window and a few steps leave it above that baseline.
+    "prednet_ego": {"mode1": 0.005519, "mode2": 0.005375},
 }
 PINNED_EVAL_MSE = {
     "double_prong_predicted": 0.0109457,
     "prednet": 0.0108799,
-    "prednet_ego": 0.0064548,
-    "prednet_ego_planned": 0.0066582,
+    "prednet_ego": 0.0053745,
+    "prednet_ego_planned": 0.0055113,
     "last_frame": 0.0107295,
     "constant_velocity_last_frame": 0.0061078,
     "ego_compensated_last_frame": 0.006324,
+    "constant_velocity_last_frame_border": 0.0050281,
+    "ego_compensated_last_frame_border": 0.0051778,
 }
 
 
 def test_report_compares_each_row_with_the_baseline_of_the_same_information():
-    from dynocc.report.results import comparison_lines, fair_baseline
+    from dynocc.report.results import comparison_lines, fair_baselines
 
-    assert fair_baseline("prednet") == "last_frame"
-    assert fair_baseline("prednet_ego") == "constant_velocity_last_frame"
-    assert fair_baseline("mim_ego_planned") == "ego_compensated_last_frame"
+    assert fair_baselines("prednet") == ("last_frame",)
+    assert fair_baselines("prednet_ego") == (
+        "constant_velocity_last_frame",
+        "constant_velocity_last_frame_border",
+    )
+    assert fair_baselines("mim_ego_planned") == (
+        "ego_compensated_last_frame",
+        "ego_compensated_last_frame_border",
+    )
 
     def row(mse, image_similarity):
         return {"mse": mse, "mse_se": 0.001, "image_similarity": image_similarity}
@@ -621,10 +637,15 @@ def test_report_compares_each_row_with_the_baseline_of_the_same_information():
         "double_prong_none_ego": row(0.022, 6.0),
         "last_frame": row(0.04, 9.0),
         "constant_velocity_last_frame": row(0.0205, 6.5),
+        "constant_velocity_last_frame_border": row(0.0195, 4.0),
         "ego_compensated_last_frame": row(0.02, 5.0),
     }
     text = "\n".join(comparison_lines(results))
     assert "| double_prong_gt_ego | constant_velocity_last_frame | MSE below, IS below |" in text
+    assert (
+        "| double_prong_gt_ego | constant_velocity_last_frame_border | "
+        "MSE **not below**, IS **not below** |"
+    ) in text
     assert (
         "| double_prong_predicted_ego | constant_velocity_last_frame | "
         "MSE **not below**, IS **not below** |"

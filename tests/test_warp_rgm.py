@@ -191,6 +191,27 @@ def test_mass_warp_stays_valid_and_vacuous_outside():
     np.testing.assert_allclose(shifted.sum(axis=(1, 2)), interior.sum(axis=(1, 2)), rtol=1e-5)
 
 
+def test_border_fill_extends_the_last_rows_into_the_cells_the_grid_does_not_reach():
+    """Driving 3 cells forward: the 3 front rows have no source. ``outside="vacuous"``
+    leaves them empty; ``"border"`` repeats the old front row there; the rest is the same
+    plain shift either way, for both methods."""
+    rng = np.random.default_rng(5)
+    masses = rng.dirichlet([0.5, 0.5, 0.5], SPEC.shape).transpose(2, 0, 1)[:2]
+    forward = se2_matrix(-3 * SPEC.resolution_m, 0.0, 0.0)
+    for method in ("bilinear", "nearest"):
+        vacuous = warp_masses(masses, forward, SPEC, method=method)
+        border = warp_masses(masses, forward, SPEC, method=method, outside="border")
+        np.testing.assert_allclose(vacuous[:, 3:], masses[:, :-3], atol=1e-12)
+        np.testing.assert_allclose(border[:, 3:], masses[:, :-3], atol=1e-12)
+        assert (vacuous[:, :3] == 0).all()
+        np.testing.assert_allclose(border[:, :3], np.repeat(masses[:, :1], 3, axis=1), atol=1e-12)
+    # Far away every cell takes its nearest border cell: valid masses, nothing vacuous.
+    far = warp_masses(masses, se2_matrix(100.0, 0.0, 0.3), SPEC, outside="border")
+    assert (far.sum(axis=0) > 0).all() and (far.sum(axis=0) <= 1 + 1e-12).all()
+    with pytest.raises(ValueError, match="outside fill"):
+        warp_masses(masses, forward, SPEC, outside="mirror")
+
+
 # --------------------------------------------------------------------------- RGM
 
 

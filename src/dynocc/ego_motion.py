@@ -10,6 +10,10 @@
   prediction is the output) or ``residual`` (a zero-initialised residual over the latest
   real frame, so that an untrained model is the static world; a compensated model is
   always residual).
+* ``OUTSIDE_FILLS``: ``predictor.outside_fill``, what a compensated model's future frames
+  hold where the last observed grid does not reach (the ego drives into unseen space):
+  ``vacuous`` (zero mass, unknown) or ``border`` (the fixed frame's border cells extended
+  outward, :func:`dynocc.grids.warp.warp_masses`); also the ``*_border`` baselines.
 * ``PLANNED_SUFFIX``: ``evaluate`` reports a compensated model ``<name>`` twice, with
   constant-velocity poses as ``<name>`` and with recorded poses as ``<name>_planned``.
 """
@@ -17,6 +21,13 @@
 EGO_MOTION_MODES = ("implicit", "compensated")
 FUTURE_POSE_SOURCES = ("constant_velocity", "recorded")
 PREDICTOR_OUTPUTS = ("direct", "residual")
+OUTSIDE_FILLS = ("vacuous", "border")
 PLANNED_SUFFIX = "_planned"
 
-__all__ = ["EGO_MOTION_MODES", "FUTURE_POSE_SOURCES", "PLANNED_SUFFIX", "PREDICTOR_OUTPUTS"]
+__all__ = [
+    "EGO_MOTION_MODES",
+    "FUTURE_POSE_SOURCES",
+    "OUTSIDE_FILLS",
+    "PLANNED_SUFFIX",
+    "PREDICTOR_OUTPUTS",
+]

@@ -9,7 +9,12 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from dynocc.config.checks import require as _require
-from dynocc.ego_motion import EGO_MOTION_MODES, FUTURE_POSE_SOURCES, PREDICTOR_OUTPUTS
+from dynocc.ego_motion import (
+    EGO_MOTION_MODES,
+    FUTURE_POSE_SOURCES,
+    OUTSIDE_FILLS,
+    PREDICTOR_OUTPUTS,
+)
 from dynocc.metrics.baselines import BASELINE_KINDS
 from dynocc.metrics.similarity import MISSING_RULES
 from dynocc.store.masks import MASK_SOURCES
@@ -179,6 +184,7 @@ class PredictorConfig:
     ego_motion: str = "implicit"
     output: str = "residual"
     future_poses: str = "constant_velocity"
+    outside_fill: str = "border"
     name: str = "double_prong_predicted"
     checkpoint_root: str = "${paths.models}/predictor"
     metrics_dir: str = "${paths.metrics}/predictor"
@@ -230,6 +236,12 @@ class PredictorConfig:
             "predictor.future_poses",
             self.future_poses,
             f"one of {list(FUTURE_POSE_SOURCES)}",
+        )
+        _require(
+            self.outside_fill in OUTSIDE_FILLS,
+            "predictor.outside_fill",
+            self.outside_fill,
+            f"one of {list(OUTSIDE_FILLS)}",
         )
         _require(
             bool(self.name) and "/" not in self.name,
@@ -297,12 +309,14 @@ class EvaluateConfig:
         default_factory=lambda: {
             "mse": {
                 "dp_ego": "double_prong_predicted_ego",
+                "cv_border": "constant_velocity_last_frame_border",
                 "cv_last": "constant_velocity_last_frame",
                 "dp": "double_prong_predicted",
                 "last": "last_frame",
             },
             "is": {
                 "dp_ego": "double_prong_predicted_ego",
+                "cv_border": "constant_velocity_last_frame_border",
                 "cv_last": "constant_velocity_last_frame",
             },
         }

@@ -16,6 +16,7 @@ import math
 import numpy as np
 from numba import njit
 
+from dynocc.ego_motion import OUTSIDE_FILLS
 from dynocc.grids import Cell, GridSpec
 
 
@@ -93,6 +94,7 @@ def warp_masses(
     transform_to_from: np.ndarray,
     spec: GridSpec,
     method: str = "bilinear",
+    outside: str = "vacuous",
 ) -> np.ndarray:
     """Warp evidential masses ``(C, H, W)`` (e.g. ``(m_O, m_F)``) into the current frame.
 
@@ -110,6 +112,14 @@ def warp_masses(
     vacuous outside; no smoothing, exact for any transform that maps centres onto centres,
     but under a generic rotation some past cells are dropped and others duplicated.
 
+    ``outside``: what a target cell whose source lies outside the past grid gets.
+    ``"vacuous"`` (default; the eOGM filter and every measurement): zero mass, nothing was
+    observed there. ``"border"``: the source point is clamped onto the past grid's border
+    cell centres first, so the border rows and columns extend outward (torch's
+    ``grid_sample(padding_mode="border")``). That is a forecast, not an observation: the
+    scene is assumed to continue beyond the field of view (the predictors' future frames,
+    :mod:`dynocc.lit.ego_frame`, and the ``*_border`` baselines).
+
     Why bilinear by default: the recursive eOGM filter warps its posterior every frame, and
     nearest lookup then lets evidence jump by up to half a cell per frame and duplicates or
     drops cells; bilinear keeps evidence where it is on average at the cost of a small
@@ -122,12 +132,15 @@ def warp_masses(
         raise ValueError(f"masses must be (C, {spec.size}, {spec.size}), got {masses.shape}")
     dtype = masses.dtype if np.issubdtype(masses.dtype, np.floating) else np.float64
     source = np.ascontiguousarray(masses, dtype=np.float64)
+    if outside not in OUTSIDE_FILLS:
+        raise ValueError(f"unknown outside fill {outside!r}: one of {OUTSIDE_FILLS}")
     rows = _inverse_rows(transform_to_from)
     half, res = spec.half_extent_m, spec.resolution_m
+    clamp = outside == "border"
     if method == "bilinear":
-        warped = _warp_bilinear(source, rows, half, res)
+        warped = _warp_bilinear(source, rows, half, res, clamp)
     elif method == "nearest":
-        warped = _warp_masses_nearest(source, rows, half, res)
+        warped = _warp_masses_nearest(source, rows, half, res, clamp)
     else:
         raise ValueError(f"unknown method {method!r}: 'bilinear' or 'nearest'")
     if warped.shape[0] == 2:
@@ -161,6 +174,12 @@ def valid_mass_pair(m_o: np.ndarray, m_f: np.ndarray, dtype=np.float64, axis: in
 
 
 @njit(cache=True, inline="always")
+def _clamp_to_centres(u, v, size):
+    """(u, v) clamped onto the square of the grid's cell centres, [0.5, size - 0.5]."""
+    return min(max(u, 0.5), size - 0.5), min(max(v, 0.5), size - 0.5)
+
+
+@njit(cache=True, inline="always")
 def _source_uv(rows, half, res, i, j):
     """Continuous grid coordinates (u, v) of the source of target cell (i, j)'s centre."""
     x = half - (i + 0.5) * res
@@ -188,12 +207,14 @@ def _warp_nearest(grid, rows, half, res, fill, ego, occluded):
 
 
 @njit(cache=True)
-def _warp_masses_nearest(masses, rows, half, res):
+def _warp_masses_nearest(masses, rows, half, res, clamp):
     channels, size = masses.shape[0], masses.shape[1]
     out = np.zeros_like(masses)
     for i in range(size):
         for j in range(size):
             u, v = _source_uv(rows, half, res, i, j)
+            if clamp:
+                u, v = _clamp_to_centres(u, v, size)
             si = np.floor(u)  # floats: no int overflow for far sources
             sj = np.floor(v)
             if 0.0 <= si < size and 0.0 <= sj < size:
@@ -273,14 +294,23 @@ def _sample_bilinear(masses, out, i, j, u, v):
 
 
 @njit(cache=True)
-def _warp_bilinear(masses, rows, half, res):
+def _warp_bilinear(masses, rows, half, res, clamp):
     size = masses.shape[1]
     out = np.zeros_like(masses)
     for i in range(size):
         for j in range(size):
             u, v = _source_uv(rows, half, res, i, j)
+            if clamp:
+                u, v = _clamp_to_centres(u, v, size)
             _sample_bilinear(masses, out, i, j, u, v)
     return out
 
 
-__all__ = ["relative_se2", "se2_matrix", "valid_mass_pair", "warp_classes", "warp_masses"]
+__all__ = [
+    "OUTSIDE_FILLS",
+    "relative_se2",
+    "se2_matrix",
+    "valid_mass_pair",
+    "warp_classes",
+    "warp_masses",
+]

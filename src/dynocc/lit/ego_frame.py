@@ -27,7 +27,12 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from dynocc.ego_motion import EGO_MOTION_MODES, FUTURE_POSE_SOURCES, PREDICTOR_OUTPUTS
+from dynocc.ego_motion import (
+    EGO_MOTION_MODES,
+    FUTURE_POSE_SOURCES,
+    OUTSIDE_FILLS,
+    PREDICTOR_OUTPUTS,
+)
 from dynocc.grids.warp import relative_se2 as relative_se2_numpy
 from dynocc.metrics.baselines import constant_velocity_poses
 
@@ -53,6 +58,7 @@ def warp(
     transform_to_from: torch.Tensor,
     resolution_m: float,
     mode: str = "bilinear",
+    outside: str = "vacuous",
 ) -> torch.Tensor:
     """Warp ``grids (N, C, H, W)`` (square, :mod:`dynocc.grids` convention) by the SE(2)
     ``transform_to_from (N, 3, 3)`` (source vehicle frame to target, metres) into the target
@@ -60,7 +66,11 @@ def warp(
 
     ``mode="bilinear"``: :func:`dynocc.grids.warp.warp_masses` (bilinear, vacuous outside);
     ``"nearest"``: the source cell containing each target centre (for 0/1 masks), 0 outside.
+    ``outside="border"``: sources beyond the grid take its border cells instead
+    (``warp_masses(..., outside="border")``; ``grid_sample``'s border padding).
     """
+    if outside not in OUTSIDE_FILLS:
+        raise ValueError(f"outside must be one of {OUTSIDE_FILLS}, got {outside!r}")
     if grids.ndim != 4 or grids.shape[-1] != grids.shape[-2]:
         raise ValueError(f"grids must be (N, C, H, H), got {tuple(grids.shape)}")
     if transform_to_from.shape != (grids.shape[0], 3, 3):
@@ -90,19 +100,26 @@ def warp(
         grids,
         sample.to(grids.dtype),
         mode="bilinear" if mode == "bilinear" else "nearest",
-        padding_mode="zeros",
+        padding_mode="zeros" if outside == "vacuous" else "border",
         align_corners=False,
     )
     return out
 
 
-def _frames_warp(frames: torch.Tensor, transforms: torch.Tensor, resolution_m: float, mode: str):
+def _frames_warp(
+    frames: torch.Tensor,
+    transforms: torch.Tensor,
+    resolution_m: float,
+    mode: str,
+    outside: str = "vacuous",
+):
     batch, length = frames.shape[:2]
     flat = warp(
         frames.reshape(batch * length, *frames.shape[2:]),
         transforms.reshape(batch * length, 3, 3),
         resolution_m,
         mode,
+        outside,
     )
     return flat.reshape(frames.shape)
 
@@ -141,10 +158,14 @@ def from_reference_frame(
     resolution_m: float,
     ego_mask: torch.Tensor | None = None,
     last_observed: torch.Tensor | None = None,
+    outside: str = "vacuous",
 ) -> torch.Tensor:
     """Predictions ``(B, T - observed, C, H, W)`` in the vehicle frame of frame
     ``observed - 1`` warped into the vehicle frame of each future frame ``observed .. T-1``
     with ``poses (B, T, 4, 4)`` (e.g. :func:`future_poses`).
+
+    ``outside``: what future cells beyond the fixed frame's grid get, ``"vacuous"`` or
+    ``"border"`` (its border cells extended; :data:`dynocc.ego_motion.OUTSIDE_FILLS`).
 
     ``ego_mask (H, W)`` bool and ``last_observed (B, C, H, W)`` given: the footprint cells
     are vacuous before the warp (where the ego was is no observation) and every future
@@ -157,7 +178,7 @@ def from_reference_frame(
     mask = None if ego_mask is None or last_observed is None else ego_mask.to(predicted.device)
     if mask is not None:
         predicted = torch.where(mask, torch.zeros((), dtype=predicted.dtype), predicted)
-    out = _frames_warp(predicted, transforms, resolution_m, "bilinear")
+    out = _frames_warp(predicted, transforms, resolution_m, "bilinear", outside)
     if mask is not None:
         out = torch.where(mask, last_observed[:, None].to(out.dtype), out)
     return out

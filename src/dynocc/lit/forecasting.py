@@ -19,7 +19,7 @@ from dynocc.metrics import (
     ego_compensated_last_frame,
     last_frame,
 )
-from dynocc.metrics.baselines import BASELINE_KINDS
+from dynocc.metrics.baselines import BASELINE_KINDS, BORDER_SUFFIX
 from dynocc.metrics.occupancy import occupancy_probability
 
 
@@ -89,7 +89,8 @@ class TrivialForecaster(OccupancyForecaster):
         kind: ``"last_frame"`` (the last observed eOGM repeated),
             ``"constant_velocity_last_frame"`` (moved by the ego motion extrapolated from the
             observed poses) or ``"ego_compensated_last_frame"`` (moved by the recorded future
-            ego motion).
+            ego motion); a ``"_border"`` suffix extends the last grid's border into the
+            cells it does not reach instead of leaving them vacuous.
         observed: observed frames.
         resolution_m: grid resolution, metres.
         ego_x_m, ego_y_m: the ego footprint (vehicle frame, metres) kept in place by the
@@ -120,12 +121,16 @@ class TrivialForecaster(OccupancyForecaster):
 
         spec = GridSpec(size=masses.shape[-1], resolution_m=self.hparams.resolution_m)
         ego = ego_footprint_mask(spec, tuple(self.hparams.ego_x_m), tuple(self.hparams.ego_y_m))
+        kind = self.hparams.kind
+        outside = "border" if kind.endswith(BORDER_SUFFIX) else "vacuous"
         move = (
             constant_velocity_last_frame
-            if self.hparams.kind == "constant_velocity_last_frame"
+            if kind.removesuffix(BORDER_SUFFIX) == "constant_velocity_last_frame"
             else ego_compensated_last_frame
         )
-        return move(masses, batch["poses"], k, self.hparams.resolution_m, ego_mask=ego)
+        return move(
+            masses, batch["poses"], k, self.hparams.resolution_m, ego_mask=ego, outside=outside
+        )
 
 
 __all__ = ["OccupancyForecaster", "TrivialForecaster"]

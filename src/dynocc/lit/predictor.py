@@ -29,6 +29,7 @@ from dynocc.grids import EGO_FOOTPRINT_X_M, EGO_FOOTPRINT_Y_M
 from dynocc.lit.ego_frame import (
     EGO_MOTION_MODES,
     FUTURE_POSE_SOURCES,
+    OUTSIDE_FILLS,
     PREDICTOR_OUTPUTS,
     ResidualMassHead,
     from_reference_frame,
@@ -74,6 +75,12 @@ class PredictorModule(OccupancyForecaster):
             predicts: ``"constant_velocity"`` (the observed poses only) or ``"recorded"``
             (the window's poses: a planner's motion). :attr:`future_pose_source` changes it
             without retraining.
+        outside_fill: what a compensated model's future frames hold where its fixed frame's
+            grid does not reach (the ego drives into space it has not seen):
+            ``"vacuous"`` (unknown; checkpoints from before this option) or ``"border"``
+            (the fixed-frame prediction's border cells extended outward;
+            :data:`dynocc.ego_motion.OUTSIDE_FILLS`). A rule of the output warp, not
+            learned: the losses are computed in the fixed frame.
         resolution_m, ego_x_m, ego_y_m: the grid resolution (metres per cell) and the ego
             footprint (vehicle frame, metres) of the compensated warps.
         window: frames per training window (observed + predicted); recorded so that an
@@ -102,6 +109,7 @@ class PredictorModule(OccupancyForecaster):
         mask_source: str | None = None,
         ego_motion: str = "implicit",
         future_poses: str = "constant_velocity",
+        outside_fill: str = "vacuous",
         resolution_m: float = 1.0 / 3.0,
         ego_x_m: tuple[float, float] = EGO_FOOTPRINT_X_M,
         ego_y_m: tuple[float, float] = EGO_FOOTPRINT_Y_M,
@@ -124,6 +132,8 @@ class PredictorModule(OccupancyForecaster):
             )
         if output not in PREDICTOR_OUTPUTS:
             raise ValueError(f"output must be one of {PREDICTOR_OUTPUTS}, got {output!r}")
+        if outside_fill not in OUTSIDE_FILLS:
+            raise ValueError(f"outside_fill must be one of {OUTSIDE_FILLS}, got {outside_fill!r}")
         model_kwargs = dict(model_kwargs or {})
         self.save_hyperparameters()
         self.hparams["model_kwargs"] = model_kwargs
@@ -257,6 +267,7 @@ class PredictorModule(OccupancyForecaster):
             float(self.hparams.resolution_m),
             self._ego_mask(predicted.shape[-1]),
             batch["masses"][:, k - 1],
+            outside=str(self.hparams.outside_fill),
         )
         return own, predicted if in_current_frame else None, poses
 

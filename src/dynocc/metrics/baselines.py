@@ -15,6 +15,12 @@ out; torch in, torch out (same device and dtype).
 * :func:`ego_compensated_last_frame`: the last observed eOGM moved into each future vehicle
   frame with the recorded future ego poses (known in evaluation; they stand for a planner's
   intended motion): the "static world" baseline.
+
+Both moving baselines leave the cells the last grid does not reach (the ego drives into
+them) vacuous by default; with ``outside="border"`` (the ``*_border`` kinds of
+:data:`BASELINE_KINDS`) the last grid's border cells extend outward instead, the rule a
+compensated predictor's output warp uses by default (``predictor.outside_fill``), so that
+a table can tell what the network learned from what the fill gives.
 """
 
 from __future__ import annotations
@@ -25,7 +31,15 @@ from dynocc.grids import GridSpec
 from dynocc.grids.warp import relative_se2, warp_masses
 
 # The trivial baselines every table compares against.
-BASELINE_KINDS = ("last_frame", "constant_velocity_last_frame", "ego_compensated_last_frame")
+BASELINE_KINDS = (
+    "last_frame",
+    "constant_velocity_last_frame",
+    "ego_compensated_last_frame",
+    "constant_velocity_last_frame_border",
+    "ego_compensated_last_frame_border",
+)
+#: Suffix of the baseline kinds that extend the last grid's border (``outside="border"``).
+BORDER_SUFFIX = "_border"
 
 
 def _is_torch(x) -> bool:
@@ -70,6 +84,7 @@ def ego_compensated_last_frame(
     resolution_m: float = 1.0 / 3.0,
     method: str = "bilinear",
     ego_mask: np.ndarray | None = None,
+    outside: str = "vacuous",
 ):
     """The last observed eOGM moved by the future ego motion into every future vehicle frame.
 
@@ -93,6 +108,8 @@ def ego_compensated_last_frame(
             in the eOGM filter) and every future frame gets the last frame's masses on the
             footprint (the ego is always there). None (default): a plain warp, the ego's
             footprint moves with the rest.
+        outside: cells with no source in the last grid: ``"vacuous"`` (default) or
+            ``"border"`` (its border cells extended; :func:`dynocc.grids.warp.warp_masses`).
 
     Returns ``(..., T - observed, 2, H, W)`` of the input's type and floating dtype (torch:
     the warp runs on CPU numpy, the result goes back to the input's device).
@@ -106,7 +123,7 @@ def ego_compensated_last_frame(
         if not array.is_floating_point() or array.element_size() < 4:
             array = array.float()
         out = ego_compensated_last_frame(
-            array.numpy(), _numpy(poses), observed, resolution_m, method, ego_mask
+            array.numpy(), _numpy(poses), observed, resolution_m, method, ego_mask, outside
         )
         return torch.from_numpy(out).to(device=masses.device, dtype=dtype)
     masses = np.asarray(masses)
@@ -116,7 +133,7 @@ def ego_compensated_last_frame(
             raise ValueError(f"poses {poses.shape} do not match a batch of {masses.shape[0]}")
         return np.stack(
             [
-                ego_compensated_last_frame(m, p, observed, resolution_m, method, ego_mask)
+                ego_compensated_last_frame(m, p, observed, resolution_m, method, ego_mask, outside)
                 for m, p in zip(masses, poses)
             ]
         )
@@ -138,7 +155,9 @@ def ego_compensated_last_frame(
     dtype = last.dtype if np.issubdtype(last.dtype, np.floating) else np.dtype(np.float64)
     out = np.empty((length - observed, *last.shape), dtype=dtype)
     for k, t in enumerate(range(observed, length)):
-        warped = warp_masses(source, relative_se2(poses[observed - 1], poses[t]), spec, method)
+        warped = warp_masses(
+            source, relative_se2(poses[observed - 1], poses[t]), spec, method, outside
+        )
         if ego_mask is not None:
             warped[:, ego_mask] = last[:, ego_mask]
         out[k] = warped
@@ -182,13 +201,14 @@ def constant_velocity_last_frame(
     resolution_m: float = 1.0 / 3.0,
     method: str = "bilinear",
     ego_mask: np.ndarray | None = None,
+    outside: str = "vacuous",
 ):
     """:func:`ego_compensated_last_frame` with the future poses of
     :func:`constant_velocity_poses` instead of the recorded ones: no future information is
     used (arguments and result as there)."""
     future_poses = constant_velocity_poses(poses, observed)
     return ego_compensated_last_frame(
-        masses, future_poses, observed, resolution_m, method, ego_mask
+        masses, future_poses, observed, resolution_m, method, ego_mask, outside
     )
 
 
@@ -200,6 +220,7 @@ def _numpy(x):
 
 __all__ = [
     "BASELINE_KINDS",
+    "BORDER_SUFFIX",
     "constant_velocity_last_frame",
     "constant_velocity_poses",
     "ego_compensated_last_frame",

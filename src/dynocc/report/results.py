@@ -12,17 +12,19 @@ from omegaconf import DictConfig
 from dynocc.metrics.baselines import BASELINE_KINDS
 from dynocc.report.tables import _read_json, paper_table, prediction_table, segmentation_section
 
-# Which baseline a learned row is compared with: the one that uses the same information.
-FAIR_BASELINE = {
-    "_ego_planned": "ego_compensated_last_frame",  # both move the grid by the recorded poses
-    "_ego": "constant_velocity_last_frame",  # both extrapolate the observed poses
-    "": "last_frame",  # the paper's implicit setting: no pose at all
+# Which baselines a learned row is compared with: those that use the same pose information
+# (a compensated row: with unseen cells vacuous, and with the border extended as its own
+# output warp does by default, ``predictor.outside_fill``).
+FAIR_BASELINES = {
+    "_ego_planned": ("ego_compensated_last_frame", "ego_compensated_last_frame_border"),
+    "_ego": ("constant_velocity_last_frame", "constant_velocity_last_frame_border"),
+    "": ("last_frame",),  # the paper's implicit setting: no pose at all
 }
 
 
-def fair_baseline(name: str) -> str:
-    """The trivial baseline that uses the same pose information as the learned row ``name``."""
-    return next(b for suffix, b in FAIR_BASELINE.items() if name.endswith(suffix))
+def fair_baselines(name: str) -> tuple[str, ...]:
+    """The trivial baselines that use the same pose information as the learned row ``name``."""
+    return next(b for suffix, b in FAIR_BASELINES.items() if name.endswith(suffix))
 
 
 def comparison_lines(results: dict) -> list[str]:
@@ -32,16 +34,17 @@ def comparison_lines(results: dict) -> list[str]:
     trained = [n for n in results if n not in BASELINE_KINDS]
     rows = []
     for name in trained:
-        baseline = fair_baseline(name)
-        if baseline not in results:
-            continue
-        r, b = results[name], results[baseline]
-        verdicts = []
-        for metric, label in (("mse", "MSE"), ("image_similarity", "IS")):
-            if r[metric] is None or b[metric] is None:
+        for baseline in fair_baselines(name):
+            if baseline not in results:
                 continue
-            verdicts.append(f"{label} {'below' if r[metric] < b[metric] else '**not below**'}")
-        rows.append(f"| {name} | {baseline} | {', '.join(verdicts)} |")
+            r, b = results[name], results[baseline]
+            verdicts = []
+            for metric, label in (("mse", "MSE"), ("image_similarity", "IS")):
+                if r[metric] is None or b[metric] is None:
+                    continue
+                below = r[metric] < b[metric]
+                verdicts.append(f"{label} {'below' if below else '**not below**'}")
+            rows.append(f"| {name} | {baseline} | {', '.join(verdicts)} |")
     if rows:
         lines += [
             "Each learned row against the trivial baseline that uses the same pose information "

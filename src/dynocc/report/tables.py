@@ -19,6 +19,8 @@ LABELS = {
     "last_frame": "last frame (no motion)",
     "constant_velocity_last_frame": "last frame moved by the extrapolated ego motion (constant velocity)",
     "ego_compensated_last_frame": "last frame moved by the recorded future ego motion",
+    "constant_velocity_last_frame_border": "last frame moved by the extrapolated ego motion, border extended",
+    "ego_compensated_last_frame_border": "last frame moved by the recorded future ego motion, border extended",
 }
 
 # Suffixes of the compensated models' rows (``predictors.<name>.ego_motion: compensated``).

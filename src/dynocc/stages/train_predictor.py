@@ -156,6 +156,7 @@ def build_module(cfg: DictConfig, mode: int) -> PredictorModule:
         ego_motion=pred.ego_motion,
         output=pred.output,
         future_poses=pred.future_poses,
+        outside_fill=pred.outside_fill,
         resolution_m=cfg.grid.resolution_m,
         ego_x_m=tuple(cfg.grid.ego_footprint_x_m),
         ego_y_m=tuple(cfg.grid.ego_footprint_y_m),
