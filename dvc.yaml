@@ -210,6 +210,8 @@ stages:
       # Only what this entry reads (tests/test_dvc_yaml.py keeps the list complete): the
       # predictor keys less the four the command sets and the other families' networks,
       # so changing one family's network re-runs that family's entries and evaluate.
+      # predictor.outside_fill is read by compensated entries only; an implicit entry
+      # re-runs when it changes, with identical results (one knob for every entry).
       params:
         - seed
         - grid

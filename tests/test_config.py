@@ -35,6 +35,8 @@ def test_default_config_validates():
         ("data.source=nuscenes", "data.source"),
         ("grid.resolution_m=abc", "grid.resolution_m"),
         ("+evaluate.headline.iou={dp: double_prong_predicted}", "evaluate.headline"),
+        ("predictor.outside_fill=mirror", "predictor.outside_fill"),
+        ("evaluate.baselines=[last_frame_border]", "evaluate.baselines"),
     ],
 )
 def test_bad_value_is_named(override, named):

@@ -73,14 +73,18 @@ def test_torch_warp_matches_the_numpy_warps():
         np.testing.assert_allclose(got[0].numpy(), expected, atol=1e-12)
         for method in ("bilinear", "nearest"):  # the border fill, as grid_sample's padding
             expected = warp_masses(masses, transform, SPEC, method, outside="border")
-            got = warp(
-                torch.tensor(masses[None]),
-                torch.tensor(transform[None]),
-                SPEC.resolution_m,
-                method,
-                outside="border",
-            )
-            np.testing.assert_allclose(got[0].numpy(), expected, atol=1e-12)
+            for dtype, tolerance in ((torch.float64, 1e-12), (torch.float32, 1e-5)):
+                got = warp(
+                    torch.tensor(masses[None], dtype=dtype),
+                    torch.tensor(transform[None]),
+                    SPEC.resolution_m,
+                    method,
+                    outside="border",
+                )
+                assert got.dtype == dtype
+                np.testing.assert_allclose(got[0].numpy(), expected, atol=tolerance)
+    with pytest.raises(ValueError, match="outside must be one of"):
+        warp(torch.zeros(1, 2, 8, 8), torch.eye(3)[None].double(), 0.5, outside="mirror")
         # Nearest cell, for 0/1 masks: the class warp's floor rule (fill 0).
         classes = (rng.random((64, 64)) < 0.3).astype(np.uint8)
         expected = warp_classes(classes, transform, SPEC, fill=0)
@@ -161,18 +165,38 @@ def test_untrained_compensated_model_is_the_static_world_baseline(family):
         planned, ego_compensated_last_frame(masses, poses, 4, ego_mask=ego), atol=1e-5
     )
     assert np.abs(planned - planned_free).max() > 0.1, "the two pose sources differ here"
-    # With the border fill: the border baselines, and no vacuous cell left in the future.
+    # With the border fill: the border baselines under both pose sources.
     border = PredictorModule(
         family, SMALL_NETWORKS[family], observed=4, ego_motion="compensated", outside_fill="border"
     ).eval()
     with torch.no_grad():
         extended = border.predict_future(batch).numpy()
+        border.future_pose_source = "recorded"
+        extended_planned = border.predict_future(batch).numpy()
     np.testing.assert_allclose(
         extended,
         constant_velocity_last_frame(masses, poses, 4, ego_mask=ego, outside="border"),
         atol=1e-5,
     )
-    assert (extended.sum(axis=2) > 0).mean() > (planned_free.sum(axis=2) > 0).mean()
+    np.testing.assert_allclose(
+        extended_planned,
+        ego_compensated_last_frame(masses, poses, 4, ego_mask=ego, outside="border"),
+        atol=1e-5,
+    )
+    # Where the last grid reaches, the fills agree; where it does not, the border's cells
+    # hold mass (the random masses are nowhere vacuous) and the vacuous fill holds none.
+    cv = constant_velocity_poses(poses, 4)
+    for b in range(len(masses)):
+        for j, t in enumerate(range(4, masses.shape[1])):
+            marker = np.stack([np.ones(SPEC.shape), np.zeros(SPEC.shape)])
+            reach = warp_masses(marker, relative_se2_numpy(cv[b, 3], cv[b, t]), SPEC)[0]
+            inside, outside = reach > 1 - 1e-9, reach == 0
+            assert outside.any() and inside.any()
+            np.testing.assert_allclose(
+                extended[b, j][:, inside], planned_free[b, j][:, inside], atol=1e-5
+            )
+            assert (planned_free[b, j][:, outside] == 0).all()
+            assert (extended[b, j][:, outside].sum(axis=0) > 0).all()
     # The implicit model of the same family is not the static world.
     implicit = PredictorModule(family, SMALL_NETWORKS[family], observed=4).eval()
     with torch.no_grad():
@@ -234,3 +258,56 @@ def test_occupied_target_cells_weigh_more_in_the_losses():
     assert target_weighted_mean(error, target, 1.0).item() == pytest.approx(6 / 4)
     # Weight 5 on the occupied cell: (5 * 3 + 3 * 1) / (5 + 3) per channel.
     assert target_weighted_mean(error, target, 5.0).item() == pytest.approx(18 / 8)
+
+
+def test_a_checkpoint_from_before_the_fill_option_keeps_the_vacuous_fill(tmp_path):
+    """Checkpoints written before ``outside_fill`` existed carry no such key: they load
+    with the fill they were evaluated with (vacuous); a bad value is refused."""
+    from dynocc.lit.checkpoints import module_from_checkpoint
+
+    masses, poses, batch = _window_batch(seed=5)
+    module = PredictorModule(
+        "prednet", SMALL_NETWORKS["prednet"], observed=4, ego_motion="compensated"
+    )
+    hyper_parameters = {k: v for k, v in dict(module.hparams).items() if k != "outside_fill"}
+    torch.save(
+        {"state_dict": module.state_dict(), "hyper_parameters": hyper_parameters},
+        tmp_path / "old.ckpt",
+    )
+    old = module_from_checkpoint(PredictorModule, tmp_path / "old.ckpt")
+    assert old.hparams.outside_fill == "vacuous"
+    with torch.no_grad():
+        predicted = old.predict_future(batch).numpy()
+    ego = ego_footprint_mask(SPEC)
+    np.testing.assert_allclose(
+        predicted, constant_velocity_last_frame(masses, poses, 4, ego_mask=ego), atol=1e-5
+    )
+    with pytest.raises(ValueError, match="outside_fill must be one of"):
+        PredictorModule("prednet", SMALL_NETWORKS["prednet"], outside_fill="mirror")
+
+
+def test_each_trivial_forecaster_kind_is_its_baseline_function():
+    """``TrivialForecaster`` dispatches every kind, the ``_border`` suffix included, to the
+    numpy baseline with the matching poses and fill (ego footprint kept in place)."""
+    from dynocc.lit.forecasting import TrivialForecaster
+
+    masses, poses, batch = _window_batch(seed=6)
+    ego = ego_footprint_mask(SPEC)
+    expected = {
+        "constant_velocity_last_frame": constant_velocity_last_frame(masses, poses, 4, ego_mask=ego),
+        "ego_compensated_last_frame": ego_compensated_last_frame(masses, poses, 4, ego_mask=ego),
+        "constant_velocity_last_frame_border": constant_velocity_last_frame(
+            masses, poses, 4, ego_mask=ego, outside="border"
+        ),
+        "ego_compensated_last_frame_border": ego_compensated_last_frame(
+            masses, poses, 4, ego_mask=ego, outside="border"
+        ),
+    }
+    outputs = {}
+    for kind, want in expected.items():
+        module = TrivialForecaster(kind, observed=4, resolution_m=SPEC.resolution_m)
+        outputs[kind] = module.predict_future(batch).numpy()
+        np.testing.assert_allclose(outputs[kind], want, atol=1e-6)
+    # the four really differ: the fills and the pose sources both matter here
+    values = list(outputs.values())
+    assert all(np.abs(a - b).max() > 1e-3 for i, a in enumerate(values) for b in values[i + 1 :])

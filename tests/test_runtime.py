@@ -153,8 +153,9 @@ def test_streamed_forecasts_equal_evaluate(cfg, segments, name):
             if forecaster.predictor.compensated:  # current (fixed) frame -> frame j
                 footprint = forecaster._ego_mask  # vacuous before the warp, the ego's after
                 source = np.where(footprint, 0.0, record.future[j])
-                moved = warp_masses(source, relative_se2(record.pose, pose), spec)
-                keep = inside & ~footprint
+                outside = forecaster.predictor.hparams.outside_fill  # the fill too, everywhere
+                moved = warp_masses(source, relative_se2(record.pose, pose), spec, outside=outside)
+                keep = ~footprint
                 np.testing.assert_allclose(
                     moved[:, keep], record.future_own_frames[j][:, keep], atol=1e-5
                 )

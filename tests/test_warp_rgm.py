@@ -205,6 +205,16 @@ def test_border_fill_extends_the_last_rows_into_the_cells_the_grid_does_not_reac
         np.testing.assert_allclose(border[:, 3:], masses[:, :-3], atol=1e-12)
         assert (vacuous[:, :3] == 0).all()
         np.testing.assert_allclose(border[:, :3], np.repeat(masses[:, :1], 3, axis=1), atol=1e-12)
+    # Backwards and sideways: the back rows, then the left and right columns, extend.
+    for transform, expected_edge, region in (
+        (se2_matrix(3 * SPEC.resolution_m, 0.0, 0.0), masses[:, -1:], np.s_[:, -3:]),
+        (se2_matrix(0.0, -2 * SPEC.resolution_m, 0.0), masses[:, :, :1], np.s_[:, :, :2]),
+        (se2_matrix(0.0, 2 * SPEC.resolution_m, 0.0), masses[:, :, -1:], np.s_[:, :, -2:]),
+    ):
+        for method in ("bilinear", "nearest"):
+            border = warp_masses(masses, transform, SPEC, method=method, outside="border")
+            target = np.broadcast_to(expected_edge, border[region].shape)
+            np.testing.assert_allclose(border[region], target, atol=1e-12)
     # Far away every cell takes its nearest border cell: valid masses, nothing vacuous.
     far = warp_masses(masses, se2_matrix(100.0, 0.0, 0.3), SPEC, outside="border")
     assert (far.sum(axis=0) > 0).all() and (far.sum(axis=0) <= 1 + 1e-12).all()

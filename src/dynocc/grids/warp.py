@@ -5,8 +5,9 @@ vehicle-frame points (x forward, y left, metres) of the past frame to the curren
 ``p_to = transform_to_from @ (x_from, y_from, 1)``. The warps are inverse mappings: for every
 cell centre of the current grid the source point in the past grid is
 ``inverse(transform_to_from) @ centre``, then looked up (classes) or interpolated (masses).
-Cells whose source lies outside the past grid get ``fill`` (classes) or vacuous masses.
-The grid convention is the one of :mod:`dynocc.grids`.
+Cells whose source lies outside the past grid get ``fill`` (classes) or vacuous masses, or,
+for masses with ``outside="border"`` (a forecast beyond the field of view), the past grid's
+border cells. The grid convention is the one of :mod:`dynocc.grids`.
 """
 
 from __future__ import annotations
@@ -116,7 +117,9 @@ def warp_masses(
     ``"vacuous"`` (default; the eOGM filter and every measurement): zero mass, nothing was
     observed there. ``"border"``: the source point is clamped onto the past grid's border
     cell centres first, so the border rows and columns extend outward (torch's
-    ``grid_sample(padding_mode="border")``). That is a forecast, not an observation: the
+    ``grid_sample(padding_mode="border")``). The clamp also changes the outer half-cell
+    ring inside the grid: a source there takes the full border value instead of a partly
+    vacuous bilinear mix. That is a forecast, not an observation: the
     scene is assumed to continue beyond the field of view (the predictors' future frames,
     :mod:`dynocc.lit.ego_frame`, and the ``*_border`` baselines).
 

@@ -11,13 +11,16 @@ frame, so a network must learn the ego's motion from the data. ``compensated`` i
 3. warps each predicted frame ``t`` into its own future vehicle frame
    (:func:`from_reference_frame`) with future poses from :func:`future_poses`:
    ``constant_velocity`` (extrapolated from the observed poses only; the fair setting) or
-   ``recorded`` (the dataset's poses, standing for a planner's intended motion).
+   ``recorded`` (the dataset's poses, standing for a planner's intended motion). Future
+   cells the fixed frame's grid does not reach take its border cells (``outside="border"``,
+   ``predictor.outside_fill``'s default) or stay vacuous.
 
 The warps are differentiable (``torch.nn.functional.grid_sample``) and follow
 :mod:`dynocc.grids.warp` exactly: vehicle frame x forward, y left, metres; row
 ``u = (half - x) / res``, column ``v = (half - y) / res``; inverse mapping of the target
-cell centres; bilinear between source cell centres with vacuous (zero) mass outside the
-grid, or nearest cell for masks. Tests compare them with ``grids.warp.warp_masses``.
+cell centres; bilinear between source cell centres, or nearest cell for masks; outside the
+grid vacuous (zero) mass by default (the observed frames' warp into the fixed frame always:
+an input holds only what was observed), or the border cells. Tests compare them with ``grids.warp.warp_masses``.
 """
 
 from __future__ import annotations
@@ -64,9 +67,10 @@ def warp(
     ``transform_to_from (N, 3, 3)`` (source vehicle frame to target, metres) into the target
     frame; ``(N, C, H, W)`` of the input's dtype.
 
-    ``mode="bilinear"``: :func:`dynocc.grids.warp.warp_masses` (bilinear, vacuous outside);
-    ``"nearest"``: the source cell containing each target centre (for 0/1 masks), 0 outside.
-    ``outside="border"``: sources beyond the grid take its border cells instead
+    ``mode="bilinear"``: :func:`dynocc.grids.warp.warp_masses` (bilinear; with
+    ``outside="vacuous"``, zero outside); ``"nearest"``: the source cell containing each
+    target centre (for 0/1 masks; 0 outside). ``outside="border"``: sources beyond the grid
+    take its border cells instead
     (``warp_masses(..., outside="border")``; ``grid_sample``'s border padding).
     """
     if outside not in OUTSIDE_FILLS:
@@ -228,6 +232,7 @@ class ResidualMassHead(nn.Module):
 __all__ = [
     "EGO_MOTION_MODES",
     "FUTURE_POSE_SOURCES",
+    "OUTSIDE_FILLS",
     "PREDICTOR_OUTPUTS",
     "ResidualMassHead",
     "from_reference_frame",

@@ -91,7 +91,8 @@ def ego_compensated_last_frame(
     Future frame ``t`` (``observed <= t < T``) gets ``warp_masses(masses[observed - 1],
     relative_se2(poses[observed - 1], poses[t]), spec, method)``: the grid of the last
     observed frame resampled in the vehicle frame of ``t`` (:mod:`dynocc.grids.warp`); the
-    world is assumed static; cells with no source in the last grid are vacuous (p = 0.5).
+    world is assumed static; cells with no source in the last grid are vacuous (p = 0.5)
+    with ``outside="vacuous"`` (the default), or take its border cells with ``"border"``.
 
     Args:
         masses: ``(T, 2, H, W)`` or ``(B, T, 2, H, W)`` masses (m_O, m_F), square grids

@@ -28,8 +28,8 @@ def fair_baselines(name: str) -> tuple[str, ...]:
 
 
 def comparison_lines(results: dict) -> list[str]:
-    """Each learned row against the baseline with the same information (MSE and IS, as
-    measured), then the mask-source ordering of the double prong, with standard errors."""
+    """Each learned row against the baselines with the same pose information (a compensated
+    row against both fills of its moving baseline; MSE and IS, as measured), then the mask-source ordering of the double prong, with standard errors."""
     lines = []
     trained = [n for n in results if n not in BASELINE_KINDS]
     rows = []
@@ -47,8 +47,9 @@ def comparison_lines(results: dict) -> list[str]:
             rows.append(f"| {name} | {baseline} | {', '.join(verdicts)} |")
     if rows:
         lines += [
-            "Each learned row against the trivial baseline that uses the same pose information "
-            "(measured means; the differences are often far inside the standard errors):",
+            "Each learned row against the trivial baselines that use the same pose information, "
+            "a compensated row against both fills of its moving baseline (measured means; the "
+            "differences are often far inside the standard errors):",
             "",
             "| model | baseline | result |",
             "|---|---|---|",
