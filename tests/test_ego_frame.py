@@ -294,7 +294,9 @@ def test_each_trivial_forecaster_kind_is_its_baseline_function():
     masses, poses, batch = _window_batch(seed=6)
     ego = ego_footprint_mask(SPEC)
     expected = {
-        "constant_velocity_last_frame": constant_velocity_last_frame(masses, poses, 4, ego_mask=ego),
+        "constant_velocity_last_frame": constant_velocity_last_frame(
+            masses, poses, 4, ego_mask=ego
+        ),
         "ego_compensated_last_frame": ego_compensated_last_frame(masses, poses, 4, ego_mask=ego),
         "constant_velocity_last_frame_border": constant_velocity_last_frame(
             masses, poses, 4, ego_mask=ego, outside="border"
