@@ -19,7 +19,15 @@ Levers, measured against each other in one run (``--levers``):
   untrained residual head gets random weights, or the exporters would fold the network
   away.
 
+With ``--repeats N`` every lever streams the segment N times, the levers interleaved
+(lever A, B, ..., then A, B, ... again; the forecaster reset in between, so each pass
+starts a fresh stream), one JSON line per pass with its ``repeat`` index, then one
+``"summary"`` line per lever with the median and the range of ``total_ms_p50`` and
+``total_ms_p99`` over the passes: on shared cores the tail moves by tens of percent between
+identical passes, and a single pass does not say how far.
+
     python benchmarks/runtime.py --config demo paper [--frames 40] [--levers fp32 bf16 ...]
+    python benchmarks/runtime.py --levers openvino_bf16 --frames 100 --repeats 5
 """
 
 from __future__ import annotations
@@ -107,6 +115,7 @@ def main() -> None:
     parser.add_argument("--warmup", type=int, default=6)
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--azimuth-steps", type=int, default=2650)
+    parser.add_argument("--repeats", type=int, default=1, help="passes per lever, interleaved")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
 
@@ -121,37 +130,59 @@ def main() -> None:
     frames = list(simulate_segment(OmegaConf.to_object(sim.data.sim), seed=0, index=0))
     points = int(np.mean([f.num_points for f in frames]))
     for config in args.config:
+        forecasters = {}
         for lever in args.levers:
             try:
-                forecaster = build_forecaster(CONFIGS[config], args.predictor, lever)
+                forecasters[lever] = build_forecaster(CONFIGS[config], args.predictor, lever)
             except ConfigError as error:  # e.g. onnxruntime not installed
                 print(json.dumps({"config": config, "lever": lever, "skipped": str(error)}))
-                continue
-            started = time.perf_counter()
-            records = [
-                forecaster.update(f.points, f.pose, f.timestamp_us, sensor_origin=f.sensor_origin)
-                for f in frames
-            ]
-            wall_s = time.perf_counter() - started
-            summary = latency_summary(records, args.warmup)
-            line = {
-                "config": config,
-                "lever": lever,
-                "predictor": args.predictor,
-                "precision": forecaster.precision,
-                "threads": torch.get_num_threads(),
-                "points_per_sweep": points,
-                "wall_s": round(wall_s, 1),
-                "total_ms_p50": summary["total_ms_p50"],
-                "total_ms_p99": summary["total_ms_p99"],
-                **summary,
-            }
-            line["backend"] = forecaster.backend
-            if forecaster.backend != "torch":
-                line["parity_max_abs"] = max(
-                    forecaster.segmenter.net.parity, forecaster.predictor.family.parity
-                )
-            print(json.dumps(line), flush=True)
+        passes: dict[str, list[dict]] = {lever: [] for lever in forecasters}
+        for repeat in range(args.repeats):
+            for lever, forecaster in forecasters.items():
+                forecaster.reset()
+                line = stream_once(forecaster, frames, args, config, lever, points)
+                if args.repeats > 1:
+                    line["repeat"] = repeat
+                passes[lever].append(line)
+                print(json.dumps(line), flush=True)
+        if args.repeats > 1:
+            for lever, lines in passes.items():
+                summary = {"config": config, "lever": lever, "summary": True, "passes": len(lines)}
+                for key in ("total_ms_p50", "total_ms_p99", "predictor_ms_p99"):
+                    values = [line[key] for line in lines if key in line]
+                    if values:
+                        summary[f"{key}_median"] = round(float(np.median(values)), 1)
+                        summary[f"{key}_range"] = [round(min(values), 1), round(max(values), 1)]
+                print(json.dumps(summary), flush=True)
+
+
+def stream_once(forecaster, frames, args, config: str, lever: str, points: int) -> dict:
+    """One pass of ``frames`` through ``forecaster``: the JSON line of its latencies."""
+    started = time.perf_counter()
+    records = [
+        forecaster.update(f.points, f.pose, f.timestamp_us, sensor_origin=f.sensor_origin)
+        for f in frames
+    ]
+    wall_s = time.perf_counter() - started
+    summary = latency_summary(records, args.warmup)
+    line = {
+        "config": config,
+        "lever": lever,
+        "predictor": args.predictor,
+        "precision": forecaster.precision,
+        "threads": torch.get_num_threads(),
+        "points_per_sweep": points,
+        "wall_s": round(wall_s, 1),
+        "total_ms_p50": summary["total_ms_p50"],
+        "total_ms_p99": summary["total_ms_p99"],
+        **summary,
+    }
+    line["backend"] = forecaster.backend
+    if forecaster.backend != "torch":
+        line["parity_max_abs"] = max(
+            forecaster.segmenter.net.parity, forecaster.predictor.family.parity
+        )
+    return line
 
 
 if __name__ == "__main__":
