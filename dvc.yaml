@@ -210,8 +210,9 @@ stages:
       # Only what this entry reads (tests/test_dvc_yaml.py keeps the list complete): the
       # predictor keys less the four the command sets and the other families' networks,
       # so changing one family's network re-runs that family's entries and evaluate.
-      # predictor.outside_fill is read by compensated entries only; an implicit entry
-      # re-runs when it changes, with identical results (one knob for every entry).
+      # predictor.outside_fill, loss_cells and footprint are read by compensated entries
+      # only; an implicit entry re-runs when they change, with identical results (one knob
+      # for every entry).
       params:
         - seed
         - grid
@@ -224,6 +225,8 @@ stages:
         - predictor.output
         - predictor.future_poses
         - predictor.outside_fill
+        - predictor.loss_cells
+        - predictor.footprint
         - predictor.checkpoint_root
         - predictor.metrics_dir
         - predictor.window

@@ -189,6 +189,8 @@ predictor:
   output: residual
   future_poses: constant_velocity
   outside_fill: border
+  loss_cells: covered
+  footprint: learned
   name: double_prong_predicted
   checkpoint_root: models/predictor
   metrics_dir: metrics/predictor

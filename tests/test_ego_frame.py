@@ -14,6 +14,8 @@ from dynocc.grids.warp import se2_matrix, warp_classes, warp_masses
 from dynocc.lit.ego_frame import (
     ResidualMassHead,
     future_poses,
+    reference_coverage,
+    reference_footprints,
     relative_se2,
     to_reference_frame,
     valid_masses,
@@ -313,3 +315,138 @@ def test_each_trivial_forecaster_kind_is_its_baseline_function():
     # the four really differ: the fills and the pose sources both matter here
     values = list(outputs.values())
     assert all(np.abs(a - b).max() > 1e-3 for i, a in enumerate(values) for b in values[i + 1 :])
+
+
+def test_reference_coverage_is_where_a_frame_reaches_into_the_fixed_frame():
+    """A frame 3 m behind the reference (driving straight along x) covers every cell of the
+    reference grid but its front 9 rows; the reference covers itself; a rotated frame covers
+    what the numpy warp of an all-ones marker reaches."""
+    resolution = SPEC.resolution_m
+    poses = np.stack([_pose(-3.0, 0.0, 0.0), _pose(0.0, 0.0, 0.0), _pose(1.0, -2.0, 0.6)])
+    covered = reference_coverage(torch.tensor(poses)[None], 1, SPEC.size, resolution)
+    assert covered.shape == (1, 3, 1, SPEC.size, SPEC.size) and covered.dtype == torch.bool
+    assert covered[0, 1].all()
+    behind = covered[0, 0, 0].numpy()
+    shift = round(3.0 / resolution)  # rows run from +x (row 0) to -x
+    assert not behind[:shift].any() and behind[shift:].all()
+    marker = np.stack([np.ones(SPEC.shape), np.zeros(SPEC.shape)])
+    reach = warp_masses(marker, relative_se2_numpy(poses[2], poses[1]), SPEC)[0]
+    np.testing.assert_array_equal(covered[0, 2, 0].numpy(), reach > 1 - 1e-9)
+
+
+def test_covered_loss_cells_leave_out_what_a_target_frame_never_saw():
+    """``loss_cells="covered"``: the fixed-frame loss counts only cells each target frame
+    covers, so an error in the uncovered cells costs nothing, one in covered cells does; the
+    dataset's ``fixed_valid`` and the module's own warp agree; ``"all"`` counts every cell."""
+    _, _, batch = _window_batch(seed=5)
+    covered = PredictorModule(
+        "prednet",
+        SMALL_NETWORKS["prednet"],
+        mode=2,
+        observed=4,
+        ego_motion="compensated",
+        loss_cells="covered",
+    )
+    everywhere = PredictorModule(
+        "prednet",
+        SMALL_NETWORKS["prednet"],
+        mode=2,
+        observed=4,
+        ego_motion="compensated",
+        loss_cells="all",
+    )
+    assert "valid" not in covered.network_batch(batch), "only the losses read it"
+    fixed = covered.network_batch(batch, for_loss=True)
+    valid = fixed["valid"]
+    ego = torch.from_numpy(ego_footprint_mask(SPEC))
+    expected = reference_coverage(batch["poses"], 3, 64, covered.hparams.resolution_m, ego)
+    assert torch.equal(valid, expected) and (~valid).any() and valid.any()
+    assert not valid[:, 3, 0][:, ego].any(), "the reference frame's own footprint is out"
+    inside = reference_coverage(batch["poses"], 3, 64, covered.hparams.resolution_m)
+    assert torch.equal(valid, inside & ~reference_footprints(batch["poses"], 3, ego, 1 / 3))
+    assert "valid" not in everywhere.network_batch(batch, for_loss=True)
+    target = fixed["masses"][:, 1:]
+    family = covered.family
+    off_target = target + 0.3 * (~fixed["valid"][:, 1:]).float()
+    assert family.error(off_target, target, "abs", valid[:, 1:]).item() == 0.0
+    assert family.error(off_target, target, "abs").item() > 0.0
+    on_target = target + 0.3 * fixed["valid"][:, 1:].float()
+    assert family.error(on_target, target, "abs", valid[:, 1:]).item() == pytest.approx(0.3)
+    with pytest.raises(ValueError, match="loss_cells"):
+        PredictorModule("prednet", SMALL_NETWORKS["prednet"], loss_cells="some")
+
+
+def test_covered_layer0_errors_are_the_networks_own_over_every_cell():
+    """Mode 1's layer-0 errors over the covered cells: over all cells they are PredNet's own
+    ``errors[..., 0]``; a prediction error only outside the covered cells costs nothing."""
+    from dynocc.lit.forecasters.prednet import layer0_errors
+    from dynocc.models.prednet import PredNet
+
+    torch.manual_seed(0)
+    frames = torch.rand(2, 5, 2, 16, 16) * 0.5
+    out = PredNet(stack_sizes=[2, 4]).eval()(frames)
+    everywhere = torch.ones(2, 5, 1, 16, 16, dtype=torch.bool)
+    np.testing.assert_allclose(
+        layer0_errors(out["predictions"], frames, everywhere).detach().numpy(),
+        out["errors"][..., :1].detach().numpy(),
+        rtol=1e-5,
+        atol=1e-7,
+    )
+    assert layer0_errors(out["predictions"], frames, None) is None
+    valid = torch.zeros_like(everywhere)
+    valid[..., :8, :] = True
+    shifted = frames.clone()
+    shifted[..., 8:, :] += 0.4
+    np.testing.assert_allclose(
+        layer0_errors(out["predictions"], shifted, valid).detach().numpy(),
+        layer0_errors(out["predictions"], frames, valid).detach().numpy(),
+    )
+
+
+def test_reference_footprints_follow_the_ego_through_the_fixed_frame():
+    """The ego footprint of a frame 3 m behind the reference lies 9 rows behind the
+    reference's own footprint (rows run from +x to -x); the reference's is the mask."""
+    ego = torch.from_numpy(ego_footprint_mask(SPEC))
+    poses = torch.tensor(np.stack([_pose(-3.0, 0.0, 0.0), _pose(0.0, 0.0, 0.0)]))[None]
+    footprints = reference_footprints(poses, 1, ego, SPEC.resolution_m)
+    assert torch.equal(footprints[0, 1, 0], ego)
+    assert torch.equal(footprints[0, 0, 0], torch.roll(ego, 9, dims=0))
+
+
+def test_a_learned_footprint_starts_as_the_baseline_and_can_free_the_cells_the_ego_leaves():
+    """``footprint="learned"``: untrained (``vacated_masses`` None), the model is still the
+    static-world baseline (its residual base is vacuous on the footprint, what the baseline
+    forces); the prediction on the footprint moves out with the rest, so free starting
+    masses there free the trail behind the ego, which the vacuous rule keeps unknown."""
+    masses, poses, batch = _window_batch(seed=7)
+    ego = ego_footprint_mask(SPEC)
+    learned = PredictorModule(
+        "prednet",
+        SMALL_NETWORKS["prednet"],
+        observed=4,
+        ego_motion="compensated",
+        outside_fill="border",
+        footprint="learned",
+    ).eval()
+    with torch.no_grad():
+        start = learned.predict_future(batch).numpy()
+    np.testing.assert_allclose(
+        start,
+        constant_velocity_last_frame(masses, poses, 4, ego_mask=ego, outside="border"),
+        atol=1e-5,
+    )
+    # Starting from free masses on the cells the ego leaves, the zero head keeps them.
+    learned.hparams["vacated_masses"] = (0.0, 0.99)
+    with torch.no_grad():
+        freed = learned.predict_future(batch).numpy()
+    cv = constant_velocity_poses(poses, 4)
+    marker = np.stack([ego.astype(np.float64), np.zeros(SPEC.shape)])
+    for b in range(len(masses)):
+        trail = warp_masses(marker, relative_se2_numpy(cv[b, 3], cv[b, -1]), SPEC)[0] > 0.999
+        trail &= ~ego
+        assert trail.sum() > 10
+        np.testing.assert_allclose(freed[b, -1][1][trail], 0.99, atol=1e-5)
+        assert (freed[b, -1][0][trail] == 0).all() and (start[b, -1][1][trail] == 0).all()
+        np.testing.assert_allclose(freed[b, -1][:, ego], masses[b, 3][:, ego], atol=1e-6)
+    with pytest.raises(ValueError, match="footprint"):
+        PredictorModule("prednet", SMALL_NETWORKS["prednet"], footprint="some")

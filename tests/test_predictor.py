@@ -69,6 +69,54 @@ def store(tmp_path_factory) -> Path:
     return root
 
 
+def test_the_dataset_gives_the_coverage_of_the_whole_grid_before_the_crop(tmp_path):
+    """``fixed_valid``: where each frame's grid reaches into the reference frame's, on the
+    whole grid, then cropped like every other tensor of the window."""
+    from dynocc.grids import GridSpec
+    from dynocc.grids.raytrace import ego_footprint_mask
+    from dynocc.lit.ego_frame import reference_coverage, reference_footprints
+
+    segment = make_segment("drive", FRAMES, True, np.random.default_rng(1))
+    segment.poses[:, 0, 3] = 0.8 * np.arange(FRAMES)  # 8 m/s along x
+    write_segment_grids(tmp_path / "segments" / "drive.npz", segment)
+    entry = {"name": "drive", "file": "segments/drive.npz", "frames": FRAMES, "split": "train"}
+    write_manifest(tmp_path / "manifest.json", [entry])
+    item = SequenceDataset(tmp_path, "train", window=T, mask_source="gt", reference_frame=3)[0]
+    ego = torch.from_numpy(ego_footprint_mask(GridSpec(size=SIZE, resolution_m=1 / 3)))
+    expected = reference_coverage(item["poses"][None], 3, SIZE, 1 / 3, ego)[0]
+    assert torch.equal(item["fixed_valid"], expected)
+    footprints = reference_footprints(item["poses"][None], 3, ego, 1 / 3)[0]
+    assert torch.equal(item["fixed_footprint"], footprints) and torch.equal(footprints[3, 0], ego)
+    inside = reference_coverage(item["poses"][None], 3, SIZE, 1 / 3)[0]
+    assert inside[3].all() and not inside[-1].all() and not inside[0].all()
+    torch.manual_seed(4)
+    cropped = SequenceDataset(
+        tmp_path, "train", window=T, mask_source="gt", reference_frame=3, crop_cells=16
+    )[0]
+    torch.manual_seed(4)
+    top, left = int(torch.randint(0, SIZE - 15, ())), int(torch.randint(0, SIZE - 15, ()))
+    for key, whole in (("fixed_valid", expected), ("fixed_footprint", footprints)):
+        assert torch.equal(cropped[key], whole[..., top : top + 16, left : left + 16])
+    # The starting masses of the cells the ego leaves: the mean of the covered targets on the
+    # reference footprint after the reference frame, over whole grids of every window.
+    dataset = SequenceDataset(
+        tmp_path, "train", window=T, mask_source="gt", reference_frame=3, crop_cells=16
+    )
+    total, cells = torch.zeros(2, dtype=torch.float64), 0
+    for index in range(len(dataset)):
+        whole = dataset.item(index, crop=False)
+        assert whole["masses"].shape[-1] == SIZE
+        vacated = whole["fixed_valid"][4:, 0] & ego
+        total += whole["fixed_masses"][4:].permute(1, 0, 2, 3)[:, vacated].double().sum(1)
+        cells += int(vacated.sum())
+    assert cells > 0
+    estimate = dataset.vacated_footprint_masses(4)
+    np.testing.assert_allclose(estimate, (total / cells).numpy(), atol=1e-6)
+    assert 0.6 < estimate[1] < 0.66, "the segment's free background (m_F 0.6 to 0.65)"
+    with pytest.raises(ValueError, match="reference_frame"):
+        dataset.vacated_footprint_masses(6)
+
+
 def first_batch(store: Path, split: str = "train", batch: int = 2) -> dict:
     data = SequenceDataset(store, split, window=T, require_dynamic=True)
     return next(iter(torch.utils.data.DataLoader(data, batch_size=batch)))

@@ -151,8 +151,10 @@ def test_streamed_forecasts_equal_evaluate(cfg, segments, name):
         inside[8:-8, 8:-8] = True  # away from the border, where cells enter vacuous
         for j, pose in enumerate(record.future_poses):
             if forecaster.predictor.compensated:  # current (fixed) frame -> frame j
-                footprint = forecaster._ego_mask  # vacuous before the warp, the ego's after
-                source = np.where(footprint, 0.0, record.future[j])
+                # the ego's after the warp; vacuous before it unless the model learned it
+                footprint = forecaster._ego_mask
+                vacate = footprint & (not forecaster.predictor.learned_footprint)
+                source = np.where(vacate, 0.0, record.future[j])
                 outside = forecaster.predictor.hparams.outside_fill  # the fill too, everywhere
                 moved = warp_masses(source, relative_se2(record.pose, pose), spec, outside=outside)
                 keep = ~footprint

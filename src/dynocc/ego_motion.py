@@ -14,6 +14,15 @@
   hold where the last observed grid does not reach (the ego drives into unseen space):
   ``vacuous`` (zero mass, unknown) or ``border`` (the fixed frame's border cells extended
   outward, :func:`dynocc.grids.warp.warp_masses`); also the ``*_border`` baselines.
+* ``LOSS_CELLS``: ``predictor.loss_cells``, where a compensated model's losses are taken
+  in its fixed frame: ``covered`` (only the cells each target frame's grid covers) or
+  ``all`` (every cell, also those a warped target leaves vacuous because that frame never
+  looked there; the behaviour before this option).
+* ``FOOTPRINT_MODES``: ``predictor.footprint``, what a compensated model predicts in the
+  cells the ego occupies at the last observed frame, which it leaves as it drives on:
+  ``vacuous`` (forced unknown before the output warp, as the eOGM filter forgets the
+  previous footprint; models trained before this option) or ``learned`` (the residual
+  base there is vacuous, and the network learns what the cells become).
 * ``PLANNED_SUFFIX``: ``evaluate`` reports a compensated model ``<name>`` twice, with
   constant-velocity poses as ``<name>`` and with recorded poses as ``<name>_planned``.
 """
@@ -22,11 +31,15 @@ EGO_MOTION_MODES = ("implicit", "compensated")
 FUTURE_POSE_SOURCES = ("constant_velocity", "recorded")
 PREDICTOR_OUTPUTS = ("direct", "residual")
 OUTSIDE_FILLS = ("vacuous", "border")
+LOSS_CELLS = ("covered", "all")
+FOOTPRINT_MODES = ("learned", "vacuous")
 PLANNED_SUFFIX = "_planned"
 
 __all__ = [
     "EGO_MOTION_MODES",
+    "FOOTPRINT_MODES",
     "FUTURE_POSE_SOURCES",
+    "LOSS_CELLS",
     "OUTSIDE_FILLS",
     "PLANNED_SUFFIX",
     "PREDICTOR_OUTPUTS",

@@ -11,7 +11,9 @@ from typing import Any
 from dynocc.config.checks import require as _require
 from dynocc.ego_motion import (
     EGO_MOTION_MODES,
+    FOOTPRINT_MODES,
     FUTURE_POSE_SOURCES,
+    LOSS_CELLS,
     OUTSIDE_FILLS,
     PREDICTOR_OUTPUTS,
 )
@@ -185,6 +187,8 @@ class PredictorConfig:
     output: str = "residual"
     future_poses: str = "constant_velocity"
     outside_fill: str = "border"
+    loss_cells: str = "covered"
+    footprint: str = "learned"
     name: str = "double_prong_predicted"
     checkpoint_root: str = "${paths.models}/predictor"
     metrics_dir: str = "${paths.metrics}/predictor"
@@ -242,6 +246,18 @@ class PredictorConfig:
             "predictor.outside_fill",
             self.outside_fill,
             f"one of {list(OUTSIDE_FILLS)}",
+        )
+        _require(
+            self.loss_cells in LOSS_CELLS,
+            "predictor.loss_cells",
+            self.loss_cells,
+            f"one of {list(LOSS_CELLS)}",
+        )
+        _require(
+            self.footprint in FOOTPRINT_MODES,
+            "predictor.footprint",
+            self.footprint,
+            f"one of {list(FOOTPRINT_MODES)}",
         )
         _require(
             bool(self.name) and "/" not in self.name,

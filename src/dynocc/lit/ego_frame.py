@@ -32,7 +32,9 @@ from torch import nn
 
 from dynocc.ego_motion import (
     EGO_MOTION_MODES,
+    FOOTPRINT_MODES,
     FUTURE_POSE_SOURCES,
+    LOSS_CELLS,
     OUTSIDE_FILLS,
     PREDICTOR_OUTPUTS,
 )
@@ -83,23 +85,25 @@ def warp(
         )
     size = grids.shape[-1]
     half = size * resolution_m / 2.0
-    centres = (
-        half - (torch.arange(size, dtype=torch.float64, device=grids.device) + 0.5) * resolution_m
-    )
-    x, y = torch.meshgrid(centres, centres, indexing="ij")  # (H, W) target cell centres
+    # In grid_sample's normalised coordinates (align_corners=False) a target cell centre is
+    # (xn, yn) = (-y / half, -x / half), and the source point of the inverse mapping
+    # p_s = R^-1 p - R^-1 t is affine in it: one theta per frame for affine_grid, in
+    # float64 (cell centres stay exact, so the identity is exact in float32 too).
     t = transform_to_from.to(device=grids.device, dtype=torch.float64)
     rotation_inv = t[:, :2, :2].transpose(-1, -2)
-    offset = -(rotation_inv @ t[:, :2, 2:3])[..., 0]  # (N, 2)
-    xs = rotation_inv[:, 0, 0, None, None] * x + rotation_inv[:, 0, 1, None, None] * y
-    ys = rotation_inv[:, 1, 0, None, None] * x + rotation_inv[:, 1, 1, None, None] * y
-    xs = xs + offset[:, 0, None, None]
-    ys = ys + offset[:, 1, None, None]
-    u = (half - xs) / resolution_m  # rows, continuous (cell k spans [k, k + 1))
-    v = (half - ys) / resolution_m
+    offset = -(rotation_inv @ t[:, :2, 2:3])[..., 0]  # (N, 2), metres
+    theta = torch.stack(
+        [
+            torch.stack([rotation_inv[:, 1, 1], rotation_inv[:, 1, 0], -offset[:, 1] / half], -1),
+            torch.stack([rotation_inv[:, 0, 1], rotation_inv[:, 0, 0], -offset[:, 0] / half], -1),
+        ],
+        dim=1,
+    )  # (N, 2, 3)
+    shape = [grids.shape[0], 1, size, size]
+    sample = F.affine_grid(theta, shape, align_corners=False)  # (N, H, W, 2), float64
     if mode == "nearest":  # the floor rule of GridSpec.cell_of, not grid_sample's rounding
-        u, v = torch.floor(u) + 0.5, torch.floor(v) + 0.5
-    # align_corners=False: pixel k's centre sits at normalised (2k + 1) / size - 1.
-    sample = torch.stack([2.0 * v / size - 1.0, 2.0 * u / size - 1.0], dim=-1)
+        cells = (sample + 1.0) * (size / 2.0)  # continuous (column, row): cell k spans [k, k + 1)
+        sample = (torch.floor(cells) + 0.5) * (2.0 / size) - 1.0
     out = F.grid_sample(
         grids,
         sample.to(grids.dtype),
@@ -141,6 +145,77 @@ def to_reference_frame(
     return _frames_warp(frames, transforms, resolution_m, mode)
 
 
+#: A fixed-frame cell is covered by a frame when the bilinear weights of its sources inside
+#: that frame's grid sum to 1 (up to float32 rounding).
+COVERED_FROM = 1.0 - 1e-5
+
+
+def reference_coverage(
+    poses: torch.Tensor,
+    reference: int,
+    size: int,
+    resolution_m: float,
+    ego_mask: torch.Tensor | None = None,
+) -> torch.Tensor:
+    """``(B, T, 1, H, W)`` bool: the cells of frame ``reference``'s vehicle frame that frame
+    ``t``'s grid covers (every bilinear source of :func:`to_reference_frame` inside it), from
+    ``poses (B, T, 4, 4)``. Outside, a warped frame is vacuous because that frame never
+    looked there, not because the world is unknown: a loss in the fixed frame leaves those
+    cells out (``predictor.loss_cells: covered``). ``ego_mask (H, W)`` given: frame ``t``'s
+    own ego footprint there (:func:`reference_footprints`) is left out too, since every
+    future footprint is the ego and is never scored."""
+    batch, frames = poses.shape[:2]
+    ones = torch.ones((batch, frames, 1, size, size), device=poses.device)
+    covered = to_reference_frame(ones, poses, reference, resolution_m) >= COVERED_FROM
+    if ego_mask is not None:
+        covered = covered & ~reference_footprints(poses, reference, ego_mask, resolution_m)
+    return covered
+
+
+def window_in_reference_frame(
+    masses: torch.Tensor,
+    masks: dict[str, torch.Tensor],
+    poses: torch.Tensor,
+    reference: int,
+    resolution_m: float,
+    ego_mask: torch.Tensor,
+) -> dict[str, torch.Tensor]:
+    """A window in the vehicle frame of its frame ``reference``, in two warps: ``masses``
+    ``(B, T, 2, H, W)`` (bilinear) and each of ``masks`` ``(B, T, 1, H, W)`` (nearest) as
+    :func:`to_reference_frame`, ``"footprint"`` as :func:`reference_footprints` and
+    ``"valid"`` as :func:`reference_coverage` with ``ego_mask``; masses and masks of the
+    masses' floating dtype."""
+    dtype = masses.dtype if masses.is_floating_point() else torch.float32
+    shape = (*masses.shape[:2], 1, *masses.shape[-2:])
+    ones = torch.ones(shape, dtype=dtype, device=masses.device)
+    smooth = to_reference_frame(
+        torch.cat([masses.to(dtype), ones], dim=2), poses, reference, resolution_m
+    )
+    footprint = torch.as_tensor(ego_mask, device=masses.device).to(dtype)
+    names = list(masks)
+    stacked = torch.cat(
+        [masks[name].to(dtype) for name in names] + [footprint.expand(shape)], dim=2
+    )
+    nearest = to_reference_frame(stacked, poses, reference, resolution_m, "nearest")
+    out = {"masses": smooth[:, :, :2]}
+    out.update({name: nearest[:, :, i : i + 1] for i, name in enumerate(names)})
+    out["footprint"] = nearest[:, :, -1:] > 0.5
+    out["valid"] = (smooth[:, :, 2:] >= COVERED_FROM) & ~out["footprint"]
+    return out
+
+
+def reference_footprints(
+    poses: torch.Tensor, reference: int, ego_mask: torch.Tensor, resolution_m: float
+) -> torch.Tensor:
+    """``(B, T, 1, H, W)`` bool: the ego footprint ``ego_mask (H, W)`` of each frame ``t`` of
+    a window, in the vehicle frame of frame ``reference`` (nearest cell; frame
+    ``reference``'s own is ``ego_mask``), from ``poses (B, T, 4, 4)``."""
+    batch, frames = poses.shape[:2]
+    mask = torch.as_tensor(ego_mask, device=poses.device).to(torch.float64)
+    marker = mask.expand(batch, frames, 1, *mask.shape).contiguous()
+    return to_reference_frame(marker, poses, reference, resolution_m, "nearest") > 0.5
+
+
 def future_poses(poses: torch.Tensor, observed: int, source: str) -> torch.Tensor:
     """``(B, T, 4, 4)`` float64 poses of a window whose future ones come from ``source``:
     ``"recorded"``, the window's own poses; ``"constant_velocity"``,
@@ -163,6 +238,7 @@ def from_reference_frame(
     ego_mask: torch.Tensor | None = None,
     last_observed: torch.Tensor | None = None,
     outside: str = "vacuous",
+    vacate_footprint: bool = True,
 ) -> torch.Tensor:
     """Predictions ``(B, T - observed, C, H, W)`` in the vehicle frame of frame
     ``observed - 1`` warped into the vehicle frame of each future frame ``observed .. T-1``
@@ -171,16 +247,18 @@ def from_reference_frame(
     ``outside``: what future cells beyond the fixed frame's grid get, ``"vacuous"`` or
     ``"border"`` (its border cells extended; :data:`dynocc.ego_motion.OUTSIDE_FILLS`).
 
-    ``ego_mask (H, W)`` bool and ``last_observed (B, C, H, W)`` given: the footprint cells
-    are vacuous before the warp (where the ego was is no observation) and every future
-    frame's footprint takes the last observed frame's masses (the ego is always there), as
-    :func:`dynocc.metrics.baselines.ego_compensated_last_frame` does.
+    ``ego_mask (H, W)`` bool and ``last_observed (B, C, H, W)`` given: every future
+    frame's footprint takes the last observed frame's masses (the ego is always there), and
+    with ``vacate_footprint`` (default) the footprint cells of ``predicted`` are vacuous
+    before the warp (where the ego was is no observation), as
+    :func:`dynocc.metrics.baselines.ego_compensated_last_frame` does; without it, what
+    ``predicted`` holds there moves out with the rest (``predictor.footprint: learned``).
     """
     k = int(observed)
     reference = poses[:, k - 1 : k].expand(-1, predicted.shape[1], -1, -1)
     transforms = relative_se2(reference, poses[:, k:])
     mask = None if ego_mask is None or last_observed is None else ego_mask.to(predicted.device)
-    if mask is not None:
+    if mask is not None and vacate_footprint:
         predicted = torch.where(mask, torch.zeros((), dtype=predicted.dtype), predicted)
     out = _frames_warp(predicted, transforms, resolution_m, "bilinear", outside)
     if mask is not None:
@@ -230,14 +308,20 @@ class ResidualMassHead(nn.Module):
 
 
 __all__ = [
+    "COVERED_FROM",
     "EGO_MOTION_MODES",
+    "FOOTPRINT_MODES",
     "FUTURE_POSE_SOURCES",
+    "LOSS_CELLS",
     "OUTSIDE_FILLS",
     "PREDICTOR_OUTPUTS",
     "ResidualMassHead",
     "from_reference_frame",
     "future_poses",
     "into_frame",
+    "reference_coverage",
+    "reference_footprints",
+    "window_in_reference_frame",
     "relative_se2",
     "to_reference_frame",
     "valid_masses",

@@ -28,14 +28,18 @@ import torch
 from dynocc.grids import EGO_FOOTPRINT_X_M, EGO_FOOTPRINT_Y_M
 from dynocc.lit.ego_frame import (
     EGO_MOTION_MODES,
+    FOOTPRINT_MODES,
     FUTURE_POSE_SOURCES,
+    LOSS_CELLS,
     OUTSIDE_FILLS,
     PREDICTOR_OUTPUTS,
     ResidualMassHead,
     from_reference_frame,
     future_poses,
     into_frame,
-    to_reference_frame,
+    reference_coverage,
+    reference_footprints,
+    window_in_reference_frame,
 )
 from dynocc.lit.forecasters import ForecasterFamily, family_class, family_names
 from dynocc.lit.forecasting import OccupancyForecaster
@@ -81,6 +85,22 @@ class PredictorModule(OccupancyForecaster):
             (the fixed-frame prediction's border cells extended outward;
             :data:`dynocc.ego_motion.OUTSIDE_FILLS`). A rule of the output warp, not
             learned: the losses are computed in the fixed frame.
+        loss_cells: where a compensated model's losses count in its fixed frame:
+            ``"covered"`` (the cells each target frame's grid covers,
+            :func:`dynocc.lit.ego_frame.reference_coverage`; outside, a warped target is
+            vacuous only because that frame never looked there) or ``"all"`` (every cell;
+            models trained before this option). Implicit models count every cell. Each
+            target frame's own ego footprint is left out under ``covered`` (never scored).
+        footprint: a compensated model's cells of the ego footprint at the last observed
+            frame, which the ego leaves as it drives on: ``"vacuous"`` (forced unknown
+            before the output warp, as the baselines do; models trained before this
+            option) or ``"learned"`` (the residual base of frame ``t`` on frame ``t - 1``'s
+            footprint is ``vacated_masses``, and the network's prediction there moves out
+            with the rest).
+        vacated_masses: ``(m_O, m_F)`` of that base under ``footprint="learned"``; the
+            stage estimates it from the training windows
+            (:meth:`dynocc.lit.predictor_data.SequenceDataset.vacated_footprint_masses`).
+            None: ``(0, 0)``, vacuous, which makes an untrained model the baseline.
         resolution_m, ego_x_m, ego_y_m: the grid resolution (metres per cell) and the ego
             footprint (vehicle frame, metres) of the compensated warps.
         window: frames per training window (observed + predicted); recorded so that an
@@ -110,6 +130,9 @@ class PredictorModule(OccupancyForecaster):
         ego_motion: str = "implicit",
         future_poses: str = "constant_velocity",
         outside_fill: str = "vacuous",
+        loss_cells: str = "all",
+        footprint: str = "vacuous",
+        vacated_masses: tuple[float, float] | None = None,
         resolution_m: float = 1.0 / 3.0,
         ego_x_m: tuple[float, float] = EGO_FOOTPRINT_X_M,
         ego_y_m: tuple[float, float] = EGO_FOOTPRINT_Y_M,
@@ -134,6 +157,10 @@ class PredictorModule(OccupancyForecaster):
             raise ValueError(f"output must be one of {PREDICTOR_OUTPUTS}, got {output!r}")
         if outside_fill not in OUTSIDE_FILLS:
             raise ValueError(f"outside_fill must be one of {OUTSIDE_FILLS}, got {outside_fill!r}")
+        if loss_cells not in LOSS_CELLS:
+            raise ValueError(f"loss_cells must be one of {LOSS_CELLS}, got {loss_cells!r}")
+        if footprint not in FOOTPRINT_MODES:
+            raise ValueError(f"footprint must be one of {FOOTPRINT_MODES}, got {footprint!r}")
         model_kwargs = dict(model_kwargs or {})
         self.save_hyperparameters()
         self.hparams["model_kwargs"] = model_kwargs
@@ -188,21 +215,47 @@ class PredictorModule(OccupancyForecaster):
 
     # -- forward
 
-    def network_batch(self, batch: dict) -> dict:
+    @property
+    def learned_footprint(self) -> bool:
+        """Whether a compensated model learns what its vacated footprint cells become."""
+        return self.compensated and self.hparams.get("footprint", "vacuous") == "learned"
+
+    def network_batch(self, batch: dict, for_loss: bool = False) -> dict:
         """The batch the family's network sees: ``batch`` itself (implicit), or its masses
         and masks warped into the vehicle frame of frame ``observed - 1`` with the recorded
         poses (compensated; the dataset's ``fixed_*`` tensors when it made them, which it
-        does before cropping)."""
+        does before cropping), with ``footprint (B, T, 1, H, W)`` bool, each frame's ego
+        footprint there (``footprint="learned"``). ``for_loss`` under
+        ``loss_cells="covered"``: with ``valid (B, T, 1, H, W)`` bool, the cells the losses
+        count (the dataset's ``fixed_valid``, or :func:`reference_coverage` of the poses)."""
         if not self.compensated:
             return batch
+        reference, res = int(self.hparams.observed) - 1, float(self.hparams.resolution_m)
+        poses, size = batch["poses"], batch["masses"].shape[-1]
+        ego = self._ego_mask(size).to(poses.device)
         if "fixed_masses" in batch:
             fixed = {key: batch[f"fixed_{key}"] for key in ("masses", "mask", "true_mask")}
         else:
-            reference, res = int(self.hparams.observed) - 1, float(self.hparams.resolution_m)
-            poses = batch["poses"]
-            fixed = {"masses": to_reference_frame(batch["masses"], poses, reference, res)}
-            for key in ("mask", "true_mask"):
-                fixed[key] = to_reference_frame(batch[key], poses, reference, res, "nearest")
+            masks = {key: batch[key] for key in ("mask", "true_mask")}
+            made = window_in_reference_frame(batch["masses"], masks, poses, reference, res, ego)
+            batch = {**batch, **{f"fixed_{key}": value for key, value in made.items()}}
+            fixed = {key: made[key] for key in ("masses", "mask", "true_mask")}
+
+        def whole_grid(key: str, make) -> torch.Tensor:
+            if f"fixed_{key}" in batch:
+                return batch[f"fixed_{key}"]
+            if fixed["masses"].shape[-1] != size:
+                raise KeyError(f"a cropped compensated batch needs its fixed_{key}")
+            return make()
+
+        if self.learned_footprint:
+            fixed["footprint"] = whole_grid(
+                "footprint", lambda: reference_footprints(poses, reference, ego, res)
+            )
+        if for_loss and self.hparams.get("loss_cells", "all") == "covered":
+            fixed["valid"] = whole_grid(
+                "valid", lambda: reference_coverage(poses, reference, size, res, ego)
+            )
         return {**batch, **fixed}
 
     def residual_output(
@@ -211,11 +264,17 @@ class PredictorModule(OccupancyForecaster):
         """A family's raw prediction ``(B, F, 2, H, W)`` of frames ``first .. first+F-1`` as
         the model's output: unchanged (``output="direct"``), or through the residual head over the
         latest real frame the network has seen, ``masses[min(t - 1, observed - 1)]`` of the
-        network batch (``output="residual"``)."""
+        network batch (``output="residual"``), ``vacated_masses`` on that frame's ego
+        footprint with ``footprint="learned"``."""
         if self.residual_head is None:
             return predicted
         frames = torch.arange(first, first + predicted.shape[1], device=predicted.device)
-        base = batch["masses"][:, (frames - 1).clamp(max=observed - 1)]
+        source = (frames - 1).clamp(max=observed - 1)
+        base = batch["masses"][:, source]
+        if self.learned_footprint:
+            vacated = torch.tensor(self.hparams.get("vacated_masses") or (0.0, 0.0))
+            vacated = vacated.to(device=base.device, dtype=base.dtype).view(2, 1, 1)
+            base = torch.where(batch["footprint"][:, source], vacated, base)
         return self.residual_head(predicted, base)
 
     def _ego_mask(self, size: int) -> torch.Tensor:
@@ -268,6 +327,7 @@ class PredictorModule(OccupancyForecaster):
             self._ego_mask(predicted.shape[-1]),
             batch["masses"][:, k - 1],
             outside=str(self.hparams.outside_fill),
+            vacate_footprint=not self.learned_footprint,
         )
         return own, predicted if in_current_frame else None, poses
 
@@ -275,7 +335,7 @@ class PredictorModule(OccupancyForecaster):
         """``(loss, parts)`` of the mode (the family's, on :meth:`network_batch`: in the
         fixed frame for a compensated model). ``training``: a family may use scheduled
         sampling in mode 2; otherwise it never teacher-forces."""
-        batch = self.network_batch(batch)
+        batch = self.network_batch(batch, for_loss=True)
         if self.hparams.mode == 1:
             return self.family.mode1_loss(self, batch)
         return self.family.mode2_loss(self, batch, training)

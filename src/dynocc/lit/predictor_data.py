@@ -14,7 +14,11 @@ Items (one item = one window of ``T`` consecutive frames of one segment)
     * With ``reference_frame`` set (compensated ego motion): ``fixed_masses``,
       ``fixed_mask``, ``fixed_true_mask``, the same warped into the vehicle frame of the
       window's frame ``reference_frame`` (:func:`dynocc.lit.ego_frame.to_reference_frame`,
-      recorded poses), computed on the whole grid before any crop.
+      recorded poses), computed on the whole grid before any crop, ``fixed_footprint
+      (T, 1, H, W)`` bool, each frame's ego footprint there
+      (:func:`dynocc.lit.ego_frame.reference_footprints`), and ``fixed_valid (T, 1, H, W)``
+      bool, the cells of that frame each frame's grid covers, less its footprint
+      (:func:`dynocc.lit.ego_frame.reference_coverage`).
 
 Windows start every ``stride`` frames (default 1 for ``train``, ``window`` for ``val`` /
 ``test``: non-overlapping evaluation windows, as the paper's metrics).
@@ -29,8 +33,10 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
+from dynocc.grids import EGO_FOOTPRINT_X_M, EGO_FOOTPRINT_Y_M, GridSpec
+from dynocc.grids.raytrace import ego_footprint_mask
 from dynocc.lit.data import SplitDataModule
-from dynocc.lit.ego_frame import to_reference_frame
+from dynocc.lit.ego_frame import window_in_reference_frame
 from dynocc.store.datasets import SegmentCache, frames_with_dynamic, seeded_subset, split_segments
 from dynocc.store.grids import read_segment_grids
 from dynocc.store.masks import MASK_SOURCES, read_segment_masks
@@ -58,6 +64,7 @@ class SequenceDataset(Dataset):
         reference_frame: add the ``fixed_*`` tensors in the vehicle frame of this frame of
             the window (``observed - 1``); None: do not.
         resolution_m: grid resolution of those warps, metres per cell.
+        ego_x_m, ego_y_m: the ego footprint (vehicle frame, metres) of ``fixed_footprint``.
     """
 
     def __init__(
@@ -75,6 +82,8 @@ class SequenceDataset(Dataset):
         crop_cells: int | None = None,
         reference_frame: int | None = None,
         resolution_m: float = 1.0 / 3.0,
+        ego_x_m: tuple[float, float] = EGO_FOOTPRINT_X_M,
+        ego_y_m: tuple[float, float] = EGO_FOOTPRINT_Y_M,
     ):
         mask_source = mask_source or "none"  # None: the model reads no mask
         if mask_source not in MASK_SOURCES:
@@ -100,6 +109,8 @@ class SequenceDataset(Dataset):
             )
         self.reference_frame = reference_frame
         self.resolution_m = float(resolution_m)
+        self.ego_x_m, self.ego_y_m = tuple(ego_x_m), tuple(ego_y_m)
+        self._vacated: dict[int, tuple[float, float]] = {}
         entries, self.files, self.names = split_segments(self.store_dir, split)
         index: list[tuple[int, int]] = []
         for segment, (entry, path) in enumerate(zip(entries, self.files)):
@@ -128,12 +139,47 @@ class SequenceDataset(Dataset):
             mask = read_segment_masks(self.masks_dir, self.names[segment], true_mask.shape)
         return grids.eogm, true_mask, mask, grids.poses
 
+    def _ego_mask(self, size: int) -> torch.Tensor:
+        spec = GridSpec(size=size, resolution_m=self.resolution_m)
+        return torch.from_numpy(ego_footprint_mask(spec, self.ego_x_m, self.ego_y_m))
+
     def __getitem__(self, index: int) -> dict[str, Any]:
+        return self.item(index)
+
+    def vacated_footprint_masses(self, observed: int) -> tuple[float, float]:
+        """``(m_O, m_F)``, the mean masses the windows' frames ``observed ..`` hold on the
+        cells of frame ``observed - 1``'s ego footprint that they cover and their own
+        footprint does not (the cells the ego has left), in the fixed frame of
+        ``reference_frame = observed - 1`` over whole grids; ``(0, 0)`` (vacuous) when the
+        ego never leaves its footprint. What a compensated model with
+        ``footprint="learned"`` starts from there."""
+        if self.reference_frame != observed - 1:
+            raise ValueError(
+                f"vacated_footprint_masses needs reference_frame {observed - 1}, "
+                f"got {self.reference_frame}"
+            )
+        if observed in self._vacated:
+            return self._vacated[observed]
+        total, cells = np.zeros(2), 0
+        for index in range(len(self)):
+            item = self.item(index, crop=False)
+            ego = self._ego_mask(item["masses"].shape[-1])
+            vacated = item["fixed_valid"][observed:, 0] & ego  # (T - k, H, W)
+            masses = item["fixed_masses"][observed:].permute(1, 0, 2, 3)[:, vacated]
+            total += masses.to(torch.float64).sum(dim=1).numpy()
+            cells += int(vacated.sum())
+        mean = total / max(cells, 1)
+        self._vacated[observed] = (round(float(mean[0]), 6), round(float(mean[1]), 6))
+        return self._vacated[observed]
+
+    def item(self, index: int, crop: bool = True) -> dict[str, Any]:
+        """Window ``index`` (see the class doc); ``crop=False``: the whole grid even with
+        ``crop_cells`` set."""
         segment, start = self.index[index]
         eogm, true_mask, mask, poses = self._segments[segment]
         frames = slice(start, start + self.window)
         rows = cols = slice(None)
-        if self.crop_cells is not None:
+        if self.crop_cells is not None and crop:
             height, width = eogm.shape[-2:]
             if self.crop_cells > min(height, width):
                 raise ValueError(
@@ -149,14 +195,15 @@ class SequenceDataset(Dataset):
         }
         window_poses = torch.from_numpy(np.ascontiguousarray(poses[frames], dtype=np.float64))
         if self.reference_frame is not None:
-            for key in ("masses", "mask", "true_mask"):
-                window[f"fixed_{key}"] = to_reference_frame(
-                    window[key][None],
-                    window_poses[None],
-                    self.reference_frame,
-                    self.resolution_m,
-                    "bilinear" if key == "masses" else "nearest",
-                )[0]
+            fixed = window_in_reference_frame(
+                window["masses"][None],
+                {"mask": window["mask"][None], "true_mask": window["true_mask"][None]},
+                window_poses[None],
+                self.reference_frame,
+                self.resolution_m,
+                self._ego_mask(eogm.shape[-1]),
+            )
+            window.update({f"fixed_{key}": value[0] for key, value in fixed.items()})
         return {
             **{key: value[..., rows, cols].contiguous() for key, value in window.items()},
             "poses": window_poses,
@@ -190,8 +237,11 @@ class PredictorDataModule(SplitDataModule):
         seed: int = 0,
         reference_frame: int | None = None,
         resolution_m: float = 1.0 / 3.0,
+        ego_x_m: tuple[float, float] = EGO_FOOTPRINT_X_M,
+        ego_y_m: tuple[float, float] = EGO_FOOTPRINT_Y_M,
     ):
         super().__init__()
+        self.ego_x_m, self.ego_y_m = tuple(ego_x_m), tuple(ego_y_m)
         self.train_crop_cells = train_crop_cells
         self.reference_frame = reference_frame
         self.resolution_m = resolution_m
@@ -224,6 +274,8 @@ class PredictorDataModule(SplitDataModule):
                 crop_cells=self.train_crop_cells if train else None,
                 reference_frame=self.reference_frame,
                 resolution_m=self.resolution_m,
+                ego_x_m=self.ego_x_m,
+                ego_y_m=self.ego_y_m,
             )
         return self.datasets[split]
 

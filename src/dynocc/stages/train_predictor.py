@@ -134,10 +134,27 @@ def build_datamodule(cfg: DictConfig) -> PredictorDataModule:
         seed=cfg.seed,
         reference_frame=pred.observed - 1 if pred.ego_motion == "compensated" else None,
         resolution_m=cfg.grid.resolution_m,
+        ego_x_m=tuple(cfg.grid.ego_footprint_x_m),
+        ego_y_m=tuple(cfg.grid.ego_footprint_y_m),
     )
 
 
-def build_module(cfg: DictConfig, mode: int) -> PredictorModule:
+def vacated_masses(cfg: DictConfig, datamodule: PredictorDataModule | None):
+    """The masses a compensated model with ``predictor.footprint: learned`` starts from on
+    the cells the ego leaves: their mean over the training windows (None otherwise)."""
+    pred = cfg.predictor
+    if datamodule is None or pred.ego_motion != "compensated" or pred.footprint != "learned":
+        return None
+    masses = datamodule.dataset("train").vacated_footprint_masses(int(pred.observed))
+    log.info("predictor %s: the cells the ego leaves start at (m_O, m_F) = %s", pred.name, masses)
+    return masses
+
+
+def build_module(
+    cfg: DictConfig, mode: int, datamodule: PredictorDataModule | None = None
+) -> PredictorModule:
+    """The module of ``cfg.predictor`` for ``mode``; with the training ``datamodule``, the
+    data-derived starting masses of the vacated footprint (:func:`vacated_masses`)."""
     pred = cfg.predictor
     settings = pred.mode1 if mode == 1 else pred.mode2
     return PredictorModule(
@@ -157,6 +174,9 @@ def build_module(cfg: DictConfig, mode: int) -> PredictorModule:
         output=pred.output,
         future_poses=pred.future_poses,
         outside_fill=pred.outside_fill,
+        loss_cells=pred.loss_cells,
+        footprint=pred.footprint,
+        vacated_masses=vacated_masses(cfg, datamodule),
         resolution_m=cfg.grid.resolution_m,
         ego_x_m=tuple(cfg.grid.ego_footprint_x_m),
         ego_y_m=tuple(cfg.grid.ego_footprint_y_m),
@@ -188,7 +208,7 @@ def _train_mode(
     resuming = pred.resume and resume.exists()
     if resuming:  # refuse a crafted, corrupt or foreign file before Lightning reads it
         check_resumable(resume, fingerprint, "predictor.resume")
-    module = build_module(cfg, mode)
+    module = build_module(cfg, mode, datamodule)
     if init is not None and not resuming:
         module.load_model_weights(init)
     best = ModelCheckpoint(

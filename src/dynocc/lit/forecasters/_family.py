@@ -16,18 +16,37 @@ Batch = dict[str, Any]
 LossParts = dict[str, torch.Tensor]
 
 
-def target_weighted_mean(error: torch.Tensor, target: torch.Tensor, occupied_weight: float):
+def target_weighted_mean(
+    error: torch.Tensor,
+    target: torch.Tensor,
+    occupied_weight: float,
+    valid: torch.Tensor | None = None,
+):
     """Mean of ``error (B, T, 2, H, W)`` with every cell whose ``target`` masses are
     occupied (``p >= OCCUPIED_FROM``, the Image Similarity's occupied class) weighted
     ``occupied_weight`` and the others 1 (the weights normalised to mean 1 over the batch).
     ``occupied_weight = 1``: the plain mean. Occupied cells are about 2 % of a grid, so an
-    unweighted loss can erase them at little cost."""
-    if occupied_weight == 1.0:
+    unweighted loss can erase them at little cost. ``valid (B, T, 1, H, W)`` bool: only
+    these cells count (None: all); zero, with a graph, when none is valid."""
+    if occupied_weight == 1.0 and valid is None:
         return error.mean()
-    occupied = occupancy_probability(target.detach()) >= OCCUPIED_FROM  # (B, T, H, W)
-    weights = 1.0 + (float(occupied_weight) - 1.0) * occupied.to(error.dtype)
-    weights = weights[:, :, None].expand_as(error)
-    return (error * weights).sum() / weights.sum()
+    weights = torch.ones_like(error[:, :, :1])
+    if occupied_weight != 1.0:
+        occupied = occupancy_probability(target.detach()) >= OCCUPIED_FROM  # (B, T, H, W)
+        weights = weights + (float(occupied_weight) - 1.0) * occupied[:, :, None].to(error.dtype)
+    if valid is not None:
+        weights = weights * valid.to(error.dtype)
+    weights = weights.expand_as(error)
+    total = weights.sum()
+    return (error * weights).sum() / total.clamp(min=1.0)
+
+
+def loss_cells(batch: Batch) -> torch.Tensor | None:
+    """``(B, T - 1, 1, H, W)`` bool, the cells of frames ``1 .. T-1`` the losses count: the
+    network batch's ``valid`` (a compensated model with ``predictor.loss_cells: covered``,
+    the cells each frame's grid covers in the fixed frame); None (every cell) without it."""
+    valid = batch.get("valid")
+    return None if valid is None else valid[:, 1:]
 
 
 class ForecasterFamily:
@@ -91,19 +110,27 @@ class ForecasterFamily:
             return {}
         masses = batch["masses"]
         through_head = module.residual_output(predictions[:, 1:], batch, 1, masses.shape[1])
-        return {"head": self.error(through_head, masses[:, 1:], "abs")}
+        return {"head": self.error(through_head, masses[:, 1:], "abs", loss_cells(batch))}
 
-    def error(self, predicted: torch.Tensor, target: torch.Tensor, kind: str) -> torch.Tensor:
+    def error(
+        self,
+        predicted: torch.Tensor,
+        target: torch.Tensor,
+        kind: str,
+        valid: torch.Tensor | None = None,
+    ) -> torch.Tensor:
         """The loss of predicted masses against target masses: the mean absolute (``"abs"``)
-        or squared (``"square"``) error, occupied target cells weighted
-        ``hparams.occupied_weight`` (:func:`target_weighted_mean`)."""
+        or squared (``"square"``) error over the ``valid (B, T, 1, H, W)`` cells (None: all;
+        :func:`loss_cells`), occupied target cells weighted ``hparams.occupied_weight``
+        (:func:`target_weighted_mean`)."""
         difference = predicted - target
         error = difference.abs() if kind == "abs" else difference.pow(2)
-        return target_weighted_mean(error, target, float(self.hparams.get("occupied_weight", 1.0)))
+        weight = float(self.hparams.get("occupied_weight", 1.0))
+        return target_weighted_mean(error, target, weight, valid)
 
     def training_logs(self, module: Any) -> dict[str, float]:
         """Extra per-step values to log in training (e.g. a scheduled-sampling probability)."""
         return {}
 
 
-__all__ = ["Batch", "ForecasterFamily", "LossParts", "target_weighted_mean"]
+__all__ = ["Batch", "ForecasterFamily", "LossParts", "loss_cells", "target_weighted_mean"]

@@ -15,8 +15,14 @@ from __future__ import annotations
 
 import torch
 
-from dynocc.lit.forecasters._family import Batch, ForecasterFamily, LossParts
-from dynocc.lit.forecasters.prednet import weighted_layer0_loss
+from dynocc.lit.forecasters._family import (
+    Batch,
+    ForecasterFamily,
+    LossParts,
+    loss_cells,
+    target_weighted_mean,
+)
+from dynocc.lit.forecasters.prednet import layer0_errors, weighted_layer0_loss
 from dynocc.registry import register
 
 
@@ -34,9 +40,14 @@ class DoubleProngFamily(ForecasterFamily):
 
     def mode1_loss(self, module, batch: Batch) -> tuple[torch.Tensor, LossParts]:
         out = module.model(batch["masses"], batch["mask"], observed=None)
+        errors = {"static": out["errors_static"], "dynamic": out["errors_dynamic"]}
+        if batch.get("valid") is not None:  # the layer-0 errors over the covered cells
+            static_in, dynamic_in = module.model.split(batch["masses"], batch["mask"])
+            inputs = {"static": static_in, "dynamic": dynamic_in}
+            errors = {k: layer0_errors(out[k], inputs[k], batch["valid"]) for k in errors}
         parts = {
-            "static": weighted_layer0_loss(out["errors_static"]),
-            "dynamic": weighted_layer0_loss(out["errors_dynamic"]),
+            "static": weighted_layer0_loss(errors["static"]),
+            "dynamic": weighted_layer0_loss(errors["dynamic"]),
             **self.head_loss(module, out["fused"], batch),
         }
         loss = parts["static"] + self.hparams.dynamic_weight * parts["dynamic"]
@@ -47,9 +58,11 @@ class DoubleProngFamily(ForecasterFamily):
         target = masses[:, 1:]
         out = module.model(masses, batch["mask"], observed=k)
         fused = module.residual_output(out["fused"][:, 1:], batch, 1, k)
-        parts = {"full": self.error(fused, target, "abs")}
+        valid = loss_cells(batch)
+        parts = {"full": self.error(fused, target, "abs", valid)}
         dynamic_target = target * batch["true_mask"][:, 1:]
-        parts["dynamic"] = (out["dynamic"][:, 1:] - dynamic_target).abs().mean()
+        dynamic_error = (out["dynamic"][:, 1:] - dynamic_target).abs()
+        parts["dynamic"] = target_weighted_mean(dynamic_error, dynamic_target, 1.0, valid)
         return self.hparams.full_weight * parts["full"] + parts["dynamic"], parts
 
 

@@ -14,7 +14,7 @@ import math
 
 import torch
 
-from dynocc.lit.forecasters._family import Batch, ForecasterFamily, LossParts
+from dynocc.lit.forecasters._family import Batch, ForecasterFamily, LossParts, loss_cells
 from dynocc.registry import register
 
 # Steps of the decay when neither ss_steps nor a trainer's step count is known.
@@ -47,7 +47,7 @@ class RecurrentFamily(ForecasterFamily):
         observed = masses.shape[1] - 1
         predictions = module.model(masses, observed, None)
         predictions = module.residual_output(predictions, batch, 1, observed)
-        return self.error(predictions, masses[:, 1:], "square"), {}
+        return self.error(predictions, masses[:, 1:], "square", loss_cells(batch)), {}
 
     def mode2_loss(self, module, batch: Batch, training: bool) -> tuple[torch.Tensor, LossParts]:
         masses, k = batch["masses"], int(self.hparams.observed)
@@ -59,7 +59,7 @@ class RecurrentFamily(ForecasterFamily):
             draws = torch.rand((masses.shape[0], masses.shape[1] - 1 - k), generator=generator)
             mask = draws < self.teacher_forcing_probability(module)
         predictions = module.residual_output(module.model(masses, k, mask), batch, 1, k)
-        return self.error(predictions, masses[:, 1:], "square"), {}
+        return self.error(predictions, masses[:, 1:], "square", loss_cells(batch)), {}
 
     def training_logs(self, module) -> dict[str, float]:
         if self.hparams.mode != 2:
