@@ -600,13 +600,13 @@ PINNED_PREDICTOR_TEST_MSE = {
     "prednet": {"mode1": 0.01099, "mode2": 0.01088},
     # Starts as the constant-velocity baseline with the border fill (test MSE 0.0050281);
     # one tiny training window and a few steps leave it above that baseline.
-    "prednet_ego": {"mode1": 0.005519, "mode2": 0.005375},
+    "prednet_ego": {"mode1": 0.005398, "mode2": 0.005254},
 }
 PINNED_EVAL_MSE = {
     "double_prong_predicted": 0.0109457,
     "prednet": 0.0108799,
-    "prednet_ego": 0.0053745,
-    "prednet_ego_planned": 0.0055113,
+    "prednet_ego": 0.0052543,
+    "prednet_ego_planned": 0.0053836,
     "last_frame": 0.0107295,
     "constant_velocity_last_frame": 0.0061078,
     "ego_compensated_last_frame": 0.006324,

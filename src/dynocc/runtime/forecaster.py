@@ -74,7 +74,7 @@ from dynocc.grids.evidential import EvidentialFilter
 from dynocc.grids.rgm import residual_grid_maps_at
 from dynocc.grids.warp import relative_se2
 from dynocc.lit.checkpoints import CheckpointError, module_from_checkpoint
-from dynocc.lit.ego_frame import to_reference_frame
+from dynocc.lit.ego_frame import window_in_reference_frame
 from dynocc.lit.precision import cpu_supports_bf16
 from dynocc.lit.predictor import PredictorModule
 from dynocc.lit.segmenter import SegmenterModule
@@ -692,14 +692,16 @@ class StreamingForecaster:
             # The network's inputs in the current vehicle frame: only the observed frames are
             # read, so only they are warped (what the dataset's fixed_* tensors hold).
             res = float(self.predictor.hparams.resolution_m)
-            observed_poses = batch["poses"][:, :k]
-            fixed = {
-                "masses": to_reference_frame(batch["masses"][:, :k], observed_poses, k - 1, res),
-                "mask": to_reference_frame(
-                    batch["mask"][:, :k], observed_poses, k - 1, res, "nearest"
-                ),
-            }
-            for key, value in fixed.items():
+            fixed = window_in_reference_frame(
+                batch["masses"][:, :k],
+                {"mask": batch["mask"][:, :k]},
+                batch["poses"][:, :k],
+                k - 1,
+                res,
+                torch.from_numpy(self._ego_mask),
+            )
+            for key in ("masses", "mask", "footprint"):
+                value = fixed[key]
                 zeros = torch.zeros((1, steps, *value.shape[2:]), dtype=value.dtype)
                 batch[f"fixed_{key}"] = torch.cat([value, zeros], dim=1)
             batch["fixed_true_mask"] = torch.zeros_like(batch["fixed_mask"])
