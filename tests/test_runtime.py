@@ -537,10 +537,17 @@ def test_replay_names_a_missing_segment(pipeline):
         replay.run(compose_conf([*CONFIG, "stream.predictor=null", "stream.segment=nowhere"]))
 
 
-@pytest.mark.parametrize("backend", ["onnxruntime", "openvino"])
-def test_an_exported_backend_forecasts_as_torch_does(pipeline, segments, backend):
+@pytest.mark.parametrize(
+    "backend, predictor",
+    [
+        ("onnxruntime", "double_prong_predicted"),
+        ("openvino", "double_prong_predicted"),
+        ("openvino", "prednet_ego"),  # compensated, with the learned footprint
+    ],
+)
+def test_an_exported_backend_forecasts_as_torch_does(pipeline, segments, backend, predictor):
     pytest.importorskip(backend, reason="the onnx extra is not installed")
-    torch_backend = StreamingForecaster.from_run("models", predictor="double_prong_predicted")
+    torch_backend = StreamingForecaster.from_run("models", predictor=predictor)
     ort_backend = StreamingForecaster(
         torch_backend.params,
         torch_backend.segmenter,
@@ -550,7 +557,7 @@ def test_an_exported_backend_forecasts_as_torch_does(pipeline, segments, backend
     assert ort_backend.segmenter.net.parity <= 1e-4
     assert ort_backend.predictor.family.parity <= 1e-4
     # the modules passed in are untouched (the backend works on copies)
-    assert type(torch_backend.predictor.family).__name__ == "DoubleProngFamily"
+    assert type(torch_backend.predictor.family).__name__ in ("DoubleProngFamily", "PredNetFamily")
     assert isinstance(torch_backend.segmenter.net, torch.nn.Module)
     assert type(torch_backend.segmenter.net).__name__ != "OnnxSegmenterNetwork"
     forecasts = 0

@@ -151,16 +151,22 @@ class OnnxSegmenterNetwork(torch.nn.Module):
 
 
 class _FamilyForecast(torch.nn.Module):
-    """``family.predict_future`` of ``module`` as a function of (masses, mask): what is
-    exported."""
+    """``family.predict_future`` of ``module`` as a function of (masses, mask, footprint):
+    what is exported (``footprint`` as 0/1, read by a compensated model with
+    ``footprint="learned"`` only)."""
 
     def __init__(self, module) -> None:
         super().__init__()
         self.module = module
 
-    def forward(self, masses: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-        batch = {"masses": masses, "mask": mask, "true_mask": mask}
+    def forward(
+        self, masses: torch.Tensor, mask: torch.Tensor, footprint: torch.Tensor
+    ) -> torch.Tensor:
+        batch = {"masses": masses, "mask": mask, "true_mask": mask, "footprint": footprint > 0.5}
         return self.module.family.predict_future(self.module, batch)
+
+
+_FORECAST_INPUTS = ["masses", "mask", "footprint"]
 
 
 class OnnxFamily:
@@ -173,14 +179,20 @@ class OnnxFamily:
         forecast = _FamilyForecast(module).eval()
         masses = torch.rand(1, frames, 2, size, size) * 0.5
         mask = (torch.rand(1, frames, 1, size, size) > 0.9).float()
-        self.runner = _Runner(forecast, (masses, mask), ["masses", "mask"], backend, precision)
+        footprint = (torch.rand(1, frames, 1, size, size) > 0.9).float()
+        example = (masses, mask, footprint)
+        self.runner = _Runner(forecast, example, _FORECAST_INPUTS, backend, precision)
         with torch.inference_mode():
-            expected = forecast(masses, mask)
-        got = self.runner.run({"masses": masses, "mask": mask})
+            expected = forecast(*example)
+        got = self.runner.run(dict(zip(_FORECAST_INPUTS, example)))
         self.parity = self.runner.check("predictor", expected, got)
 
     def predict_future(self, module, batch: dict) -> torch.Tensor:
-        return torch.from_numpy(self.runner.run({"masses": batch["masses"], "mask": batch["mask"]}))
+        footprint = batch.get("footprint")
+        if footprint is None:
+            footprint = torch.zeros_like(batch["mask"])
+        feeds = {"masses": batch["masses"], "mask": batch["mask"], "footprint": footprint}
+        return torch.from_numpy(self.runner.run(feeds))
 
     def __getattr__(self, name: str):
         return getattr(self.family, name)
