@@ -120,7 +120,7 @@ predictor:
   future_poses: constant_velocity   # a compensated model's future poses when it predicts: constant_velocity | recorded
   outside_fill: border        # a compensated model's future cells beyond its fixed frame's grid: border (its border cells extended) | vacuous (unknown)
   loss_cells: covered         # a compensated model's losses in its fixed frame: covered (cells each target frame's grid covers, less its ego footprint) | all (every cell)
-  footprint: learned          # a compensated model's cells the ego leaves: learned (vacuous residual base; the network learns what they become) | vacuous (forced unknown, as the baselines)
+  footprint: learned          # a compensated model's cells the ego leaves: learned (start from their mean masses over the training windows; the network refines) | vacuous (forced unknown, as the baselines)
   name: double_prong_predicted   # outputs: <checkpoint_root>/<name>/, <metrics_dir>/<name>.json
   checkpoint_root: ${paths.models}/predictor
   metrics_dir: ${paths.metrics}/predictor

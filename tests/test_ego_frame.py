@@ -69,7 +69,8 @@ def _window(rng, batch=2, length=8, size=64):
 def test_torch_warp_matches_the_numpy_warps():
     rng = np.random.default_rng(0)
     masses = _masses(rng, (2, 64, 64)).astype(np.float64)
-    for transform in (se2_matrix(1.3, -0.7, 0.1), se2_matrix(-4.0, 2.5, -0.6)):
+    transforms = (se2_matrix(1.3, -0.7, 0.1), se2_matrix(-4.0, 2.5, -0.6))
+    for transform in transforms:
         expected = warp_masses(masses, transform, SPEC)
         got = warp(torch.tensor(masses[None]), torch.tensor(transform[None]), SPEC.resolution_m)
         np.testing.assert_allclose(got[0].numpy(), expected, atol=1e-12)
@@ -87,6 +88,7 @@ def test_torch_warp_matches_the_numpy_warps():
                 np.testing.assert_allclose(got[0].numpy(), expected, atol=tolerance)
     with pytest.raises(ValueError, match="outside must be one of"):
         warp(torch.zeros(1, 2, 8, 8), torch.eye(3)[None].double(), 0.5, outside="mirror")
+    for transform in transforms:
         # Nearest cell, for 0/1 masks: the class warp's floor rule (fill 0).
         classes = (rng.random((64, 64)) < 0.3).astype(np.uint8)
         expected = warp_classes(classes, transform, SPEC, fill=0)
@@ -263,21 +265,25 @@ def test_occupied_target_cells_weigh_more_in_the_losses():
 
 
 def test_a_checkpoint_from_before_the_fill_option_keeps_the_vacuous_fill(tmp_path):
-    """Checkpoints written before ``outside_fill`` existed carry no such key: they load
-    with the fill they were evaluated with (vacuous); a bad value is refused."""
+    """Checkpoints written before ``outside_fill``, ``loss_cells`` and ``footprint``
+    existed carry no such keys: they load with the behaviour they were trained and
+    evaluated with (vacuous fill and footprint, every loss cell); a bad value is refused."""
     from dynocc.lit.checkpoints import module_from_checkpoint
 
     masses, poses, batch = _window_batch(seed=5)
     module = PredictorModule(
         "prednet", SMALL_NETWORKS["prednet"], observed=4, ego_motion="compensated"
     )
-    hyper_parameters = {k: v for k, v in dict(module.hparams).items() if k != "outside_fill"}
+    newer = ("outside_fill", "loss_cells", "footprint", "vacated_masses")
+    hyper_parameters = {k: v for k, v in dict(module.hparams).items() if k not in newer}
     torch.save(
         {"state_dict": module.state_dict(), "hyper_parameters": hyper_parameters},
         tmp_path / "old.ckpt",
     )
     old = module_from_checkpoint(PredictorModule, tmp_path / "old.ckpt")
     assert old.hparams.outside_fill == "vacuous"
+    assert (old.hparams.loss_cells, old.hparams.footprint) == ("all", "vacuous")
+    assert old.hparams.vacated_masses is None and not old.learned_footprint
     with torch.no_grad():
         predicted = old.predict_future(batch).numpy()
     ego = ego_footprint_mask(SPEC)
@@ -450,3 +456,42 @@ def test_a_learned_footprint_starts_as_the_baseline_and_can_free_the_cells_the_e
         np.testing.assert_allclose(freed[b, -1][:, ego], masses[b, 3][:, ego], atol=1e-6)
     with pytest.raises(ValueError, match="footprint"):
         PredictorModule("prednet", SMALL_NETWORKS["prednet"], footprint="some")
+
+
+@pytest.mark.parametrize("family", ["double_prong", "predrnnpp"])
+def test_mode2_losses_ignore_targets_a_frame_never_covered(family):
+    """Mode 2 of the double prong (fused and dynamic terms) and of an RNN baseline under
+    ``loss_cells="covered"``: changing the future targets where the fixed frame is not
+    covered leaves the loss as it is; under ``"all"`` it moves it."""
+    _, _, batch = _window_batch(seed=9)
+    batch["true_mask"] = batch["mask"].clone()
+    losses = {}
+    for cells in ("covered", "all"):
+        torch.manual_seed(0)
+        module = PredictorModule(
+            family,
+            SMALL_NETWORKS[family],
+            mode=2,
+            observed=4,
+            ego_motion="compensated",
+            loss_cells=cells,
+        ).eval()
+        fixed = module.network_batch(batch, for_loss=True)
+        covered = reference_coverage(
+            batch["poses"], 3, 64, 1 / 3, torch.from_numpy(ego_footprint_mask(SPEC))
+        )
+        assert (~covered[:, 4:]).any()
+        changed = fixed["masses"].clone()
+        future = torch.zeros_like(covered)
+        future[:, 4:] = True
+        outside = (future & ~covered).expand_as(changed)
+        changed[outside] = 0.5 * (1.0 - changed[outside])  # other valid masses
+        variant = {f"fixed_{key}": fixed[key] for key in ("mask", "true_mask")}
+        variant["fixed_masses"] = changed
+        variant["fixed_valid"] = covered
+        with torch.no_grad():
+            base, _ = module.compute_loss(batch)
+            moved, _ = module.compute_loss({**batch, **variant})
+        losses[cells] = (base.item(), moved.item())
+    assert losses["covered"][0] == pytest.approx(losses["covered"][1], rel=1e-6)
+    assert abs(losses["all"][0] - losses["all"][1]) > 1e-4

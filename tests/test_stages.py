@@ -289,6 +289,15 @@ def test_train_predictor_two_modes_checkpoints_and_one_parent(predictors, checko
         mode1 = torch.load(folder / "mode1.ckpt", weights_only=False)
         mode2 = torch.load(folder / "mode2.ckpt", weights_only=False)
         assert (mode1["hyper_parameters"]["mode"], mode2["hyper_parameters"]["mode"]) == (1, 2)
+        # A compensated entry records the vacated footprint's starting masses it estimated
+        # from the training windows (the same for both modes); an implicit one has none.
+        vacated = mode1["hyper_parameters"]["vacated_masses"]
+        assert vacated == mode2["hyper_parameters"]["vacated_masses"]
+        if mode1["hyper_parameters"]["ego_motion"] == "compensated":
+            assert mode1["hyper_parameters"]["footprint"] == "learned"
+            assert len(vacated) == 2 and min(vacated) >= 0 and sum(vacated) <= 1 + 1e-6
+        else:
+            assert vacated is None
         assert mode2["hyper_parameters"]["lr"] == pytest.approx(
             mode1["hyper_parameters"]["lr"] / 10
         )
@@ -598,8 +607,9 @@ PINNED_PREDICTOR_TEST_MSE = {
     # Implicit with the residual output: they start as the last frame (test MSE 0.0107295).
     "double_prong_predicted": {"mode1": 0.011087, "mode2": 0.010946},
     "prednet": {"mode1": 0.01099, "mode2": 0.01088},
-    # Starts as the constant-velocity baseline with the border fill (test MSE 0.0050281);
-    # one tiny training window and a few steps leave it above that baseline.
+    # Starts from the constant-velocity baseline with the border fill (test MSE 0.0050281)
+    # and the vacated footprint's estimated masses; one tiny training window and a few
+    # steps leave it above that baseline.
     "prednet_ego": {"mode1": 0.005398, "mode2": 0.005254},
 }
 PINNED_EVAL_MSE = {

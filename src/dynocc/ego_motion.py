@@ -22,7 +22,8 @@
   cells the ego occupies at the last observed frame, which it leaves as it drives on:
   ``vacuous`` (forced unknown before the output warp, as the eOGM filter forgets the
   previous footprint; models trained before this option) or ``learned`` (the residual
-  base there is vacuous, and the network learns what the cells become).
+  base there starts from the cells' mean masses over the training windows, and the
+  network refines it).
 * ``PLANNED_SUFFIX``: ``evaluate`` reports a compensated model ``<name>`` twice, with
   constant-velocity poses as ``<name>`` and with recorded poses as ``<name>_planned``.
 """

@@ -7,7 +7,9 @@ frame, so a network must learn the ego's motion from the data. ``compensated`` i
    ``k - 1`` (:func:`to_reference_frame`, recorded poses: they are known for observed frames,
    and training may use them for the targets too);
 2. lets the network predict in that fixed frame, as a residual over the last observed grid
-   (:class:`ResidualMassHead`, zero-initialised: an untrained model is the static world);
+   (:class:`ResidualMassHead`, zero-initialised: an untrained model is the static world;
+   with ``predictor.footprint: learned`` the cells the ego leaves start from masses the
+   stage estimates from the training windows instead);
 3. warps each predicted frame ``t`` into its own future vehicle frame
    (:func:`from_reference_frame`) with future poses from :func:`future_poses`:
    ``constant_velocity`` (extrapolated from the observed poses only; the fair setting) or

@@ -37,8 +37,6 @@ from dynocc.lit.ego_frame import (
     from_reference_frame,
     future_poses,
     into_frame,
-    reference_coverage,
-    reference_footprints,
     window_in_reference_frame,
 )
 from dynocc.lit.forecasters import ForecasterFamily, family_class, family_names
@@ -227,12 +225,13 @@ class PredictorModule(OccupancyForecaster):
         does before cropping), with ``footprint (B, T, 1, H, W)`` bool, each frame's ego
         footprint there (``footprint="learned"``). ``for_loss`` under
         ``loss_cells="covered"``: with ``valid (B, T, 1, H, W)`` bool, the cells the losses
-        count (the dataset's ``fixed_valid``, or :func:`reference_coverage` of the poses)."""
+        count (the dataset's ``fixed_valid``; :func:`window_in_reference_frame` of the
+        poses for a batch without ``fixed_masses``)."""
         if not self.compensated:
             return batch
         reference, res = int(self.hparams.observed) - 1, float(self.hparams.resolution_m)
-        poses, size = batch["poses"], batch["masses"].shape[-1]
-        ego = self._ego_mask(size).to(poses.device)
+        poses = batch["poses"]
+        ego = self._ego_mask(batch["masses"].shape[-1]).to(poses.device)
         if "fixed_masses" in batch:
             fixed = {key: batch[f"fixed_{key}"] for key in ("masses", "mask", "true_mask")}
         else:
@@ -241,21 +240,17 @@ class PredictorModule(OccupancyForecaster):
             batch = {**batch, **{f"fixed_{key}": value for key, value in made.items()}}
             fixed = {key: made[key] for key in ("masses", "mask", "true_mask")}
 
-        def whole_grid(key: str, make) -> torch.Tensor:
-            if f"fixed_{key}" in batch:
-                return batch[f"fixed_{key}"]
-            if fixed["masses"].shape[-1] != size:
-                raise KeyError(f"a cropped compensated batch needs its fixed_{key}")
-            return make()
+        def fixed_tensor(key: str) -> torch.Tensor:
+            # a batch that brings fixed_masses (the dataset's, maybe cropped; the runtime's)
+            # must bring these too: computed here they would assume a whole, centred grid
+            if f"fixed_{key}" not in batch:
+                raise KeyError(f"a compensated batch with fixed_masses needs fixed_{key}")
+            return batch[f"fixed_{key}"]
 
         if self.learned_footprint:
-            fixed["footprint"] = whole_grid(
-                "footprint", lambda: reference_footprints(poses, reference, ego, res)
-            )
+            fixed["footprint"] = fixed_tensor("footprint")
         if for_loss and self.hparams.get("loss_cells", "all") == "covered":
-            fixed["valid"] = whole_grid(
-                "valid", lambda: reference_coverage(poses, reference, size, res, ego)
-            )
+            fixed["valid"] = fixed_tensor("valid")
         return {**batch, **fixed}
 
     def residual_output(

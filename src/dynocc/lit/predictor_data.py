@@ -146,13 +146,16 @@ class SequenceDataset(Dataset):
     def __getitem__(self, index: int) -> dict[str, Any]:
         return self.item(index)
 
-    def vacated_footprint_masses(self, observed: int) -> tuple[float, float]:
+    def vacated_footprint_masses(
+        self, observed: int, max_windows: int = 256
+    ) -> tuple[float, float]:
         """``(m_O, m_F)``, the mean masses the windows' frames ``observed ..`` hold on the
         cells of frame ``observed - 1``'s ego footprint that they cover and their own
         footprint does not (the cells the ego has left), in the fixed frame of
         ``reference_frame = observed - 1`` over whole grids; ``(0, 0)`` (vacuous) when the
         ego never leaves its footprint. What a compensated model with
-        ``footprint="learned"`` starts from there."""
+        ``footprint="learned"`` starts from there. At most ``max_windows`` windows are read,
+        evenly spaced, so that a large training set costs one pass over a sample."""
         if self.reference_frame != observed - 1:
             raise ValueError(
                 f"vacated_footprint_masses needs reference_frame {observed - 1}, "
@@ -161,8 +164,9 @@ class SequenceDataset(Dataset):
         if observed in self._vacated:
             return self._vacated[observed]
         total, cells = np.zeros(2), 0
-        for index in range(len(self)):
-            item = self.item(index, crop=False)
+        count = min(len(self), int(max_windows))
+        for index in np.unique(np.linspace(0, len(self) - 1, count).round().astype(int)):
+            item = self.item(int(index), crop=False)
             ego = self._ego_mask(item["masses"].shape[-1])
             vacated = item["fixed_valid"][observed:, 0] & ego  # (T - k, H, W)
             masses = item["fixed_masses"][observed:].permute(1, 0, 2, 3)[:, vacated]
