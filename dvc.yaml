@@ -133,6 +133,7 @@ stages:
         segmenter.max_frames_per_split=${segmenter_ablation.max_frames_per_split}
         segmenter.width=${segmenter_ablation.width}
         segmenter.lr=${segmenter_ablation.lr}
+        segmenter.select_on=${segmenter_ablation.select_on}
         segmenter.checkpoint_dir=models/segmenter_ablation/${key}
         segmenter.metrics_path=metrics/segmenter_ablation/${key}.json
       deps:
@@ -283,6 +284,10 @@ stages:
       - predictor.window
       - predictor.observed
       - predictor.metrics_dir
+      # the training windows the *_border_vacated baselines estimate their constant from
+      - predictor.require_dynamic
+      - predictor.train_stride
+      - predictor.max_windows
       - predictors
       - evaluate
       - trainer

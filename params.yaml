@@ -133,16 +133,18 @@ segmenter:
   threshold_dilation: 0
   class_weight_power: 0.0
   calibrate_threshold: false
+  select_on: iou_dynamic
   checkpoint_dir: models/segmenter
   metrics_path: metrics/segmenter.json
   variant: main
   ablation_group: ''
   resume: false
 segmenter_ablation:
-  max_epochs: 6
+  max_epochs: 8
   max_frames_per_split: 100
   width: 0.125
-  lr: 0.01
+  lr: 0.005
+  select_on: iou_mean
 masks:
   out_dir: data/masks
   checkpoint: models/segmenter/best.ckpt
@@ -259,6 +261,8 @@ evaluate:
   - ego_compensated_last_frame
   - constant_velocity_last_frame_border
   - ego_compensated_last_frame_border
+  - constant_velocity_last_frame_border_vacated
+  - ego_compensated_last_frame_border_vacated
   image_similarity_rule: reference
   checkpoint_root: models/predictor
   store_dir: data/grids
@@ -271,12 +275,14 @@ evaluate:
     mse:
       dp_ego: double_prong_predicted_ego
       cv_border: constant_velocity_last_frame_border
+      cv_vacated: constant_velocity_last_frame_border_vacated
       cv_last: constant_velocity_last_frame
       dp: double_prong_predicted
       last: last_frame
     is:
       dp_ego: double_prong_predicted_ego
       cv_border: constant_velocity_last_frame_border
+      cv_vacated: constant_velocity_last_frame_border_vacated
       cv_last: constant_velocity_last_frame
 stream:
   models_dir: models

@@ -71,6 +71,7 @@ segmenter:
   threshold_dilation: 0       # of the RGM in the non-learned baseline, cells
   class_weight_power: 0.0      # CE weights (1 / (freq + 0.001)) ** power; 1: LiDAR-MOS (paper config)
   calibrate_threshold: false  # pick the dynamic-probability threshold on validation (else 0.5)
+  select_on: iou_dynamic       # validation metric of best.ckpt: iou_dynamic | iou_mean (of static and dynamic)
   checkpoint_dir: ${paths.models}/segmenter
   metrics_path: ${paths.metrics}/segmenter.json
   variant: main
@@ -79,12 +80,13 @@ segmenter:
 
 # The RGM time-offset ablation (dvc.yaml foreach stage `train_segmenter_ablation`):
 # each variant trains under this smaller, equal budget (dvc.yaml passes it as
-# segmenter.max_epochs, segmenter.max_frames_per_split and segmenter.width).
+# segmenter.max_epochs, .max_frames_per_split, .width, .lr and .select_on).
 segmenter_ablation:
-  max_epochs: 6
+  max_epochs: 8               # at 6 no single offset had left the all-static plateau
   max_frames_per_split: 100
   width: 0.125                # (at 3 epochs of width 0.25 the variants ranked nothing)
-  lr: 0.01                    # 6 epochs at the main segmenter's 0.005 left every variant near the all-dynamic start (dynamic IoU 0.07-0.14)
+  lr: 0.005                   # the main segmenter's (0.01: only [1, 2, 5] trained in 6 epochs)
+  select_on: iou_mean         # iou_dynamic picked the degenerate all-dynamic first epoch of the variants that learned nothing
 
 masks:
   out_dir: ${paths.masks}
@@ -151,7 +153,9 @@ predictor:
 # The evaluation of every trained predictor and of the trivial baselines on the test split.
 evaluate:
   models: ${oc.dict.keys:predictors}   # every entry of `predictors`
-  baselines: [last_frame, constant_velocity_last_frame, ego_compensated_last_frame, constant_velocity_last_frame_border, ego_compensated_last_frame_border]
+  # *_border: the last grid's border extends outward; *_border_vacated: also the cells the
+  # ego leaves at their training-window mean (the constant a compensated model starts from)
+  baselines: [last_frame, constant_velocity_last_frame, ego_compensated_last_frame, constant_velocity_last_frame_border, ego_compensated_last_frame_border, constant_velocity_last_frame_border_vacated, ego_compensated_last_frame_border_vacated]
   image_similarity_rule: reference    # reference (the paper's code: H + W per missing class-direction) | once
   checkpoint_root: ${predictor.checkpoint_root}   # <checkpoint_root>/<model>/mode2.ckpt
   store_dir: ${paths.grids}
@@ -163,8 +167,8 @@ evaluate:
   # metrics/headline.json, the columns `dvc exp show` keeps (README, Evaluation):
   # {metric: {column: table row}}; metrics: mse | dyn_mse | is | latency_ms
   headline:
-    mse: {dp_ego: double_prong_predicted_ego, cv_border: constant_velocity_last_frame_border, cv_last: constant_velocity_last_frame, dp: double_prong_predicted, last: last_frame}
-    is: {dp_ego: double_prong_predicted_ego, cv_border: constant_velocity_last_frame_border, cv_last: constant_velocity_last_frame}
+    mse: {dp_ego: double_prong_predicted_ego, cv_border: constant_velocity_last_frame_border, cv_vacated: constant_velocity_last_frame_border_vacated, cv_last: constant_velocity_last_frame, dp: double_prong_predicted, last: last_frame}
+    is: {dp_ego: double_prong_predicted_ego, cv_border: constant_velocity_last_frame_border, cv_vacated: constant_velocity_last_frame_border_vacated, cv_last: constant_velocity_last_frame}
 
 # Online use (python pipelines/stream.py; not a DVC stage): one segment of data.source replayed
 # through dynocc.runtime.StreamingForecaster, built from the pipeline's models.

@@ -37,6 +37,9 @@ def test_default_config_validates():
         ("+evaluate.headline.iou={dp: double_prong_predicted}", "evaluate.headline"),
         ("predictor.outside_fill=mirror", "predictor.outside_fill"),
         ("evaluate.baselines=[last_frame_border]", "evaluate.baselines"),
+        ("evaluate.baselines=[last_frame_vacated]", "evaluate.baselines"),
+        ("segmenter.select_on=loss", "segmenter.select_on"),
+        ("segmenter_ablation.select_on=iou_static", "segmenter_ablation.select_on"),
     ],
 )
 def test_bad_value_is_named(override, named):

@@ -312,15 +312,28 @@ def test_each_trivial_forecaster_kind_is_its_baseline_function():
         "ego_compensated_last_frame_border": ego_compensated_last_frame(
             masses, poses, 4, ego_mask=ego, outside="border"
         ),
+        "constant_velocity_last_frame_border_vacated": constant_velocity_last_frame(
+            masses, poses, 4, ego_mask=ego, outside="border", vacated=(0.0, 1.0)
+        ),
+        "ego_compensated_last_frame_border_vacated": ego_compensated_last_frame(
+            masses, poses, 4, ego_mask=ego, outside="border", vacated=(0.0, 1.0)
+        ),
     }
     outputs = {}
     for kind, want in expected.items():
-        module = TrivialForecaster(kind, observed=4, resolution_m=SPEC.resolution_m)
+        vacated = (0.0, 1.0) if kind.endswith("_vacated") else None
+        module = TrivialForecaster(
+            kind, observed=4, resolution_m=SPEC.resolution_m, vacated_masses=vacated
+        )
         outputs[kind] = module.predict_future(batch).numpy()
         np.testing.assert_allclose(outputs[kind], want, atol=1e-6)
-    # the four really differ: the fills and the pose sources both matter here
+    # the six really differ: the fills and the pose sources all matter here
     values = list(outputs.values())
     assert all(np.abs(a - b).max() > 1e-3 for i, a in enumerate(values) for b in values[i + 1 :])
+    with pytest.raises(ValueError, match="vacated_masses are needed"):
+        TrivialForecaster("constant_velocity_last_frame_border_vacated")
+    with pytest.raises(ValueError, match="vacated_masses are needed"):
+        TrivialForecaster("constant_velocity_last_frame_border", vacated_masses=(0.0, 1.0))
 
 
 def test_reference_coverage_is_where_a_frame_reaches_into_the_fixed_frame():
@@ -445,6 +458,14 @@ def test_a_learned_footprint_starts_as_the_baseline_and_can_free_the_cells_the_e
     learned.hparams["vacated_masses"] = (0.0, 0.99)
     with torch.no_grad():
         freed = learned.predict_future(batch).numpy()
+    # ... which is the *_border_vacated baseline with the same masses: where it starts
+    np.testing.assert_allclose(
+        freed,
+        constant_velocity_last_frame(
+            masses, poses, 4, ego_mask=ego, outside="border", vacated=(0.0, 0.99)
+        ),
+        atol=1e-5,
+    )
     cv = constant_velocity_poses(poses, 4)
     marker = np.stack([ego.astype(np.float64), np.zeros(SPEC.shape)])
     for b in range(len(masses)):

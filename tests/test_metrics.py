@@ -425,6 +425,33 @@ def test_ego_compensated_ego_mask():
     assert (kept[:, 0][:, ego] == 1.0).all() and kept[:, 0][:, ~ego].max() == 0.0
 
 
+def test_vacated_masses_fill_the_cells_the_ego_leaves():
+    """Driving 2 m (2 cells) a frame along x, the last frame's 2 x 2 footprint lies 2 and 4
+    cells behind the ego in the future frames: with ``vacated`` those cells hold the given
+    masses instead of vacuous ones, the ego's own cells stay the last frame's, and every
+    other cell is the plain warp's."""
+    poses = np.stack([pose(t * 2.0, 0.0) for t in range(4)])
+    window = np.zeros((4, 2, 16, 16), np.float32)
+    window[:, 1] = 0.9  # free around the ego
+    ego = np.zeros((16, 16), bool)
+    ego[7:9, 7:9] = True
+    window[:, 0][:, ego], window[:, 1][:, ego] = 1.0, 0.0
+    vacuous = ego_compensated_last_frame(window, poses, 2, 1.0, ego_mask=ego)
+    filled = ego_compensated_last_frame(window, poses, 2, 1.0, ego_mask=ego, vacated=(0.1, 0.8))
+    for k, behind in enumerate((2, 4)):  # future frames 2 and 3
+        left = np.zeros_like(ego)
+        left[7 + behind : 9 + behind, 7:9] = True  # row 0 is the front: behind is higher
+        np.testing.assert_allclose(vacuous[k][:, left], 0.0)
+        np.testing.assert_allclose(filled[k][0, left], 0.1, atol=1e-6)
+        np.testing.assert_allclose(filled[k][1, left], 0.8, atol=1e-6)
+        np.testing.assert_array_equal(filled[k][:, ego], window[1][:, ego])
+        np.testing.assert_array_equal(filled[k][:, ~(left | ego)], vacuous[k][:, ~(left | ego)])
+    with pytest.raises(ValueError, match="need the ego_mask"):
+        ego_compensated_last_frame(window, poses, 2, 1.0, vacated=(0.1, 0.8))
+    with pytest.raises(ValueError, match="summing to <= 1"):
+        ego_compensated_last_frame(window, poses, 2, 1.0, ego_mask=ego, vacated=(0.5, 0.8))
+
+
 def test_constant_velocity_poses_continue_a_straight_line_and_an_arc():
     # straight at 1.5 m per frame: the future continues the line
     straight = np.stack([pose(1.5 * t, 0.0) for t in range(8)])

@@ -19,6 +19,7 @@ from scratch import enter_scratch_checkout
 from dynocc.config.compose import compose_conf
 from dynocc.data import archive
 from dynocc.grids import Cell
+from dynocc.metrics.baselines import BASELINE_KINDS
 from dynocc.stages import preprocess, simulate
 from dynocc.store import grids as store
 from dynocc.tracking import tracking_uri
@@ -88,6 +89,7 @@ def ablation(preprocessed):
                     f"segmenter.max_frames_per_split={cfg.segmenter_ablation.max_frames_per_split}",
                     f"segmenter.width={cfg.segmenter_ablation.width}",
                     f"segmenter.lr={cfg.segmenter_ablation.lr}",
+                    f"segmenter.select_on={cfg.segmenter_ablation.select_on}",
                     f"segmenter.checkpoint_dir=models/segmenter_ablation/{variant}",
                     f"segmenter.metrics_path=metrics/segmenter_ablation/{variant}.json",
                 ]
@@ -253,7 +255,19 @@ def test_generate_masks_covers_every_frame_and_only_occupied_cells(masks, checko
     assert json.loads((checkout / "metrics/masks.json").read_text()) == masks
 
 
-def test_ablation_variants_share_one_parent_and_make_one_table(ablation, checkout):
+def _checkpoint_monitors(path) -> set[str]:
+    """The metrics the ModelCheckpoint callbacks that wrote ``path`` monitor."""
+    import torch
+
+    states = torch.load(path, weights_only=False)["callbacks"]
+    return {
+        state["monitor"]
+        for key, state in states.items()
+        if key.startswith("ModelCheckpoint") and state.get("monitor")
+    }
+
+
+def test_ablation_variants_share_one_parent_and_make_one_table(ablation, segmenter, checkout):
     assert list(ablation) == [variant for variant, _ in ABLATION]
     assert (checkout / "plots/segmenter_ablation.png").exists()
     everything = runs(checkout)
@@ -274,6 +288,11 @@ def test_ablation_variants_share_one_parent_and_make_one_table(ablation, checkou
     for variant, _ in ABLATION:
         saved = json.loads((checkout / f"metrics/segmenter_ablation/{variant}.json").read_text())
         assert saved["variant"] == variant
+        # each variant's checkpoint was picked on the ablation's validation metric (the mean
+        # IoU; the main segmenter's is the dynamic IoU)
+        path = checkout / f"models/segmenter_ablation/{variant}/best.ckpt"
+        assert _checkpoint_monitors(path) == {"val/iou_mean"}
+    assert _checkpoint_monitors(checkout / "models/segmenter/best.ckpt") == {"val/iou_dynamic"}
 
 
 # ----------------------------------------------------------------------------- predictor
@@ -363,6 +382,8 @@ def test_evaluate_writes_table_curves_report_and_figures(evaluated, checkout):
         "ego_compensated_last_frame",
         "constant_velocity_last_frame_border",
         "ego_compensated_last_frame_border",
+        "constant_velocity_last_frame_border_vacated",
+        "ego_compensated_last_frame_border_vacated",
     ]
     for name, row in saved.items():
         assert EVAL_FIELDS <= set(row), (name, row)
@@ -372,6 +393,21 @@ def test_evaluate_writes_table_curves_report_and_figures(evaluated, checkout):
     )
     assert saved["last_frame"]["params_m"] == 0 and saved["prednet"]["params_m"] == 0.0029
     assert evaluated == saved
+    # The vacated baselines fill the footprint with what the compensated model starts from,
+    # and so lie below the border baseline where the ego leaves free cells.
+    import torch
+
+    from dynocc.stages.evaluate import vacated_baseline_masses
+
+    ckpt = torch.load(checkout / "models/predictor/prednet_ego/mode2.ckpt", weights_only=False)
+    start = ckpt["hyper_parameters"]["vacated_masses"]
+    assert vacated_baseline_masses(compose_conf(TINY)) == tuple(start)
+    assert start[1] > 0.5  # mostly free
+    for move in ("constant_velocity", "ego_compensated"):
+        assert (
+            saved[f"{move}_last_frame_border_vacated"]["mse"]
+            < saved[f"{move}_last_frame_border"]["mse"]
+        )
     # The headline: the configured columns of the rows this run has (no compensated double
     # prong in the tiny table), and the segmenter's dynamic IoU.
     headline = json.loads((checkout / "metrics/headline.json").read_text())
@@ -379,12 +415,14 @@ def test_evaluate_writes_table_curves_report_and_figures(evaluated, checkout):
     assert headline == {
         "mse": {
             "cv_border": saved["constant_velocity_last_frame_border"]["mse"],
+            "cv_vacated": saved["constant_velocity_last_frame_border_vacated"]["mse"],
             "cv_last": saved["constant_velocity_last_frame"]["mse"],
             "dp": saved["double_prong_predicted"]["mse"],
             "last": saved["last_frame"]["mse"],
         },
         "is": {
             "cv_border": saved["constant_velocity_last_frame_border"]["image_similarity"],
+            "cv_vacated": saved["constant_velocity_last_frame_border_vacated"]["image_similarity"],
             "cv_last": saved["constant_velocity_last_frame"]["image_similarity"],
         },
         "seg_iou_dyn": segmenter["iou_dynamic"],
@@ -483,14 +521,7 @@ def test_a_family_from_the_readme_trains_and_evaluates_as_one_new_file(
     assert result["parameters"] == (2 * 4 * 9 + 4) + (4 * 2 * 9 + 2) + head, "3x3 2-4-2"
     assert (checkout / "models/predictor/persistence/mode2.ckpt").exists()
     table = evaluate.run(compose_conf([*overrides, "evaluate.models=[persistence]"]))
-    assert list(table) == [
-        "persistence",
-        "last_frame",
-        "constant_velocity_last_frame",
-        "ego_compensated_last_frame",
-        "constant_velocity_last_frame_border",
-        "ego_compensated_last_frame_border",
-    ]
+    assert list(table) == ["persistence", *BASELINE_KINDS]
     # The same test window as train_predictor's own test of the mode-2 checkpoint.
     assert table["persistence"]["mse"] == pytest.approx(result["mode2"]["test_mse"], abs=1e-6)
 
@@ -608,8 +639,8 @@ PINNED_PREDICTOR_TEST_MSE = {
     "double_prong_predicted": {"mode1": 0.011087, "mode2": 0.010946},
     "prednet": {"mode1": 0.01099, "mode2": 0.01088},
     # Starts from the constant-velocity baseline with the border fill (test MSE 0.0050281)
-    # and the vacated footprint's estimated masses; one tiny training window and a few
-    # steps leave it above that baseline.
+    # and the vacated footprint's estimated masses (the vacated baseline, test MSE
+    # 0.0049078); one tiny training window and a few steps leave it above both.
     "prednet_ego": {"mode1": 0.005398, "mode2": 0.005254},
 }
 PINNED_EVAL_MSE = {
@@ -622,6 +653,8 @@ PINNED_EVAL_MSE = {
     "ego_compensated_last_frame": 0.006324,
     "constant_velocity_last_frame_border": 0.0050281,
     "ego_compensated_last_frame_border": 0.0051778,
+    "constant_velocity_last_frame_border_vacated": 0.0049078,
+    "ego_compensated_last_frame_border_vacated": 0.00505,
 }
 
 
@@ -632,10 +665,12 @@ def test_report_compares_each_row_with_the_baseline_of_the_same_information():
     assert fair_baselines("prednet_ego") == (
         "constant_velocity_last_frame",
         "constant_velocity_last_frame_border",
+        "constant_velocity_last_frame_border_vacated",
     )
     assert fair_baselines("mim_ego_planned") == (
         "ego_compensated_last_frame",
         "ego_compensated_last_frame_border",
+        "ego_compensated_last_frame_border_vacated",
     )
 
     def row(mse, image_similarity):

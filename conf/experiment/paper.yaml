@@ -23,6 +23,8 @@ segmenter_ablation:
   max_epochs: 60
   max_frames_per_split: null
   width: 1.0
+  lr: 0.01                    # the segmenter's, as LiDAR-MOS
+  select_on: iou_dynamic      # LiDAR-MOS keeps the best moving-class IoU
 predictor:
   batch_size: 16
   max_windows: null

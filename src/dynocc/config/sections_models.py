@@ -41,6 +41,10 @@ class TrainerConfig:
         _require(self.num_threads >= 1, "trainer.num_threads", self.num_threads, ">= 1")
 
 
+# Validation metrics (over occupied cells) the segmenter's best checkpoint can be chosen on.
+SEGMENTER_SELECTION = ("iou_dynamic", "iou_mean")
+
+
 @dataclass
 class SegmenterConfig:
     """SalsaNext on SGM + RGM (``train_segmenter``), its threshold baseline and outputs."""
@@ -61,6 +65,7 @@ class SegmenterConfig:
     threshold_dilation: int = 0
     class_weight_power: float = 0.0
     calibrate_threshold: bool = False
+    select_on: str = "iou_dynamic"
     checkpoint_dir: str = "${paths.models}/segmenter"
     metrics_path: str = "${paths.metrics}/segmenter.json"
     variant: str = "main"
@@ -74,6 +79,12 @@ class SegmenterConfig:
         _require(0 <= self.dropout < 1, "segmenter.dropout", self.dropout, "in [0, 1)")
         _require(self.batch_size >= 1, "segmenter.batch_size", self.batch_size, ">= 1")
         _require(self.max_epochs >= 1, "segmenter.max_epochs", self.max_epochs, ">= 1")
+        _require(
+            self.select_on in SEGMENTER_SELECTION,
+            "segmenter.select_on",
+            self.select_on,
+            f"one of {list(SEGMENTER_SELECTION)}",
+        )
         _require(self.lr > 0, "segmenter.lr", self.lr, "> 0")
         _require(
             self.threshold_dilation >= 0,
@@ -85,18 +96,27 @@ class SegmenterConfig:
 
 @dataclass
 class SegmenterAblationConfig:
-    """The equal, smaller budget every RGM-offset ablation variant trains under (at 3 epochs
-    of width 0.25 the variants had not left the all-dynamic start and ranked nothing)."""
+    """The equal, smaller budget every RGM-offset ablation variant trains under, and the
+    validation metric that picks each variant's checkpoint (``iou_mean``: a network that
+    marks every occupied cell dynamic scores the dynamic class's share as its dynamic IoU,
+    which picked that degenerate first epoch for the variants that had not learned)."""
 
-    max_epochs: int = 6
+    max_epochs: int = 8
     max_frames_per_split: int | None = 100
     width: float = 0.125
-    lr: float = 0.01
+    lr: float = 0.005
+    select_on: str = "iou_mean"
 
     def validate(self) -> None:
         _require(self.max_epochs >= 1, "segmenter_ablation.max_epochs", self.max_epochs, ">= 1")
         _require(self.width > 0, "segmenter_ablation.width", self.width, "> 0")
         _require(self.lr > 0, "segmenter_ablation.lr", self.lr, "> 0")
+        _require(
+            self.select_on in SEGMENTER_SELECTION,
+            "segmenter_ablation.select_on",
+            self.select_on,
+            f"one of {list(SEGMENTER_SELECTION)}",
+        )
 
 
 @dataclass
@@ -326,6 +346,7 @@ class EvaluateConfig:
             "mse": {
                 "dp_ego": "double_prong_predicted_ego",
                 "cv_border": "constant_velocity_last_frame_border",
+                "cv_vacated": "constant_velocity_last_frame_border_vacated",
                 "cv_last": "constant_velocity_last_frame",
                 "dp": "double_prong_predicted",
                 "last": "last_frame",
@@ -333,6 +354,7 @@ class EvaluateConfig:
             "is": {
                 "dp_ego": "double_prong_predicted_ego",
                 "cv_border": "constant_velocity_last_frame_border",
+                "cv_vacated": "constant_velocity_last_frame_border_vacated",
                 "cv_last": "constant_velocity_last_frame",
             },
         }

@@ -19,7 +19,7 @@ from dynocc.metrics import (
     ego_compensated_last_frame,
     last_frame,
 )
-from dynocc.metrics.baselines import BASELINE_KINDS, BORDER_SUFFIX
+from dynocc.metrics.baselines import BASELINE_KINDS, baseline_settings
 from dynocc.metrics.occupancy import occupancy_probability
 
 
@@ -90,11 +90,15 @@ class TrivialForecaster(OccupancyForecaster):
             ``"constant_velocity_last_frame"`` (moved by the ego motion extrapolated from the
             observed poses) or ``"ego_compensated_last_frame"`` (moved by the recorded future
             ego motion); a ``"_border"`` suffix extends the last grid's border into the
-            cells it does not reach instead of leaving them vacuous.
+            cells it does not reach instead of leaving them vacuous, and ``"_border_vacated"``
+            also fills the cells the ego leaves with ``vacated_masses``.
         observed: observed frames.
         resolution_m: grid resolution, metres.
         ego_x_m, ego_y_m: the ego footprint (vehicle frame, metres) kept in place by the
             ego-compensated baseline.
+        vacated_masses: ``(m_O, m_F)`` of the vacated footprint, for (and only for) the
+            ``*_vacated`` kinds: the training windows' mean there
+            (:meth:`dynocc.lit.predictor_data.SequenceDataset.vacated_footprint_masses`).
     """
 
     KINDS = BASELINE_KINDS
@@ -106,10 +110,16 @@ class TrivialForecaster(OccupancyForecaster):
         resolution_m: float = 1.0 / 3.0,
         ego_x_m: tuple[float, float] = EGO_FOOTPRINT_X_M,
         ego_y_m: tuple[float, float] = EGO_FOOTPRINT_Y_M,
+        vacated_masses: tuple[float, float] | None = None,
     ):
         super().__init__()
         if kind not in self.KINDS:
             raise ValueError(f"kind must be one of {self.KINDS}, got {kind!r}")
+        if baseline_settings(kind)[2] != (vacated_masses is not None):
+            raise ValueError(
+                f"baseline {kind!r}: vacated_masses are needed by the *_vacated kinds and by "
+                f"no other, got {vacated_masses}"
+            )
         self.save_hyperparameters()
 
     def predict_future(self, batch: dict) -> torch.Tensor:
@@ -121,15 +131,21 @@ class TrivialForecaster(OccupancyForecaster):
 
         spec = GridSpec(size=masses.shape[-1], resolution_m=self.hparams.resolution_m)
         ego = ego_footprint_mask(spec, tuple(self.hparams.ego_x_m), tuple(self.hparams.ego_y_m))
-        kind = self.hparams.kind
-        outside = "border" if kind.endswith(BORDER_SUFFIX) else "vacuous"
+        motion, outside, _ = baseline_settings(self.hparams.kind)
         move = (
             constant_velocity_last_frame
-            if kind.removesuffix(BORDER_SUFFIX) == "constant_velocity_last_frame"
+            if motion == "constant_velocity_last_frame"
             else ego_compensated_last_frame
         )
+        vacated = self.hparams.vacated_masses
         return move(
-            masses, batch["poses"], k, self.hparams.resolution_m, ego_mask=ego, outside=outside
+            masses,
+            batch["poses"],
+            k,
+            self.hparams.resolution_m,
+            ego_mask=ego,
+            outside=outside,
+            vacated=None if vacated is None else tuple(vacated),
         )
 
 

@@ -20,7 +20,12 @@ Both moving baselines leave the cells the last grid does not reach (the ego driv
 them) vacuous by default; with ``outside="border"`` (the ``*_border`` kinds of
 :data:`BASELINE_KINDS`) the last grid's border cells extend outward instead, the rule a
 compensated predictor's output warp uses by default (``predictor.outside_fill``), so that
-a table can tell what the network learned from what the fill gives.
+a table can tell what the network learned from what the fill gives. The ``*_border_vacated``
+kinds also fill the cells the ego leaves (its last footprint, which the eOGM filter forgets)
+with ``vacated`` masses, the training windows' mean there
+(:meth:`dynocc.lit.predictor_data.SequenceDataset.vacated_footprint_masses`), instead of
+leaving them vacuous: the constant a compensated predictor with ``predictor.footprint:
+learned`` starts from, as a rule that learns nothing else.
 """
 
 from __future__ import annotations
@@ -37,9 +42,26 @@ BASELINE_KINDS = (
     "ego_compensated_last_frame",
     "constant_velocity_last_frame_border",
     "ego_compensated_last_frame_border",
+    "constant_velocity_last_frame_border_vacated",
+    "ego_compensated_last_frame_border_vacated",
 )
 #: Suffix of the baseline kinds that extend the last grid's border (``outside="border"``).
 BORDER_SUFFIX = "_border"
+#: Suffix of the kinds that also fill the vacated ego footprint with estimated masses.
+VACATED_SUFFIX = "_vacated"
+
+
+def baseline_settings(kind: str) -> tuple[str, str, bool]:
+    """``(motion, outside, vacated)`` of a baseline kind of :data:`BASELINE_KINDS`: the
+    function name (``"last_frame"``, ``"constant_velocity_last_frame"`` or
+    ``"ego_compensated_last_frame"``), the fill of unseen cells (``"vacuous"`` /
+    ``"border"``) and whether the vacated footprint takes estimated masses."""
+    if kind not in BASELINE_KINDS:
+        raise ValueError(f"kind must be one of {BASELINE_KINDS}, got {kind!r}")
+    vacated = kind.endswith(VACATED_SUFFIX)
+    kind = kind.removesuffix(VACATED_SUFFIX)
+    outside = "border" if kind.endswith(BORDER_SUFFIX) else "vacuous"
+    return kind.removesuffix(BORDER_SUFFIX), outside, vacated
 
 
 def _is_torch(x) -> bool:
@@ -85,6 +107,7 @@ def ego_compensated_last_frame(
     method: str = "bilinear",
     ego_mask: np.ndarray | None = None,
     outside: str = "vacuous",
+    vacated: tuple[float, float] | None = None,
 ):
     """The last observed eOGM moved by the future ego motion into every future vehicle frame.
 
@@ -111,6 +134,9 @@ def ego_compensated_last_frame(
             footprint moves with the rest.
         outside: cells with no source in the last grid: ``"vacuous"`` (default) or
             ``"border"`` (its border cells extended; :func:`dynocc.grids.warp.warp_masses`).
+        vacated: ``(m_O, m_F)`` the last frame's ego cells take before the warp instead of
+            vacuous ones (needs ``ego_mask``): what the cells the ego leaves become, e.g.
+            the training windows' mean there. None (default): vacuous.
 
     Returns ``(..., T - observed, 2, H, W)`` of the input's type and floating dtype (torch:
     the warp runs on CPU numpy, the result goes back to the input's device).
@@ -124,7 +150,7 @@ def ego_compensated_last_frame(
         if not array.is_floating_point() or array.element_size() < 4:
             array = array.float()
         out = ego_compensated_last_frame(
-            array.numpy(), _numpy(poses), observed, resolution_m, method, ego_mask, outside
+            array.numpy(), _numpy(poses), observed, resolution_m, method, ego_mask, outside, vacated
         )
         return torch.from_numpy(out).to(device=masses.device, dtype=dtype)
     masses = np.asarray(masses)
@@ -134,7 +160,9 @@ def ego_compensated_last_frame(
             raise ValueError(f"poses {poses.shape} do not match a batch of {masses.shape[0]}")
         return np.stack(
             [
-                ego_compensated_last_frame(m, p, observed, resolution_m, method, ego_mask, outside)
+                ego_compensated_last_frame(
+                    m, p, observed, resolution_m, method, ego_mask, outside, vacated
+                )
                 for m, p in zip(masses, poses)
             ]
         )
@@ -145,12 +173,23 @@ def ego_compensated_last_frame(
         raise ValueError(f"poses must be ({length}, 4, 4), got {poses.shape}")
     spec = GridSpec(size=height, resolution_m=float(resolution_m))
     last = masses[observed - 1]
+    if vacated is not None:
+        if ego_mask is None:
+            raise ValueError("vacated masses need the ego_mask they fill")
+        m_o, m_f = (float(v) for v in vacated)
+        if not (m_o >= 0 and m_f >= 0 and m_o + m_f <= 1 + 1e-6):
+            raise ValueError(
+                f"vacated must be masses (m_O, m_F) >= 0 summing to <= 1, got {vacated}"
+            )
     if ego_mask is not None:
         ego_mask = np.asarray(ego_mask, dtype=bool)
         if ego_mask.shape != (height, width):
             raise ValueError(f"ego_mask must be ({height}, {width}), got {ego_mask.shape}")
         source = last.copy()
-        source[:, ego_mask] = 0.0
+        if vacated is None:
+            source[:, ego_mask] = 0.0
+        else:
+            source[0, ego_mask], source[1, ego_mask] = m_o, m_f
     else:
         source = last
     dtype = last.dtype if np.issubdtype(last.dtype, np.floating) else np.dtype(np.float64)
@@ -203,13 +242,14 @@ def constant_velocity_last_frame(
     method: str = "bilinear",
     ego_mask: np.ndarray | None = None,
     outside: str = "vacuous",
+    vacated: tuple[float, float] | None = None,
 ):
     """:func:`ego_compensated_last_frame` with the future poses of
     :func:`constant_velocity_poses` instead of the recorded ones: no future information is
     used (arguments and result as there)."""
     future_poses = constant_velocity_poses(poses, observed)
     return ego_compensated_last_frame(
-        masses, future_poses, observed, resolution_m, method, ego_mask, outside
+        masses, future_poses, observed, resolution_m, method, ego_mask, outside, vacated
     )
 
 
@@ -222,6 +262,8 @@ def _numpy(x):
 __all__ = [
     "BASELINE_KINDS",
     "BORDER_SUFFIX",
+    "VACATED_SUFFIX",
+    "baseline_settings",
     "constant_velocity_last_frame",
     "constant_velocity_poses",
     "ego_compensated_last_frame",

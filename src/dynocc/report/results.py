@@ -13,11 +13,20 @@ from dynocc.metrics.baselines import BASELINE_KINDS
 from dynocc.report.tables import _read_json, paper_table, prediction_table, segmentation_section
 
 # Which baselines a learned row is compared with: those that use the same pose information
-# (a compensated row: with unseen cells vacuous, and with the border extended as its own
-# output warp does by default, ``predictor.outside_fill``).
+# (a compensated row: with unseen cells vacuous, with the border extended as its own output
+# warp does by default, ``predictor.outside_fill``, and with the vacated footprint at the
+# training mean its ``footprint: learned`` starts from).
 FAIR_BASELINES = {
-    "_ego_planned": ("ego_compensated_last_frame", "ego_compensated_last_frame_border"),
-    "_ego": ("constant_velocity_last_frame", "constant_velocity_last_frame_border"),
+    "_ego_planned": (
+        "ego_compensated_last_frame",
+        "ego_compensated_last_frame_border",
+        "ego_compensated_last_frame_border_vacated",
+    ),
+    "_ego": (
+        "constant_velocity_last_frame",
+        "constant_velocity_last_frame_border",
+        "constant_velocity_last_frame_border_vacated",
+    ),
     "": ("last_frame",),  # the paper's implicit setting: no pose at all
 }
 
@@ -48,7 +57,7 @@ def comparison_lines(results: dict) -> list[str]:
     if rows:
         lines += [
             "Each learned row against the trivial baselines that use the same pose information, "
-            "a compensated row against both fills of its moving baseline (measured means; the "
+            "a compensated row against the three fills of its moving baseline (measured means; the "
             "differences are often far inside the standard errors):",
             "",
             "| model | baseline | result |",

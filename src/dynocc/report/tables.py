@@ -21,6 +21,8 @@ LABELS = {
     "ego_compensated_last_frame": "last frame moved by the recorded future ego motion",
     "constant_velocity_last_frame_border": "last frame moved by the extrapolated ego motion, border extended",
     "ego_compensated_last_frame_border": "last frame moved by the recorded future ego motion, border extended",
+    "constant_velocity_last_frame_border_vacated": "last frame moved by the extrapolated ego motion, border extended, vacated footprint at its training mean",
+    "ego_compensated_last_frame_border_vacated": "last frame moved by the recorded future ego motion, border extended, vacated footprint at its training mean",
 }
 
 # Suffixes of the compensated models' rows (``predictors.<name>.ego_motion: compensated``).
@@ -50,6 +52,10 @@ PAPER = {
     "double_prong_predicted": ("6.7 + 1.8", 3.19, 2.24, 5.97),
     "double_prong_gt": (1.8, 3.17, 2.03, 5.86),
 }
+
+
+def _optional(value: float | None) -> str:
+    return "n/a" if value is None else f"{value:.3f}"
 
 
 def _cell(value: float | None, se: float | None, scale: float, digits: int, best: bool) -> str:
@@ -143,9 +149,14 @@ def segmentation_section(metrics_dir: Path) -> str:
         ]
         out.append("")
     if ablation:
-        out += ["| RGM offsets (equal, smaller budget) | dynamic IoU | mean IoU |", "|---|---|---|"]
         out += [
-            f"| {v} {m['rgm_offsets']} | {m['iou_dynamic']:.3f} | {m['iou_mean']:.3f} |"
+            "| RGM offsets (equal, smaller budget) | dynamic IoU | mean IoU | "
+            "RGM-threshold dynamic IoU |",
+            "|---|---|---|---|",
+        ]
+        out += [
+            f"| {v} {m['rgm_offsets']} | {m['iou_dynamic']:.3f} | {m['iou_mean']:.3f} | "
+            f"{_optional(m.get('rgm_threshold_iou_dynamic'))} |"
             for v, m in ablation.items()
         ]
     return "\n".join(out) if out else "(no segmentation metrics found)"

@@ -56,7 +56,7 @@ from dynocc.lit.precision import EVALUATION_PRECISION
 from dynocc.lit.predictor import PredictorModule
 from dynocc.lit.predictor_data import PredictorDataModule
 from dynocc.metrics import METRIC_NAMES, horizon_seconds
-from dynocc.metrics.baselines import BASELINE_KINDS
+from dynocc.metrics.baselines import BASELINE_KINDS, baseline_settings
 from dynocc.report import draw_figures, render_report
 from dynocc.stages import make_trainer, tracked_run
 from dynocc.stages.train_predictor import check_inputs
@@ -80,6 +80,37 @@ def _datamodule(
         max_eval_windows=ev.max_test_windows,
         seed=cfg.seed,
     )
+
+
+def vacated_baseline_masses(cfg: DictConfig) -> tuple[float, float]:
+    """``(m_O, m_F)`` the ``*_border_vacated`` baselines put on the cells the ego leaves:
+    the mean of the training windows there, read as ``train_predictor`` reads them for a
+    compensated model with ``predictor.footprint: learned`` (the same windows of the
+    ``predictor`` section, :meth:`dynocc.lit.predictor_data.SequenceDataset.vacated_footprint_masses`),
+    so that the baseline starts where such a model starts and learns nothing more."""
+    pred = cfg.predictor
+    datamodule = PredictorDataModule(
+        cfg.evaluate.store_dir,
+        window=pred.window,
+        mask_source="none",
+        require_dynamic=pred.require_dynamic,
+        train_stride=pred.train_stride,
+        max_windows=pred.max_windows,
+        seed=cfg.seed,
+        reference_frame=pred.observed - 1,
+        resolution_m=cfg.grid.resolution_m,
+        ego_x_m=tuple(cfg.grid.ego_footprint_x_m),
+        ego_y_m=tuple(cfg.grid.ego_footprint_y_m),
+    )
+    dataset = datamodule.dataset("train")
+    if len(dataset) == 0:
+        raise ConfigError(
+            f"the *_border_vacated baselines estimate the vacated footprint from training "
+            f"windows, and {cfg.evaluate.store_dir} has no training window of {pred.window} frames"
+        )
+    masses = dataset.vacated_footprint_masses(int(pred.observed))
+    log.info("baselines: the cells the ego leaves take (m_O, m_F) = %s", masses)
+    return masses
 
 
 def _load_model(cfg: DictConfig, name: str) -> tuple[PredictorModule, str | None]:
@@ -212,13 +243,17 @@ def run(
             )
         else:
             entries.append((name, module, mask_source, module.parameter_count, None))
+    vacated = None
     for name in ev.baselines:
+        if baseline_settings(name)[2] and vacated is None:
+            vacated = vacated_baseline_masses(cfg)
         module = TrivialForecaster(
             name,
             observed=observed,
             resolution_m=cfg.grid.resolution_m,
             ego_x_m=tuple(cfg.grid.ego_footprint_x_m),
             ego_y_m=tuple(cfg.grid.ego_footprint_y_m),
+            vacated_masses=vacated if baseline_settings(name)[2] else None,
         )
         entries.append((name, module, None, 0, None))
 

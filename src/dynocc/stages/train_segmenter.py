@@ -1,6 +1,7 @@
 """The ``train_segmenter`` stage: SalsaNext on SGM + RGM, and the RGM-threshold baseline.
 
-Outputs: ``<segmenter.checkpoint_dir>/best.ckpt`` (best validation dynamic IoU) and
+Outputs: ``<segmenter.checkpoint_dir>/best.ckpt`` (best validation ``segmenter.select_on``:
+dynamic IoU by default, or the mean of static and dynamic IoU) and
 ``last.ckpt`` (written every epoch with the optimiser, scheduler and random states and
 the configuration's fingerprint: ``segmenter.resume=true`` continues from it exactly, see
 :mod:`dynocc.lit.resume`), ``<segmenter.metrics_path>`` with the test-split keys
@@ -58,6 +59,7 @@ ABLATION_VARIANT_KEYS = (
     "max_frames_per_split",
     "width",
     "lr",
+    "select_on",
 )
 
 
@@ -148,7 +150,7 @@ def run(
         best = ModelCheckpoint(
             dirpath=checkpoint_dir,
             filename="best",
-            monitor="val/iou_dynamic",
+            monitor=f"val/{seg.select_on}",
             mode="max",
             enable_version_counter=False,
         )
