@@ -241,6 +241,7 @@ stages:
         - predictor.gradient_clip_val
         - predictor.dynamic_weight
         - predictor.full_weight
+        - predictor.prediction_error
         - predictor.occupied_weight
         - predictor.ss_start
         - predictor.ss_steps
@@ -285,6 +286,7 @@ stages:
       - predictor.observed
       - predictor.metrics_dir
       # the training windows the *_border_vacated baselines estimate their constant from
+      - predictor.store_dir
       - predictor.require_dynamic
       - predictor.train_stride
       - predictor.max_windows

@@ -207,6 +207,7 @@ predictor:
   gradient_clip_val: 1.0
   dynamic_weight: 10.0
   full_weight: 10.0
+  prediction_error: abs
   occupied_weight: 1.0
   ss_start: 1.0
   ss_steps: null

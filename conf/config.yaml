@@ -137,6 +137,7 @@ predictor:
   gradient_clip_val: 1.0
   dynamic_weight: 10.0        # mode 1: static + 10 x dynamic layer-0 error
   full_weight: 10.0           # mode 2: 10 x full + 1 x dynamic
+  prediction_error: abs       # double prong and PredNet, losses on predicted masses: abs (the paper's MAE) | square (what MSE scores; the RNN baselines' loss)
   occupied_weight: 1.0        # weight of occupied target cells in the losses on predicted masses (1: the paper)
   ss_start: 1.0               # RNN baselines, mode 2: scheduled sampling from this
   ss_steps: null              # ... down to 0 over this many steps; null: the whole mode-2 run

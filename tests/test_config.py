@@ -39,6 +39,7 @@ def test_default_config_validates():
         ("evaluate.baselines=[last_frame_border]", "evaluate.baselines"),
         ("evaluate.baselines=[last_frame_vacated]", "evaluate.baselines"),
         ("segmenter.select_on=loss", "segmenter.select_on"),
+        ("predictor.prediction_error=huber", "predictor.prediction_error"),
         ("segmenter_ablation.select_on=iou_static", "segmenter_ablation.select_on"),
     ],
 )

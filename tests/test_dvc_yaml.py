@@ -93,3 +93,20 @@ def test_one_family_network_re_runs_that_family_and_evaluate_only(index):
     assert every == {
         s.addressing for s in index.stages if s.addressing.startswith("train_predictor@")
     } | {"evaluate"}
+
+
+def test_evaluate_depends_on_the_training_windows_the_vacated_baselines_read(index):
+    """The ``*_border_vacated`` baselines estimate their constant from the training windows
+    of the ``predictor`` section: a change of those windows re-runs evaluate."""
+    (evaluate,) = [s for s in index.stages if s.addressing == "evaluate"]
+    params = _params(evaluate)
+    for key in (
+        "store_dir",
+        "window",
+        "observed",
+        "require_dynamic",
+        "train_stride",
+        "max_windows",
+    ):
+        assert f"predictor.{key}" in params, key
+    assert "evaluate" in _affected(index, "predictor.max_windows")

@@ -334,6 +334,8 @@ def test_each_trivial_forecaster_kind_is_its_baseline_function():
         TrivialForecaster("constant_velocity_last_frame_border_vacated")
     with pytest.raises(ValueError, match="vacated_masses are needed"):
         TrivialForecaster("constant_velocity_last_frame_border", vacated_masses=(0.0, 1.0))
+    with pytest.raises(ValueError, match="summing to <= 1"):
+        TrivialForecaster("constant_velocity_last_frame_border_vacated", vacated_masses=(0.5, 0.6))
 
 
 def test_reference_coverage_is_where_a_frame_reaches_into_the_fixed_frame():
@@ -516,3 +518,51 @@ def test_mode2_losses_ignore_targets_a_frame_never_covered(family):
         losses[cells] = (base.item(), moved.item())
     assert losses["covered"][0] == pytest.approx(losses["covered"][1], rel=1e-6)
     assert abs(losses["all"][0] - losses["all"][1]) > 1e-4
+
+
+@pytest.mark.parametrize("family", ["double_prong", "prednet"])
+def test_an_untrained_learned_footprint_model_is_the_vacated_baseline(family):
+    """With the estimated ``vacated_masses``, an untrained compensated model (border fill,
+    learned footprint) is the ``*_border_vacated`` baseline under both pose sources: the
+    constant it starts from is a table row of its own."""
+    from dynocc.lit.forecasting import TrivialForecaster
+
+    masses, poses, batch = _window_batch(seed=11)
+    vacated = (0.02, 0.9)
+    module = PredictorModule(
+        family,
+        SMALL_NETWORKS[family],
+        observed=4,
+        ego_motion="compensated",
+        outside_fill="border",
+        footprint="learned",
+        vacated_masses=vacated,
+    ).eval()
+    for source, kind in (
+        ("constant_velocity", "constant_velocity_last_frame_border_vacated"),
+        ("recorded", "ego_compensated_last_frame_border_vacated"),
+    ):
+        module.future_pose_source = source
+        baseline = TrivialForecaster(
+            kind, observed=4, resolution_m=SPEC.resolution_m, vacated_masses=vacated
+        )
+        with torch.no_grad():
+            got = module.predict_future(batch).numpy()
+        np.testing.assert_allclose(got, baseline.predict_future(batch).numpy(), atol=1e-5)
+
+
+def test_evaluate_warns_when_a_model_started_from_another_vacated_constant(caplog):
+    from dynocc.stages.evaluate import check_vacated_start
+
+    def model(**settings):
+        return PredictorModule("prednet", SMALL_NETWORKS["prednet"], observed=4, **settings)
+
+    learned = {"ego_motion": "compensated", "footprint": "learned"}
+    assert check_vacated_start("a", model(**learned, vacated_masses=(0.01, 0.9)), (0.01, 0.9))
+    assert check_vacated_start("implicit", model(), (0.01, 0.9))
+    assert check_vacated_start("old", model(ego_motion="compensated"), (0.01, 0.9))
+    with caplog.at_level("WARNING"):
+        assert not check_vacated_start(
+            "b", model(**learned, vacated_masses=(0.0, 0.5)), (0.01, 0.9)
+        )
+    assert "b started its vacated footprint from (0.0, 0.5)" in caplog.text

@@ -446,6 +446,12 @@ def test_vacated_masses_fill_the_cells_the_ego_leaves():
         np.testing.assert_allclose(filled[k][1, left], 0.8, atol=1e-6)
         np.testing.assert_array_equal(filled[k][:, ego], window[1][:, ego])
         np.testing.assert_array_equal(filled[k][:, ~(left | ego)], vacuous[k][:, ~(left | ego)])
+    # an integer window (0 / 1 masses) still gets the vacated masses, in float64
+    as_int = ego_compensated_last_frame(
+        window.round().astype(np.int64), poses, 2, 1.0, ego_mask=ego, vacated=(0.1, 0.8)
+    )
+    assert as_int.dtype == np.float64
+    np.testing.assert_allclose(as_int[0][1, 9:11, 7:9], 0.8)
     with pytest.raises(ValueError, match="need the ego_mask"):
         ego_compensated_last_frame(window, poses, 2, 1.0, vacated=(0.1, 0.8))
     with pytest.raises(ValueError, match="summing to <= 1"):

@@ -379,3 +379,42 @@ def test_bf16_mixed_training_learns_like_fp32(store):
     for before, after in losses.values():
         assert after < 0.9 * before
     assert losses["bf16-mixed"][1] == pytest.approx(losses["32-true"][1], rel=0.1)
+
+
+@pytest.mark.parametrize("name", ["double_prong", "prednet"])
+def test_prediction_error_square_is_the_squared_version_of_the_mode2_loss(store, name):
+    """``prediction_error="square"``: mode 2's loss of the double prong (fused and dynamic
+    terms) and of PredNet is the mean squared error of the same predictions whose absolute
+    error the paper's ``"abs"`` averages; anything else is refused."""
+    batch = first_batch(store)
+    losses = {}
+    for kind in ("abs", "square"):
+        torch.manual_seed(0)
+        module = PredictorModule(
+            name, TINY[name], mode=2, observed=OBSERVED, prediction_error=kind
+        ).eval()
+        with torch.no_grad():
+            losses[kind] = module.compute_loss(batch)[0]
+            masses, mask = batch["masses"], batch["mask"]
+            out = module.model(masses, mask, observed=OBSERVED) if name == "double_prong" else None
+    target = masses[:, 1:]
+    with torch.no_grad():
+        if name == "double_prong":
+            fused, dynamic = out["fused"][:, 1:], out["dynamic"][:, 1:]
+            dynamic_target = target * batch["true_mask"][:, 1:]
+            expected = {
+                "abs": 10 * (fused - target).abs().mean() + (dynamic - dynamic_target).abs().mean(),
+                "square": 10 * (fused - target).pow(2).mean()
+                + (dynamic - dynamic_target).pow(2).mean(),
+            }
+        else:
+            predictions = module.model(masses, observed=OBSERVED)["predictions"][:, 1:]
+            expected = {
+                "abs": (predictions - target).abs().mean(),
+                "square": (predictions - target).pow(2).mean(),
+            }
+    for kind in ("abs", "square"):
+        torch.testing.assert_close(losses[kind], expected[kind])
+    assert losses["square"] < losses["abs"]  # errors of masses in [0, 1]
+    with pytest.raises(ValueError, match="prediction_error must be one of"):
+        PredictorModule(name, TINY[name], prediction_error="huber")

@@ -292,6 +292,7 @@ def test_ablation_variants_share_one_parent_and_make_one_table(ablation, segment
         # IoU; the main segmenter's is the dynamic IoU)
         path = checkout / f"models/segmenter_ablation/{variant}/best.ckpt"
         assert _checkpoint_monitors(path) == {"val/iou_mean"}
+        assert saved["select_on"] == ablation[variant]["select_on"] == "iou_mean"
     assert _checkpoint_monitors(checkout / "models/segmenter/best.ckpt") == {"val/iou_dynamic"}
 
 

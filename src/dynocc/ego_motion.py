@@ -24,6 +24,9 @@
   previous footprint; models trained before this option) or ``learned`` (the residual
   base there starts from the cells' mean masses over the training windows, and the
   network refines it).
+* ``PREDICTION_ERRORS``: ``predictor.prediction_error``, the error of the double prong's
+  and PredNet's losses on predicted masses: ``abs`` (the paper's MAE) or ``square``
+  (what the evaluation's MSE scores, as the RNN baselines train).
 * ``PLANNED_SUFFIX``: ``evaluate`` reports a compensated model ``<name>`` twice, with
   constant-velocity poses as ``<name>`` and with recorded poses as ``<name>_planned``.
 """
@@ -34,6 +37,7 @@ PREDICTOR_OUTPUTS = ("direct", "residual")
 OUTSIDE_FILLS = ("vacuous", "border")
 LOSS_CELLS = ("covered", "all")
 FOOTPRINT_MODES = ("learned", "vacuous")
+PREDICTION_ERRORS = ("abs", "square")
 PLANNED_SUFFIX = "_planned"
 
 __all__ = [
@@ -43,5 +47,6 @@ __all__ = [
     "LOSS_CELLS",
     "OUTSIDE_FILLS",
     "PLANNED_SUFFIX",
+    "PREDICTION_ERRORS",
     "PREDICTOR_OUTPUTS",
 ]

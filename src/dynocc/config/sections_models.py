@@ -15,6 +15,7 @@ from dynocc.ego_motion import (
     FUTURE_POSE_SOURCES,
     LOSS_CELLS,
     OUTSIDE_FILLS,
+    PREDICTION_ERRORS,
     PREDICTOR_OUTPUTS,
 )
 from dynocc.metrics.baselines import BASELINE_KINDS
@@ -223,6 +224,7 @@ class PredictorConfig:
     gradient_clip_val: float = 1.0
     dynamic_weight: float = 10.0
     full_weight: float = 10.0
+    prediction_error: str = "abs"
     occupied_weight: float = 1.0
     ss_start: float = 1.0
     ss_steps: int | None = None
@@ -278,6 +280,12 @@ class PredictorConfig:
             "predictor.footprint",
             self.footprint,
             f"one of {list(FOOTPRINT_MODES)}",
+        )
+        _require(
+            self.prediction_error in PREDICTION_ERRORS,
+            "predictor.prediction_error",
+            self.prediction_error,
+            f"one of {list(PREDICTION_ERRORS)}",
         )
         _require(
             bool(self.name) and "/" not in self.name,

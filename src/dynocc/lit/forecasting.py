@@ -19,7 +19,7 @@ from dynocc.metrics import (
     ego_compensated_last_frame,
     last_frame,
 )
-from dynocc.metrics.baselines import BASELINE_KINDS, baseline_settings
+from dynocc.metrics.baselines import BASELINE_KINDS, baseline_settings, check_vacated_masses
 from dynocc.metrics.occupancy import occupancy_probability
 
 
@@ -120,6 +120,8 @@ class TrivialForecaster(OccupancyForecaster):
                 f"baseline {kind!r}: vacated_masses are needed by the *_vacated kinds and by "
                 f"no other, got {vacated_masses}"
             )
+        if vacated_masses is not None:
+            vacated_masses = check_vacated_masses(vacated_masses)
         self.save_hyperparameters()
 
     def predict_future(self, batch: dict) -> torch.Tensor:

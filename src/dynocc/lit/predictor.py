@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from dynocc.ego_motion import PREDICTION_ERRORS
 from dynocc.grids import EGO_FOOTPRINT_X_M, EGO_FOOTPRINT_Y_M
 from dynocc.lit.ego_frame import (
     EGO_MOTION_MODES,
@@ -56,6 +57,10 @@ class PredictorModule(OccupancyForecaster):
         lr: Adam learning rate (paper: 1e-4 in mode 1, 1e-5 in mode 2; chosen by the stage).
         dynamic_weight: weight of the dynamic prong's layer-0 error in mode 1 (paper 10).
         full_weight: weight of the fused-mass MAE in mode 2 (paper 10; the dynamic MAE has 1).
+        prediction_error: the error of the double prong's and PredNet's losses on predicted
+            masses (mode 2, and the residual head's in mode 1): ``"abs"`` (the paper's
+            MAE) or ``"square"`` (the squared error, what the evaluation's MSE scores and
+            what the RNN baselines train on).
         occupied_weight: weight of the cells whose target is occupied in the losses on
             predicted masses (mode 2 of every family, mode 1 of the RNN baselines and of the
             residual head); 1: the paper's unweighted losses.
@@ -91,14 +96,15 @@ class PredictorModule(OccupancyForecaster):
             target frame's own ego footprint is left out under ``covered`` (never scored).
         footprint: a compensated model's cells of the ego footprint at the last observed
             frame, which the ego leaves as it drives on: ``"vacuous"`` (forced unknown
-            before the output warp, as the baselines do; models trained before this
+            before the output warp, as the ``*_border`` baselines do; models trained before this
             option) or ``"learned"`` (the residual base of frame ``t`` on frame ``t - 1``'s
             footprint is ``vacated_masses``, and the network's prediction there moves out
             with the rest).
         vacated_masses: ``(m_O, m_F)`` of that base under ``footprint="learned"``; the
             stage estimates it from the training windows
             (:meth:`dynocc.lit.predictor_data.SequenceDataset.vacated_footprint_masses`).
-            None: ``(0, 0)``, vacuous, which makes an untrained model the baseline.
+            None: ``(0, 0)``, vacuous, which makes an untrained model the ``*_border``
+            baseline; with the estimate it is the ``*_border_vacated`` one.
         resolution_m, ego_x_m, ego_y_m: the grid resolution (metres per cell) and the ego
             footprint (vehicle frame, metres) of the compensated warps.
         window: frames per training window (observed + predicted); recorded so that an
@@ -119,6 +125,7 @@ class PredictorModule(OccupancyForecaster):
         lr: float = 1e-4,
         dynamic_weight: float = 10.0,
         full_weight: float = 10.0,
+        prediction_error: str = "abs",
         occupied_weight: float = 1.0,
         ss_start: float = 1.0,
         ss_steps: int | None = 50000,
@@ -159,6 +166,10 @@ class PredictorModule(OccupancyForecaster):
             raise ValueError(f"loss_cells must be one of {LOSS_CELLS}, got {loss_cells!r}")
         if footprint not in FOOTPRINT_MODES:
             raise ValueError(f"footprint must be one of {FOOTPRINT_MODES}, got {footprint!r}")
+        if prediction_error not in PREDICTION_ERRORS:
+            raise ValueError(
+                f"prediction_error must be one of {PREDICTION_ERRORS}, got {prediction_error!r}"
+            )
         model_kwargs = dict(model_kwargs or {})
         self.save_hyperparameters()
         self.hparams["model_kwargs"] = model_kwargs

@@ -64,6 +64,18 @@ def baseline_settings(kind: str) -> tuple[str, str, bool]:
     return kind.removesuffix(BORDER_SUFFIX), outside, vacated
 
 
+def check_vacated_masses(vacated) -> tuple[float, float]:
+    """``(m_O, m_F)`` as floats; ValueError unless both are >= 0 and sum to at most 1 (to
+    1e-5: estimates are rounded to 6 decimals)."""
+    try:
+        m_o, m_f = (float(v) for v in vacated)
+    except (TypeError, ValueError):
+        raise ValueError(f"vacated must be masses (m_O, m_F), got {vacated!r}") from None
+    if not (m_o >= 0 and m_f >= 0 and m_o + m_f <= 1 + 1e-5):
+        raise ValueError(f"vacated must be masses (m_O, m_F) >= 0 summing to <= 1, got {vacated}")
+    return m_o, m_f
+
+
 def _is_torch(x) -> bool:
     return type(x).__module__.startswith("torch")
 
@@ -173,26 +185,22 @@ def ego_compensated_last_frame(
         raise ValueError(f"poses must be ({length}, 4, 4), got {poses.shape}")
     spec = GridSpec(size=height, resolution_m=float(resolution_m))
     last = masses[observed - 1]
+    dtype = last.dtype if np.issubdtype(last.dtype, np.floating) else np.dtype(np.float64)
     if vacated is not None:
         if ego_mask is None:
             raise ValueError("vacated masses need the ego_mask they fill")
-        m_o, m_f = (float(v) for v in vacated)
-        if not (m_o >= 0 and m_f >= 0 and m_o + m_f <= 1 + 1e-6):
-            raise ValueError(
-                f"vacated must be masses (m_O, m_F) >= 0 summing to <= 1, got {vacated}"
-            )
+        m_o, m_f = check_vacated_masses(vacated)
     if ego_mask is not None:
         ego_mask = np.asarray(ego_mask, dtype=bool)
         if ego_mask.shape != (height, width):
             raise ValueError(f"ego_mask must be ({height}, {width}), got {ego_mask.shape}")
-        source = last.copy()
+        source = last.astype(dtype, copy=True)
         if vacated is None:
             source[:, ego_mask] = 0.0
         else:
             source[0, ego_mask], source[1, ego_mask] = m_o, m_f
     else:
         source = last
-    dtype = last.dtype if np.issubdtype(last.dtype, np.floating) else np.dtype(np.float64)
     out = np.empty((length - observed, *last.shape), dtype=dtype)
     for k, t in enumerate(range(observed, length)):
         warped = warp_masses(
@@ -264,6 +272,7 @@ __all__ = [
     "BORDER_SUFFIX",
     "VACATED_SUFFIX",
     "baseline_settings",
+    "check_vacated_masses",
     "constant_velocity_last_frame",
     "constant_velocity_poses",
     "ego_compensated_last_frame",

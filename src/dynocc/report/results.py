@@ -38,7 +38,8 @@ def fair_baselines(name: str) -> tuple[str, ...]:
 
 def comparison_lines(results: dict) -> list[str]:
     """Each learned row against the baselines with the same pose information (a compensated
-    row against both fills of its moving baseline; MSE and IS, as measured), then the mask-source ordering of the double prong, with standard errors."""
+    row against each fill of its moving baseline the run evaluated; MSE and IS, as
+    measured), then the mask-source ordering of the double prong, with standard errors."""
     lines = []
     trained = [n for n in results if n not in BASELINE_KINDS]
     rows = []
@@ -57,7 +58,7 @@ def comparison_lines(results: dict) -> list[str]:
     if rows:
         lines += [
             "Each learned row against the trivial baselines that use the same pose information, "
-            "a compensated row against the three fills of its moving baseline (measured means; the "
+            "a compensated row against each fill of its moving baseline (measured means; the "
             "differences are often far inside the standard errors):",
             "",
             "| model | baseline | result |",

@@ -151,7 +151,7 @@ def segmentation_section(metrics_dir: Path) -> str:
     if ablation:
         out += [
             "| RGM offsets (equal, smaller budget) | dynamic IoU | mean IoU | "
-            "RGM-threshold dynamic IoU |",
+            "RGM-threshold dynamic IoU (the same test frames) |",
             "|---|---|---|---|",
         ]
         out += [

@@ -27,7 +27,10 @@ Image Similarity counts missing classes by ``evaluate.image_similarity_rule`` (d
 
 ``latency_ms``: mean wall time of one 15-step prediction of one window (batch 1,
 ``torch.inference_mode``, ``trainer.num_threads`` threads, this machine) over
-``evaluate.latency_repeats`` runs after one warm-up. Standard errors are over test windows
+``evaluate.latency_repeats`` runs after one warm-up. The ``*_border_vacated`` baselines
+estimate their vacated-footprint masses from at most 256 training windows of
+``predictor.store_dir`` (:func:`vacated_baseline_masses`; logged as the MLflow param
+``baselines.vacated_masses``). Standard errors are over test windows
 (null when there is a single window). Everything is logged to one MLflow run.
 The figures and the report are drawn by :mod:`dynocc.report`.
 """
@@ -90,7 +93,7 @@ def vacated_baseline_masses(cfg: DictConfig) -> tuple[float, float]:
     so that the baseline starts where such a model starts and learns nothing more."""
     pred = cfg.predictor
     datamodule = PredictorDataModule(
-        cfg.evaluate.store_dir,
+        pred.store_dir,
         window=pred.window,
         mask_source="none",
         require_dynamic=pred.require_dynamic,
@@ -106,11 +109,30 @@ def vacated_baseline_masses(cfg: DictConfig) -> tuple[float, float]:
     if len(dataset) == 0:
         raise ConfigError(
             f"the *_border_vacated baselines estimate the vacated footprint from training "
-            f"windows, and {cfg.evaluate.store_dir} has no training window of {pred.window} frames"
+            f"windows, and {pred.store_dir} has no training window of {pred.window} frames"
         )
     masses = dataset.vacated_footprint_masses(int(pred.observed))
     log.info("baselines: the cells the ego leaves take (m_O, m_F) = %s", masses)
     return masses
+
+
+def check_vacated_start(name: str, module: PredictorModule, vacated: tuple[float, float]) -> bool:
+    """Whether a compensated model with ``footprint: learned`` started from the masses the
+    ``*_border_vacated`` baselines use; a warning naming both when it did not (a model
+    trained on other windows is then compared with another constant)."""
+    if not module.compensated or module.hparams.get("footprint", "vacuous") != "learned":
+        return True
+    start = module.hparams.get("vacated_masses")
+    if start is not None and np.allclose(start, vacated, atol=1e-6):
+        return True
+    log.warning(
+        "%s started its vacated footprint from %s, the *_border_vacated baselines use %s "
+        "(estimated from other training windows): the comparison is not of one constant",
+        name,
+        start,
+        vacated,
+    )
+    return False
 
 
 def _load_model(cfg: DictConfig, name: str) -> tuple[PredictorModule, str | None]:
@@ -256,8 +278,14 @@ def run(
             vacated_masses=vacated if baseline_settings(name)[2] else None,
         )
         entries.append((name, module, None, 0, None))
+    if vacated is not None:
+        for name, module, *_ in entries:
+            if isinstance(module, PredictorModule):
+                check_vacated_start(name, module, vacated)
 
     with tracked_run(cfg, "evaluate", sweep=sweep) as tracker:  # the whole configuration
+        if vacated is not None:
+            tracker.log_params({"baselines.vacated_masses": list(vacated)})
         for name, module, mask_source, params, pose_source in entries:
             if pose_source is not None:
                 module.future_pose_source = pose_source

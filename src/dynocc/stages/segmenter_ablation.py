@@ -43,6 +43,8 @@ def run(
             "rgm_offsets": result["rgm_offsets"],
             **{k: result[k] for k in COLUMNS},
             "rgm_threshold_iou_dynamic": result["rgm_threshold"].get("iou_dynamic"),
+            "best_epoch": result.get("best_epoch"),
+            "select_on": result.get("select_on", "iou_dynamic"),
         }
     order = sorted(table, key=lambda v: (len(table[v]["rgm_offsets"]), table[v]["rgm_offsets"]))
     table = {v: table[v] for v in order}

@@ -165,6 +165,7 @@ def build_module(
         lr=settings.lr,
         dynamic_weight=pred.dynamic_weight,
         full_weight=pred.full_weight,
+        prediction_error=pred.prediction_error,
         occupied_weight=pred.occupied_weight,
         ss_start=pred.ss_start,
         ss_steps=pred.ss_steps,

@@ -193,6 +193,7 @@ def run(
             "val_iou_dynamic_calibrated": None if val_iou is None else round(val_iou, 5),
             "argmax": argmax_metrics,
             "best_epoch": int(read_checkpoint(best_path)["epoch"]),
+            "select_on": seg.select_on,
             "parameters": count_parameters(module),
             "rgm_threshold": {k: round(float(v), 5) for k, v in baseline.items()},
         }

@@ -110,7 +110,15 @@ class ForecasterFamily:
             return {}
         masses = batch["masses"]
         through_head = module.residual_output(predictions[:, 1:], batch, 1, masses.shape[1])
-        return {"head": self.error(through_head, masses[:, 1:], "abs", loss_cells(batch))}
+        kind = self.prediction_error
+        return {"head": self.error(through_head, masses[:, 1:], kind, loss_cells(batch))}
+
+    @property
+    def prediction_error(self) -> str:
+        """``"abs"`` or ``"square"``: the error of the losses on predicted masses of the
+        families that follow the paper's MAE (``hparams.prediction_error``; ``"abs"`` for
+        checkpoints from before the option)."""
+        return str(self.hparams.get("prediction_error", "abs"))
 
     def error(
         self,

@@ -8,7 +8,8 @@ plus ``full_weight`` x the MAE of the one-step fused predictions through the res
 for a compensated model (:meth:`ForecasterFamily.head_loss`).
 Mode 2: ``loss = full_weight * full + 1 * dynamic``; ``full`` the MAE of the fused masses
 against the target masses over frames ``1 .. T-1``, ``dynamic`` the MAE of the dynamic
-prong's output against ``masses * true_mask`` over the same frames.
+prong's output against ``masses * true_mask`` over the same frames. With
+``prediction_error="square"`` every one of these MAEs is a mean squared error instead.
 """
 
 from __future__ import annotations
@@ -59,9 +60,11 @@ class DoubleProngFamily(ForecasterFamily):
         out = module.model(masses, batch["mask"], observed=k)
         fused = module.residual_output(out["fused"][:, 1:], batch, 1, k)
         valid = loss_cells(batch)
-        parts = {"full": self.error(fused, target, "abs", valid)}
+        kind = self.prediction_error
+        parts = {"full": self.error(fused, target, kind, valid)}
         dynamic_target = target * batch["true_mask"][:, 1:]
-        dynamic_error = (out["dynamic"][:, 1:] - dynamic_target).abs()
+        dynamic_error = out["dynamic"][:, 1:] - dynamic_target
+        dynamic_error = dynamic_error.abs() if kind == "abs" else dynamic_error.pow(2)
         parts["dynamic"] = target_weighted_mean(dynamic_error, dynamic_target, 1.0, valid)
         return self.hparams.full_weight * parts["full"] + parts["dynamic"], parts
 

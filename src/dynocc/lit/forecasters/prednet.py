@@ -66,7 +66,8 @@ class PredNetFamily(ForecasterFamily):
         masses, k = batch["masses"], int(self.hparams.observed)
         predictions = module.model(masses, observed=k)["predictions"][:, 1:]
         predictions = module.residual_output(predictions, batch, 1, k)
-        return self.error(predictions, masses[:, 1:], "abs", loss_cells(batch)), {}
+        kind = self.prediction_error
+        return self.error(predictions, masses[:, 1:], kind, loss_cells(batch)), {}
 
 
 __all__ = ["PredNetFamily", "layer0_errors", "time_weights", "weighted_layer0_loss"]
