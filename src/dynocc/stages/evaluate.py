@@ -62,7 +62,7 @@ from dynocc.metrics import METRIC_NAMES, horizon_seconds
 from dynocc.metrics.baselines import BASELINE_KINDS, baseline_settings
 from dynocc.report import draw_figures, render_report
 from dynocc.stages import make_trainer, tracked_run
-from dynocc.stages.train_predictor import check_inputs
+from dynocc.stages.train_predictor import check_inputs, predictor_datamodule
 from dynocc.tracking import SweepContext
 
 log = logging.getLogger(__name__)
@@ -92,19 +92,7 @@ def vacated_baseline_masses(cfg: DictConfig) -> tuple[float, float]:
     ``predictor`` section, :meth:`dynocc.lit.predictor_data.SequenceDataset.vacated_footprint_masses`),
     so that the baseline starts where such a model starts and learns nothing more."""
     pred = cfg.predictor
-    datamodule = PredictorDataModule(
-        pred.store_dir,
-        window=pred.window,
-        mask_source="none",
-        require_dynamic=pred.require_dynamic,
-        train_stride=pred.train_stride,
-        max_windows=pred.max_windows,
-        seed=cfg.seed,
-        reference_frame=pred.observed - 1,
-        resolution_m=cfg.grid.resolution_m,
-        ego_x_m=tuple(cfg.grid.ego_footprint_x_m),
-        ego_y_m=tuple(cfg.grid.ego_footprint_y_m),
-    )
+    datamodule = predictor_datamodule(cfg, "none", int(pred.observed) - 1)
     dataset = datamodule.dataset("train")
     if len(dataset) == 0:
         raise ConfigError(

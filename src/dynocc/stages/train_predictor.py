@@ -119,6 +119,19 @@ def build_datamodule(cfg: DictConfig) -> PredictorDataModule:
             f"predictor.masks_dir={pred.masks_dir}: run `dvc repro generate_masks` first"
         )
     check_inputs(cfg, pred.store_dir, pred.masks_dir, source)
+    return predictor_datamodule(
+        cfg, source, pred.observed - 1 if pred.ego_motion == "compensated" else None
+    )
+
+
+def predictor_datamodule(
+    cfg: DictConfig, source: str | None, reference_frame: int | None
+) -> PredictorDataModule:
+    """The windows of the ``predictor`` section (store, split, seeded subset, crops), with
+    the masks of ``source`` and the ``fixed_*`` tensors in the vehicle frame of window
+    frame ``reference_frame`` (None: none); no input checks (:func:`build_datamodule`
+    does them). ``evaluate`` reads the same training windows for its vacated baselines."""
+    pred = cfg.predictor
     return PredictorDataModule(
         pred.store_dir,
         window=pred.window,
@@ -132,7 +145,7 @@ def build_datamodule(cfg: DictConfig) -> PredictorDataModule:
         train_crop_cells=pred.train_crop_cells,
         num_workers=pred.num_workers,
         seed=cfg.seed,
-        reference_frame=pred.observed - 1 if pred.ego_motion == "compensated" else None,
+        reference_frame=reference_frame,
         resolution_m=cfg.grid.resolution_m,
         ego_x_m=tuple(cfg.grid.ego_footprint_x_m),
         ego_y_m=tuple(cfg.grid.ego_footprint_y_m),

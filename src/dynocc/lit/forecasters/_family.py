@@ -126,14 +126,17 @@ class ForecasterFamily:
         target: torch.Tensor,
         kind: str,
         valid: torch.Tensor | None = None,
+        occupied_weight: float | None = None,
     ) -> torch.Tensor:
         """The loss of predicted masses against target masses: the mean absolute (``"abs"``)
         or squared (``"square"``) error over the ``valid (B, T, 1, H, W)`` cells (None: all;
-        :func:`loss_cells`), occupied target cells weighted ``hparams.occupied_weight``
-        (:func:`target_weighted_mean`)."""
+        :func:`loss_cells`), occupied target cells weighted ``occupied_weight`` (None:
+        ``hparams.occupied_weight``; :func:`target_weighted_mean`)."""
         difference = predicted - target
         error = difference.abs() if kind == "abs" else difference.pow(2)
-        weight = float(self.hparams.get("occupied_weight", 1.0))
+        if occupied_weight is None:
+            occupied_weight = self.hparams.get("occupied_weight", 1.0)
+        weight = float(occupied_weight)
         return target_weighted_mean(error, target, weight, valid)
 
     def training_logs(self, module: Any) -> dict[str, float]:

@@ -16,13 +16,7 @@ from __future__ import annotations
 
 import torch
 
-from dynocc.lit.forecasters._family import (
-    Batch,
-    ForecasterFamily,
-    LossParts,
-    loss_cells,
-    target_weighted_mean,
-)
+from dynocc.lit.forecasters._family import Batch, ForecasterFamily, LossParts, loss_cells
 from dynocc.lit.forecasters.prednet import layer0_errors, weighted_layer0_loss
 from dynocc.registry import register
 
@@ -63,9 +57,10 @@ class DoubleProngFamily(ForecasterFamily):
         kind = self.prediction_error
         parts = {"full": self.error(fused, target, kind, valid)}
         dynamic_target = target * batch["true_mask"][:, 1:]
-        dynamic_error = out["dynamic"][:, 1:] - dynamic_target
-        dynamic_error = dynamic_error.abs() if kind == "abs" else dynamic_error.pow(2)
-        parts["dynamic"] = target_weighted_mean(dynamic_error, dynamic_target, 1.0, valid)
+        # the dynamic prong's term is not weighted by occupancy (the predecessors' loss)
+        parts["dynamic"] = self.error(
+            out["dynamic"][:, 1:], dynamic_target, kind, valid, occupied_weight=1.0
+        )
         return self.hparams.full_weight * parts["full"] + parts["dynamic"], parts
 
 
