@@ -9,6 +9,7 @@ from synthetic import KIND_PEDESTRIAN, KIND_VEHICLE, Terrain, street_sweep
 
 from dynocc.grids import GridSpec
 from dynocc.grids.ground import (
+    finite_rows,
     height_filter,
     remove_ground,
     segment_ground_mrf,
@@ -187,6 +188,25 @@ def test_edge_cases():
         remove_ground(np.zeros((3, 3)), "nope")
     with pytest.raises(ValueError):
         segment_ground_mrf(np.zeros((3, 2)))
+
+
+def test_finite_rows_flags_any_non_finite_column():
+    nan, inf = np.nan, np.inf
+    points = np.array(
+        [[1, 2, 3], [nan, 0, 0], [0, inf, 0], [0, 0, -inf], [3e38, -3e38, 0], [nan, inf, -inf]],
+        np.float32,
+    )
+    np.testing.assert_array_equal(finite_rows(points), [True, False, False, False, True, False])
+    np.testing.assert_array_equal(
+        finite_rows(points[:, :2]), [True, False, False, True, True, False]
+    )
+    assert finite_rows(np.zeros((0, 3), np.float32)).shape == (0,)
+    # the reference rule on random data with scattered non-finite values, float32 and float64
+    rng = np.random.default_rng(0)
+    for dtype in (np.float32, np.float64):
+        random = rng.normal(size=(5000, 3)).astype(dtype)
+        random[rng.random(random.shape) < 0.01] = rng.choice([nan, inf, -inf], size=1)[0]
+        np.testing.assert_array_equal(finite_rows(random), np.isfinite(random).all(axis=1))
 
 
 def test_height_filter():

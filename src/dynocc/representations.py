@@ -22,7 +22,7 @@ from dynocc.data.frame import Frame, Segment
 from dynocc.errors import FrameError
 from dynocc.grids import FREE_SPACE_OPTIONS, Cell, GridSpec
 from dynocc.grids.evidential import evidential_ogms
-from dynocc.grids.ground import height_filter, remove_ground
+from dynocc.grids.ground import finite_rows, height_filter, remove_ground
 from dynocc.grids.labels import dynamic_cell_mask, frame_point_is_dynamic
 from dynocc.grids.raytrace import ego_footprint_mask, sensor_grid_map_from_returns
 from dynocc.grids.rgm import residual_grid_maps
@@ -105,7 +105,7 @@ def _check_frame(frame: Frame, segment_name: str, index: int, last_timestamp: in
 
 
 def _drop_nonfinite(frame: Frame) -> tuple[Frame, int]:
-    finite = np.isfinite(frame.points).all(axis=1)
+    finite = finite_rows(frame.points)
     dropped = int(frame.num_points - finite.sum())
     if not dropped:
         return frame, 0

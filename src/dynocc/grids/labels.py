@@ -22,6 +22,7 @@ from numba import njit
 
 from dynocc.data.frame import Boxes, Frame, ObjectClass
 from dynocc.grids import DYNAMIC_OTHER_MPS, DYNAMIC_VEHICLE_MPS, Cell, GridSpec
+from dynocc.grids.ground.points import finite_rows
 
 VEHICLE_THRESHOLD_MPS = DYNAMIC_VEHICLE_MPS
 OTHER_THRESHOLD_MPS = DYNAMIC_OTHER_MPS
@@ -358,7 +359,7 @@ def dynamic_cell_mask(
         raise ValueError(f"sgm has shape {sgm.shape}, expected {spec.shape}")
     dynamic_points = points[flags]
     hit = np.zeros(spec.shape, bool)
-    finite = np.isfinite(dynamic_points[:, :2]).all(axis=1)
+    finite = finite_rows(dynamic_points[:, :2])
     rows, cols = spec.cell_of(dynamic_points[finite, 0], dynamic_points[finite, 1])
     inside = (rows >= 0) & (rows < spec.size) & (cols >= 0) & (cols < spec.size)
     hit[rows[inside], cols[inside]] = True

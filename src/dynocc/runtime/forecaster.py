@@ -71,6 +71,7 @@ import torch
 from dynocc.data.frame import check_rigid
 from dynocc.errors import ConfigError, FrameError
 from dynocc.grids.evidential import EvidentialFilter
+from dynocc.grids.ground import finite_rows
 from dynocc.grids.rgm import residual_grid_maps_at
 from dynocc.grids.warp import relative_se2
 from dynocc.lit.checkpoints import CheckpointError, module_from_checkpoint
@@ -574,7 +575,7 @@ class StreamingForecaster:
             return f"points have shape {points.shape}, expected (N, 3)"
         with np.errstate(over="ignore", invalid="ignore"):  # beyond float32: non-finite
             points = np.ascontiguousarray(points[:, :3], dtype=np.float32)
-        finite = np.isfinite(points).all(axis=1)
+        finite = finite_rows(points)
         dropped = int(points.shape[0] - finite.sum())
         if dropped:
             points = points[finite]

@@ -20,6 +20,7 @@ from dynocc import io
 from dynocc.errors import ConfigError
 from dynocc.grids import Cell
 from dynocc.grids.evidential import occupancy_probability
+from dynocc.grids.ground import finite_rows
 from dynocc.runtime.forecaster import STEPS, ForecastRecord
 
 FORECAST_SECONDS = (0.5, 1.0, 1.5)
@@ -87,7 +88,7 @@ class RerunViewer:
             return
         if points is not None and len(points):
             points = np.asarray(points, np.float32)[:, :3]
-            points = points[np.isfinite(points).all(axis=1)]
+            points = points[finite_rows(points)]
             height = np.clip(points[:, 2] / 3.0, 0.0, 1.0)
             colours = np.stack([height, 0.4 + 0.6 * (1 - height), 1 - height], axis=1)
             stream.log("lidar/points", rr.Points3D(points, colors=colours, radii=0.03))

@@ -12,7 +12,7 @@ segmentation". Modules:
 * :mod:`~dynocc.grids.ground.surface`: its per-cell numba kernels (binning, envelope,
   plane fits, point labelling);
 * :mod:`~dynocc.grids.ground.rings`: :func:`segment_ground_rings`;
-* :mod:`~dynocc.grids.ground.points`: input checks and :func:`height_filter`.
+* :mod:`~dynocc.grids.ground.points`: input checks, :func:`finite_rows` and :func:`height_filter`.
 """
 
 # The private helpers are re-exported too, so that every name of the former single module
@@ -30,7 +30,7 @@ from dynocc.grids.ground.mrf import (
     _segment_mrf,
     segment_ground_mrf,
 )
-from dynocc.grids.ground.points import _as_points, height_filter
+from dynocc.grids.ground.points import _as_points, finite_rows, height_filter
 from dynocc.grids.ground.rings import _max_abs_xy, _rings_kernel, segment_ground_rings
 from dynocc.grids.ground.surface import (
     _bin_points,
@@ -55,4 +55,10 @@ def remove_ground(points: np.ndarray, method: str = "mrf", **params) -> np.ndarr
     return segment(points, **params)
 
 
-__all__ = ["height_filter", "remove_ground", "segment_ground_mrf", "segment_ground_rings"]
+__all__ = [
+    "finite_rows",
+    "height_filter",
+    "remove_ground",
+    "segment_ground_mrf",
+    "segment_ground_rings",
+]
