@@ -205,8 +205,15 @@ def test_finite_rows_flags_any_non_finite_column():
     rng = np.random.default_rng(0)
     for dtype in (np.float32, np.float64):
         random = rng.normal(size=(5000, 3)).astype(dtype)
-        random[rng.random(random.shape) < 0.01] = rng.choice([nan, inf, -inf], size=1)[0]
+        bad = rng.random(random.shape) < 0.01
+        random[bad] = rng.choice([nan, inf, -inf], size=int(bad.sum()))
         np.testing.assert_array_equal(finite_rows(random), np.isfinite(random).all(axis=1))
+        # a non-contiguous view (every other row, two of three columns)
+        view = random[::2, 1:]
+        np.testing.assert_array_equal(finite_rows(view), np.isfinite(view).all(axis=1))
+    # integer points are always finite; no column: every row is
+    assert finite_rows(np.ones((4, 3), np.int32)).all()
+    np.testing.assert_array_equal(finite_rows(np.zeros((3, 0), np.float32)), [True, True, True])
 
 
 def test_height_filter():
