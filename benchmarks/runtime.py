@@ -5,7 +5,10 @@ streams it through :class:`dynocc.runtime.StreamingForecaster` with the networks
 configuration (``demo``: conf/ as committed; ``paper``: ``experiment=paper``), freshly
 initialised: latency does not depend on the weights, so no trained run is needed. Prints one
 JSON line per (configuration, lever): ``total_ms_p50`` / ``_p99``, the same per step
-(ground, sgm, rgm, eogm, segmenter, predictor), the precision and the threads. The first
+(ground, sgm, rgm, eogm, segmenter, predictor), the precision and the threads, and
+``own_frames_ms_p50`` / ``_p99``: the forecast in each future frame's own vehicle frame,
+which a compensated model makes only when it is asked for (outside ``update``'s timings;
+asked here right after every update, untimed by ``total``). The first
 ``--warmup`` sweeps (JIT compilation, caches) are not timed.
 
 Levers, measured against each other in one run (``--levers``):
@@ -159,12 +162,21 @@ def main() -> None:
 def stream_once(forecaster, frames, args, config: str, lever: str, points: int) -> dict:
     """One pass of ``frames`` through ``forecaster``: the JSON line of its latencies."""
     started = time.perf_counter()
-    records = [
-        forecaster.update(f.points, f.pose, f.timestamp_us, sensor_origin=f.sensor_origin)
-        for f in frames
-    ]
+    records, own_frames_ms = [], []
+    for f in frames:
+        record = forecaster.update(f.points, f.pose, f.timestamp_us, sensor_origin=f.sensor_origin)
+        records.append(record)
+        if record.future is not None and len(records) > args.warmup:
+            # a compensated model's own-frame forecast is made on first access, outside
+            # update's timings: what it costs when a caller asks for it right away
+            asked = time.perf_counter()
+            record.future_own_frames  # noqa: B018
+            own_frames_ms.append((time.perf_counter() - asked) * 1e3)
     wall_s = time.perf_counter() - started
     summary = latency_summary(records, args.warmup)
+    if own_frames_ms:
+        summary["own_frames_ms_p50"] = round(float(np.percentile(own_frames_ms, 50)), 3)
+        summary["own_frames_ms_p99"] = round(float(np.percentile(own_frames_ms, 99)), 3)
     line = {
         "config": config,
         "lever": lever,

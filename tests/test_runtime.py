@@ -137,6 +137,8 @@ def test_streamed_forecasts_equal_evaluate(cfg, segments, name):
         if item["segment"] not in streamed:
             forecaster.reset()
             streamed[item["segment"]] = stream(forecaster, by_name[item["segment"]])
+        # read after the whole segment has streamed: a compensated model's own frames, made
+        # on first access, must still be those of this sweep
         record = streamed[item["segment"]][item["start"] + observed - 1]
         batch = {k: (v[None] if torch.is_tensor(v) else [v]) for k, v in item.items()}
         with torch.inference_mode():

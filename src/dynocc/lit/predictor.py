@@ -303,17 +303,22 @@ class PredictorModule(OccupancyForecaster):
         return self.forecast(batch, in_current_frame=False)[0]
 
     def forecast(
-        self, batch: dict, in_current_frame: bool = True, pose_source: str | None = None
-    ) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor]:
+        self,
+        batch: dict,
+        in_current_frame: bool = True,
+        pose_source: str | None = None,
+        in_own_frames: bool = True,
+    ) -> tuple[torch.Tensor | None, torch.Tensor | None, torch.Tensor]:
         """``(own, current, poses)``: ``own`` ``(B, T - observed, 2, H, W)``, the predictions
-        of :meth:`predict_future`; ``current``, the same frames in the vehicle frame of the
-        last observed frame ``observed - 1`` (None unless ``in_current_frame``): a
-        compensated model's own fixed-frame output (where the ego's future footprint is not
-        marked: ``own`` fills each future footprint with the last observed masses), an
-        implicit model's predictions warped back with the future poses; and ``poses``
-        ``(B, T, 4, 4)``, the world-from-vehicle poses of the window with the future ones
-        from ``pose_source`` (default :attr:`future_pose_source`), what an online forecaster
-        reports."""
+        of :meth:`predict_future` (None unless ``in_own_frames``; :meth:`own_frames` makes it
+        later); ``current``, the same frames in the vehicle frame of the last observed
+        frame ``observed - 1`` (None unless ``in_current_frame``): a compensated model's own
+        fixed-frame output (where the ego's future footprint is not marked: ``own`` fills
+        each future footprint with the last observed masses), an implicit model's
+        predictions warped back with the future poses; and ``poses`` ``(B, T, 4, 4)``, the
+        world-from-vehicle poses of the window with the future ones from ``pose_source``
+        (default :attr:`future_pose_source`), what an online forecaster reports. An
+        implicit model always computes ``own``."""
         k = int(self.hparams.observed)
         poses = future_poses(batch["poses"], k, pose_source or self.future_pose_source)
         if not self.compensated:
@@ -325,17 +330,28 @@ class PredictorModule(OccupancyForecaster):
             )
             return own, current, poses
         predicted = self.family.predict_future(self, self.network_batch(batch))
-        own = from_reference_frame(
+        last_observed = batch["masses"][:, k - 1]
+        own = self.own_frames(predicted, last_observed, poses) if in_own_frames else None
+        return own, predicted if in_current_frame else None, poses
+
+    def own_frames(
+        self, predicted: torch.Tensor, last_observed: torch.Tensor, poses: torch.Tensor
+    ) -> torch.Tensor:
+        """A compensated model's ``predicted`` ``(B, T - observed, 2, H, W)`` (in the vehicle
+        frame of frame ``observed - 1``) in each future frame's own vehicle frame: the
+        ``own`` of :meth:`forecast`, from the window's ``last_observed`` ``(B, 2, H, W)``
+        masses (``masses[:, observed - 1]``, the future footprints' fill) and the ``poses``
+        ``(B, T, 4, 4)`` it returned."""
+        return from_reference_frame(
             predicted,
             poses,
-            k,
+            int(self.hparams.observed),
             float(self.hparams.resolution_m),
             self._ego_mask(predicted.shape[-1]),
-            batch["masses"][:, k - 1],
+            last_observed,
             outside=str(self.hparams.outside_fill),
             vacate_footprint=not self.learned_footprint,
         )
-        return own, predicted if in_current_frame else None, poses
 
     def compute_loss(self, batch: dict, training: bool = False) -> tuple[torch.Tensor, dict]:
         """``(loss, parts)`` of the mode (the family's, on :meth:`network_batch`: in the

@@ -61,6 +61,7 @@ import math
 import numbers
 import time
 from collections import deque
+from collections.abc import Callable
 from contextlib import nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -143,7 +144,9 @@ class ForecastRecord:
         future: ``(S, 2, H, W)`` float32 predicted masses of the next ``S`` sweeps (0.1 s
             apart) in the *current* vehicle frame; None until the window is full.
         future_own_frames: the same, each in its own future vehicle frame (what ``evaluate``
-            scores).
+            scores). A compensated model makes it on first access (the warp of the 15
+            frames, a few milliseconds, is then outside ``timings_ms``); an implicit one
+            predicts in these frames, so it is always there.
         future_poses: ``(S, 4, 4)`` float64 world-from-vehicle poses those frames assume.
         future_pose_source: ``"constant_velocity"`` or ``"recorded"`` (the caller's planned
             poses).
@@ -160,11 +163,23 @@ class ForecastRecord:
     dynamic_probability: np.ndarray | None = None
     dynamic_mask: np.ndarray | None = None
     future: np.ndarray | None = None
-    future_own_frames: np.ndarray | None = None
     future_poses: np.ndarray | None = None
     future_pose_source: str | None = None
     timings_ms: dict[str, float] = field(default_factory=dict)
     flags: StreamFlags = field(default_factory=StreamFlags)
+    _own_frames: np.ndarray | None = field(default=None, repr=False)
+    _make_own_frames: Callable[[], np.ndarray] | None = field(
+        default=None, repr=False, compare=False
+    )
+
+    @property
+    def future_own_frames(self) -> np.ndarray | None:
+        """``(S, 2, H, W)`` float32: :attr:`future`, each frame in its own future vehicle
+        frame; None until the window is full."""
+        if self._own_frames is None and self._make_own_frames is not None:
+            self._own_frames = self._make_own_frames()
+            self._make_own_frames = None
+        return self._own_frames
 
     @property
     def future_seconds(self) -> np.ndarray:
@@ -681,8 +696,9 @@ class StreamingForecaster:
             source = "constant_velocity"
 
         def padded(frames: np.ndarray) -> torch.Tensor:  # (1, k + steps, ...): zero future
-            future = np.zeros((steps, *frames.shape[1:]), np.float32)
-            return torch.from_numpy(np.concatenate([frames.astype(np.float32), future]))[None]
+            window = np.zeros((k + steps, *frames.shape[1:]), np.float32)
+            window[:k] = frames
+            return torch.from_numpy(window)[None]
 
         batch = {
             "masses": padded(masses),
@@ -703,12 +719,25 @@ class StreamingForecaster:
             )
             for key in ("masses", "mask", "footprint"):
                 value = fixed[key]
-                zeros = torch.zeros((1, steps, *value.shape[2:]), dtype=value.dtype)
-                batch[f"fixed_{key}"] = torch.cat([value, zeros], dim=1)
+                window = value.new_zeros((1, k + steps, *value.shape[2:]))
+                window[:, :k] = value
+                batch[f"fixed_{key}"] = window
             batch["fixed_true_mask"] = torch.zeros_like(batch["fixed_mask"])
+        predictor, compensated = self.predictor, self.predictor.compensated
         with torch.inference_mode(), self._autocast():
-            own, current, used = self.predictor.forecast(batch, pose_source=source)
-        record.future_own_frames = own[0].float().numpy()
+            own, current, used = predictor.forecast(
+                batch, pose_source=source, in_own_frames=not compensated
+            )
+        if compensated:  # the warp into each future frame waits until it is asked for
+            last_observed = batch["masses"][:, k - 1]
+
+            def make_own_frames() -> np.ndarray:
+                with torch.inference_mode(), self._autocast():
+                    return predictor.own_frames(current, last_observed, used)[0].float().numpy()
+
+            record._make_own_frames = make_own_frames
+        else:
+            record._own_frames = own[0].float().numpy()
         record.future = current[0].float().numpy()
         record.future_poses = used[0, k:].numpy()
         record.future_pose_source = source

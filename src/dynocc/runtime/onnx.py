@@ -103,10 +103,15 @@ class _Runner:
     def run(self, feeds: dict[str, torch.Tensor]) -> np.ndarray:
         """The output for ``feeds``; inputs the exported graph does not read (a family that
         reads no mask has no ``mask``) are left out."""
-        arrays = {name: feeds[name].detach().float().numpy() for name in self.inputs}
+        arrays = {
+            name: np.ascontiguousarray(feeds[name].detach().float().numpy()) for name in self.inputs
+        }
         if self._session is not None:
             return self._session.run(None, arrays)[0]
-        return np.array(self._request.infer(arrays)[self._output], dtype=np.float32)
+        # OpenVINO reads the arrays in place (the call is synchronous); the output buffer is
+        # the request's own, overwritten by the next call, so it is copied out
+        out = self._request.infer(arrays, share_inputs=True)[self._output]
+        return np.array(out, dtype=np.float32)
 
     def check(self, what: str, expected: torch.Tensor, got: np.ndarray) -> float:
         """The largest difference from torch's 32 bits; ConfigError past the tolerance: the
