@@ -293,6 +293,7 @@ stream:
   realtime: false
   precision: bf16
   backend: openvino
+  observed_frames: null
   summary_every: 10
   viewer: false
   recording: null

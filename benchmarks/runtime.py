@@ -27,10 +27,13 @@ With ``--repeats N`` every lever streams the segment N times, the levers interle
 starts a fresh stream), one JSON line per pass with its ``repeat`` index, then one
 ``"summary"`` line per lever with the median and the range of ``total_ms_p50`` and
 ``total_ms_p99`` over the passes: on shared cores the tail moves by tens of percent between
-identical passes, and a single pass does not say how far.
+identical passes, and a single pass does not say how far. ``--observed-frames 5 2`` adds
+the predictor's observed window as a lever (fewer frames, fewer recurrent steps; forecasts
+then differ from ``evaluate``'s, see the README, *Online use*).
 
     python benchmarks/runtime.py --config demo paper [--frames 40] [--levers fp32 bf16 ...]
     python benchmarks/runtime.py --levers openvino_bf16 --frames 100 --repeats 5
+    python benchmarks/runtime.py --levers openvino_bf16 --observed-frames 5 2 --repeats 3
 """
 
 from __future__ import annotations
@@ -64,7 +67,9 @@ CONFIGS = {"demo": [], "paper": ["experiment=paper"]}
 LEVERS = ("fp32", "bf16", "compile", "onnxruntime", "openvino", "openvino_bf16")
 
 
-def build_forecaster(overrides: list[str], entry: str, lever: str) -> StreamingForecaster:
+def build_forecaster(
+    overrides: list[str], entry: str, lever: str, observed_frames: int | None = None
+) -> StreamingForecaster:
     cfg = compose_conf(overrides)
     item = cfg.predictors[entry]
     cfg = validate_config(
@@ -102,6 +107,7 @@ def build_forecaster(overrides: list[str], entry: str, lever: str) -> StreamingF
         backend={"onnxruntime": "onnxruntime", "openvino": "openvino"}.get(
             lever.removesuffix("_bf16"), "torch"
         ),
+        observed_frames=observed_frames,
     )
 
 
@@ -119,6 +125,13 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--azimuth-steps", type=int, default=2650)
     parser.add_argument("--repeats", type=int, default=1, help="passes per lever, interleaved")
+    parser.add_argument(
+        "--observed-frames",
+        nargs="+",
+        type=int,
+        default=[None],
+        help="the predictor's observed window (each value a lever of its own; default: as trained)",
+    )
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
 
@@ -135,22 +148,31 @@ def main() -> None:
     for config in args.config:
         forecasters = {}
         for lever in args.levers:
-            try:
-                forecasters[lever] = build_forecaster(CONFIGS[config], args.predictor, lever)
-            except ConfigError as error:  # e.g. onnxruntime not installed
-                print(json.dumps({"config": config, "lever": lever, "skipped": str(error)}))
-        passes: dict[str, list[dict]] = {lever: [] for lever in forecasters}
+            for observed in args.observed_frames:
+                try:
+                    forecasters[lever, observed] = build_forecaster(
+                        CONFIGS[config], args.predictor, lever, observed
+                    )
+                except ConfigError as error:  # e.g. onnxruntime not installed
+                    print(json.dumps({"config": config, "lever": lever, "skipped": str(error)}))
+        passes: dict[tuple, list[dict]] = {key: [] for key in forecasters}
         for repeat in range(args.repeats):
-            for lever, forecaster in forecasters.items():
+            for (lever, observed), forecaster in forecasters.items():
                 forecaster.reset()
                 line = stream_once(forecaster, frames, args, config, lever, points)
                 if args.repeats > 1:
                     line["repeat"] = repeat
-                passes[lever].append(line)
+                passes[lever, observed].append(line)
                 print(json.dumps(line), flush=True)
         if args.repeats > 1:
-            for lever, lines in passes.items():
-                summary = {"config": config, "lever": lever, "summary": True, "passes": len(lines)}
+            for (lever, _), lines in passes.items():
+                summary = {
+                    "config": config,
+                    "lever": lever,
+                    "observed_frames": lines[0]["observed_frames"],
+                    "summary": True,
+                    "passes": len(lines),
+                }
                 for key in ("total_ms_p50", "total_ms_p99", "predictor_ms_p99"):
                     values = [line[key] for line in lines if key in line]
                     if values:
@@ -183,6 +205,7 @@ def stream_once(forecaster, frames, args, config: str, lever: str, points: int) 
         "predictor": args.predictor,
         "precision": forecaster.precision,
         "threads": torch.get_num_threads(),
+        "observed_frames": forecaster.observed,
         "points_per_sweep": points,
         "wall_s": round(wall_s, 1),
         "total_ms_p50": summary["total_ms_p50"],

@@ -19,6 +19,7 @@ from scratch import enter_scratch_checkout
 
 from dynocc.config.compose import compose_conf
 from dynocc.data.sources import open_segments
+from dynocc.errors import ConfigError
 from dynocc.grids import Cell
 from dynocc.grids.evidential import EvidentialFilter, evidential_ogms
 from dynocc.grids.warp import relative_se2, warp_masses
@@ -36,6 +37,9 @@ PREDICTORS = {  # name -> (family, mask source, ego motion)
     "double_prong_predicted": ("double_prong", "predicted", "implicit"),
     "prednet_ego": ("prednet", "none", "compensated"),
 }
+# a predictor of 3 observed frames, for the forecaster's shorter observed window
+LONGER_WINDOW = ["predictor.observed=3", "predictor.window=5"]
+LONGER_PREDICTOR = "double_prong_predicted_ego_observed3"
 
 
 @pytest.fixture(scope="module")
@@ -69,6 +73,18 @@ def pipeline(tmp_path_factory):
                     ]
                 )
             )
+        train_predictor.run(
+            compose_conf(
+                [
+                    *CONFIG,
+                    *LONGER_WINDOW,
+                    "predictor.model=double_prong",
+                    "predictor.mask_source=predicted",
+                    f"predictor.name={LONGER_PREDICTOR}",
+                    "predictor.ego_motion=compensated",
+                ]
+            )
+        )
         yield root
 
 
@@ -87,6 +103,21 @@ def stream(forecaster: StreamingForecaster, segment) -> list:
         forecaster.update(f.points, f.pose, f.timestamp_us, sensor_origin=f.sensor_origin)
         for f in segment
     ]
+
+
+def streamed_windows(forecaster: StreamingForecaster, dataset, segments, offset: int):
+    """``(item, record)`` for every window of ``dataset``: ``record`` is the forecaster's at
+    sweep ``start + offset`` of the window's segment. Each segment streams once, from a
+    reset, and its records are read after the whole segment has streamed: a compensated
+    model's own frames, made on first access, must still be those of their sweep."""
+    by_name = {s.name: s for s in segments}
+    streamed: dict[str, list] = {}
+    for index in range(len(dataset)):
+        item = dataset[index]
+        if item["segment"] not in streamed:
+            forecaster.reset()
+            streamed[item["segment"]] = stream(forecaster, by_name[item["segment"]])
+        yield item, streamed[item["segment"]][item["start"] + offset]
 
 
 # ----------------------------------------------------------------------------- equivalence
@@ -130,16 +161,7 @@ def test_streamed_forecasts_equal_evaluate(cfg, segments, name):
     dataset = _datamodule(cfg, mask_source).dataset("test")
     assert len(dataset) >= 2
     observed = cfg.predictor.observed
-    by_name = {s.name: s for s in segments}
-    streamed: dict[str, list] = {}
-    for index in range(len(dataset)):
-        item = dataset[index]
-        if item["segment"] not in streamed:
-            forecaster.reset()
-            streamed[item["segment"]] = stream(forecaster, by_name[item["segment"]])
-        # read after the whole segment has streamed: a compensated model's own frames, made
-        # on first access, must still be those of this sweep
-        record = streamed[item["segment"]][item["start"] + observed - 1]
+    for item, record in streamed_windows(forecaster, dataset, segments, observed - 1):
         batch = {k: (v[None] if torch.is_tensor(v) else [v]) for k, v in item.items()}
         with torch.inference_mode():
             expected = module.predict_future(batch)[0].numpy()
@@ -194,6 +216,48 @@ def test_a_planned_trajectory_replaces_the_extrapolation(cfg, segments):
     assert record.future_pose_source == "recorded"
     np.testing.assert_allclose(record.future_own_frames, expected, rtol=0, atol=1e-5)
     np.testing.assert_allclose(record.future_poses, item["poses"][observed:].numpy())
+
+
+def test_a_shorter_observed_window_forecasts_as_evaluate_on_its_last_frames(segments):
+    """``observed_frames=2`` on a predictor trained on 3: the forecast from the last 2
+    sweeps is ``evaluate``'s model run on the last 2 frames of each window."""
+    from dynocc.stages.evaluate import _datamodule, _load_model
+
+    cfg = compose_conf([*CONFIG, *LONGER_WINDOW])
+    full = StreamingForecaster.from_run("models", predictor=LONGER_PREDICTOR)
+    short = StreamingForecaster(full.params, full.segmenter, full.predictor, observed_frames=2)
+    assert (full.observed, short.observed, short.horizon) == (3, 2, full.horizon)
+    assert full.predictor.hparams.observed == 3  # the module passed in is left as it is
+    records = stream(short, segments[0])
+    assert records[0].future is None and all(r.future is not None for r in records[1:])
+    module, mask_source = _load_model(cfg, LONGER_PREDICTOR)
+    module.hparams.observed = 2
+    dataset = _datamodule(cfg, mask_source).dataset("test")
+    assert len(dataset) >= 2
+    pairs = zip(
+        streamed_windows(short, dataset, segments, 2),  # the window's last observed sweep
+        streamed_windows(full, dataset, segments, 2),
+    )
+    for (item, record), (_, whole_window) in pairs:
+        window = {  # frames 1 .. 4: the last 2 observed (frame 2, the reference, among them)
+            key: value[None, 1:] if torch.is_tensor(value) else [value]
+            for key, value in item.items()
+        }
+        with torch.inference_mode():
+            expected = module.predict_future(window)[0].numpy()
+        np.testing.assert_allclose(record.future_own_frames, expected, rtol=0, atol=1e-5)
+        # and not what the 3-frame window gives: its first frame counted
+        assert np.abs(expected - whole_window.future_own_frames).max() > 1e-6
+
+
+@pytest.mark.parametrize("observed_frames", [1, 4, True, 2.5, "2"])
+def test_a_bad_observed_window_is_refused(pipeline, observed_frames):
+    with pytest.raises(ConfigError, match="observed_frames must be an integer from 2"):
+        StreamingForecaster.from_run(
+            "models", predictor=LONGER_PREDICTOR, observed_frames=observed_frames
+        )
+    with pytest.raises(ConfigError, match="there is no predictor"):
+        StreamingForecaster.from_run("models", predictor=None, observed_frames=2)
 
 
 def test_a_still_ego_predicts_the_same_in_current_and_own_frames(pipeline):
@@ -470,8 +534,6 @@ def test_checkpoints_without_a_representation_are_refused(pipeline, tmp_path):
 
 
 def test_a_missing_predictor_names_the_trained_ones(pipeline):
-    from dynocc.errors import ConfigError
-
     with pytest.raises(ConfigError, match=r"double_prong_predicted.*prednet_ego"):
         StreamingForecaster.from_run("models", predictor="mim_ego")
 

@@ -413,6 +413,7 @@ class StreamConfig:
     realtime: bool = False
     precision: str = "bf16"
     backend: str = "openvino"
+    observed_frames: int | None = None
     summary_every: int = 10
     viewer: bool = False
     recording: str | None = None
@@ -432,6 +433,12 @@ class StreamConfig:
             "stream.max_frames",
             self.max_frames,
             "null or >= 1",
+        )
+        _require(
+            self.observed_frames is None or self.observed_frames >= 2,
+            "stream.observed_frames",
+            self.observed_frames,
+            "null or >= 2 (at most the predictor's trained window, checked when it loads)",
         )
         _require(self.summary_every >= 0, "stream.summary_every", self.summary_every, ">= 0")
 

@@ -237,6 +237,11 @@ class StreamingForecaster:
         max_gap_s: a gap longer than this resets everything.
         max_speed_mps, max_yaw_rate_rad_s: ego motion between consecutive sweeps beyond these
             is a pose jump.
+        observed_frames: the predictor's window of observed sweeps, from 2 to the number it
+            was trained on (the default, None: that number, which is what ``evaluate``
+            scores). Fewer frames are fewer recurrent steps. The forecast then differs from
+            ``evaluate``'s: the README, *Online use*, has what each demo model loses. The
+            module passed in is left as it is.
     """
 
     def __init__(
@@ -251,6 +256,7 @@ class StreamingForecaster:
         max_gap_s: float = 1.0,
         max_speed_mps: float = 60.0,
         max_yaw_rate_rad_s: float = 3.0,
+        observed_frames: int | None = None,
     ) -> None:
         if precision not in PRECISIONS:
             raise ConfigError(f"precision must be one of {PRECISIONS}, got {precision!r}")
@@ -304,15 +310,32 @@ class StreamingForecaster:
         self.horizon = 0
         self.mask_source = None
         if predictor is not None:
-            self.observed = int(predictor.hparams.observed)
+            trained = int(predictor.hparams.observed)
             window = predictor.hparams.get("window")
             # A checkpoint written before the window was recorded: the paper's 5 + 15.
-            self.horizon = int(window) - self.observed if window else DEFAULT_HORIZON
+            self.horizon = int(window) - trained if window else DEFAULT_HORIZON
             if self.horizon < 1:
                 raise CheckpointError(
                     f"the predictor's window {window} leaves no frame to predict after "
-                    f"{self.observed} observed"
+                    f"{trained} observed"
                 )
+            self.observed = trained
+            if observed_frames is not None:
+                integral = isinstance(observed_frames, numbers.Integral)
+                if (
+                    isinstance(observed_frames, bool)
+                    or not integral
+                    or not 2 <= observed_frames <= trained
+                ):
+                    raise ConfigError(
+                        f"observed_frames must be an integer from 2 (the future poses "
+                        f"extrapolate the last two) to the {trained} the predictor was "
+                        f"trained on, got {observed_frames!r}"
+                    )
+                if observed_frames != trained:  # the families read it from the hparams
+                    self.observed = int(observed_frames)
+                    self.predictor = copy.deepcopy(self.predictor)
+                    self.predictor.hparams.observed = self.observed
             self.mask_source = predictor.hparams.get("mask_source")
             if self.mask_source == "gt":
                 raise ConfigError(
@@ -321,6 +344,8 @@ class StreamingForecaster:
                 )
             if self.mask_source == "predicted" and segmenter is None:
                 raise ConfigError("the predictor reads predicted masks: pass the segmenter")
+        elif observed_frames is not None:
+            raise ConfigError("observed_frames sets the predictor's window: there is no predictor")
         if backend != "torch":
             self._use_exported(backend)
         self.reset()

@@ -138,7 +138,11 @@ def run(
     st = cfg.stream
     torch.set_num_threads(int(cfg.trainer.num_threads))
     forecaster = StreamingForecaster.from_run(
-        st.models_dir, predictor=st.predictor, precision=str(st.precision), backend=st.backend
+        st.models_dir,
+        predictor=st.predictor,
+        precision=str(st.precision),
+        backend=st.backend,
+        observed_frames=st.observed_frames,
     )
     segment = pick_segment(open_segments(cfg.data), st.segment)
     sinks: list = []
@@ -173,6 +177,7 @@ def run(
             "precision": forecaster.precision,
             "backend": forecaster.backend,
             "threads": torch.get_num_threads(),
+            "observed_frames": forecaster.observed,
             **summary,
         }
         print("replayed " + _summary_line(summary["sweeps"], summary["sweeps"], summary))
