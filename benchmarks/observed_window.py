@@ -5,8 +5,8 @@ The streaming forecaster can run a predictor on fewer observed frames than it wa
 (``StreamingForecaster(observed_frames=m)``, ``stream.observed_frames``): fewer recurrent
 steps per sweep, so less latency. Whether that changes the forecast depends on the model.
 This script measures it for the predictors of a finished pipeline (run it from the
-repository root after ``make demo``). For each predictor and each ``m`` from 1 to the
-trained window it prints one JSON line:
+repository root after ``make demo``). For each predictor and each ``m`` from 1 to one less
+than the observed frames it was trained on, it prints one JSON line:
 
 * ``max_abs_difference``: the largest difference of a mass from the whole window's forecast,
   over every cell, frame and window;

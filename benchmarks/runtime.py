@@ -154,7 +154,8 @@ def main() -> None:
                         CONFIGS[config], args.predictor, lever, observed
                     )
                 except ConfigError as error:  # e.g. onnxruntime not installed
-                    print(json.dumps({"config": config, "lever": lever, "skipped": str(error)}))
+                    skipped = {"lever": lever, "observed_frames": observed, "skipped": str(error)}
+                    print(json.dumps({"config": config, **skipped}))
         passes: dict[tuple, list[dict]] = {key: [] for key in forecasters}
         for repeat in range(args.repeats):
             for (lever, observed), forecaster in forecasters.items():
@@ -185,10 +186,11 @@ def stream_once(forecaster, frames, args, config: str, lever: str, points: int) 
     """One pass of ``frames`` through ``forecaster``: the JSON line of its latencies."""
     started = time.perf_counter()
     records, own_frames_ms = [], []
+    deferred = forecaster.predictor is not None and forecaster.predictor.compensated
     for f in frames:
         record = forecaster.update(f.points, f.pose, f.timestamp_us, sensor_origin=f.sensor_origin)
         records.append(record)
-        if record.future is not None and len(records) > args.warmup:
+        if deferred and record.future is not None and len(records) > args.warmup:
             # a compensated model's own-frame forecast is made on first access, outside
             # update's timings: what it costs when a caller asks for it right away
             asked = time.perf_counter()

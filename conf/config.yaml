@@ -181,7 +181,7 @@ stream:
   realtime: false             # true: paced at the sensor's 10 Hz; false: as fast as possible
   precision: bf16             # 32 | bf16 (where the CPU has native bf16; else 32, with a warning)
   backend: openvino           # torch | onnxruntime | openvino: the networks exported once, parity-checked (dynocc[onnx]); openvino in bf16 was fastest here (README, Online use)
-  observed_frames: null       # the predictor's observed window in sweeps; null: as trained (5, evaluate's forecasts). 2 to 4: fewer recurrent steps, but other forecasts (on the demo, up to 7e-3 for the double prong, 7e-2 for prednet_ego; README, Online use)
+  observed_frames: null       # the predictor's observed window in sweeps; null: as trained (5, evaluate's forecasts). 2 to 4: fewer recurrent steps, but other forecasts (on the demo, up to 7.2e-3 for the double prongs, 7.2e-2 for prednet_ego; README, Online use)
   summary_every: 10           # sweeps between live latency lines (0: only the final one)
   viewer: false               # open the live rerun viewer (a display and dynocc[viewer])
   recording: null             # write a rerun recording (.rrd) here (dynocc[viewer])

@@ -38,8 +38,8 @@ PREDICTORS = {  # name -> (family, mask source, ego motion)
     "prednet_ego": ("prednet", "none", "compensated"),
 }
 # a predictor of 3 observed frames, for the forecaster's shorter observed window
-LONGER_WINDOW = ["predictor.observed=3", "predictor.window=5"]
-LONGER_PREDICTOR = "double_prong_predicted_ego_observed3"
+OBSERVED3_WINDOW = ["predictor.observed=3", "predictor.window=5"]
+OBSERVED3_PREDICTOR = "double_prong_predicted_ego_observed3"
 
 
 @pytest.fixture(scope="module")
@@ -77,10 +77,10 @@ def pipeline(tmp_path_factory):
             compose_conf(
                 [
                     *CONFIG,
-                    *LONGER_WINDOW,
+                    *OBSERVED3_WINDOW,
                     "predictor.model=double_prong",
                     "predictor.mask_source=predicted",
-                    f"predictor.name={LONGER_PREDICTOR}",
+                    f"predictor.name={OBSERVED3_PREDICTOR}",
                     "predictor.ego_motion=compensated",
                 ]
             )
@@ -223,14 +223,14 @@ def test_a_shorter_observed_window_forecasts_as_evaluate_on_its_last_frames(segm
     sweeps is ``evaluate``'s model run on the last 2 frames of each window."""
     from dynocc.stages.evaluate import _datamodule, _load_model
 
-    cfg = compose_conf([*CONFIG, *LONGER_WINDOW])
-    full = StreamingForecaster.from_run("models", predictor=LONGER_PREDICTOR)
+    cfg = compose_conf([*CONFIG, *OBSERVED3_WINDOW])
+    full = StreamingForecaster.from_run("models", predictor=OBSERVED3_PREDICTOR)
     short = StreamingForecaster(full.params, full.segmenter, full.predictor, observed_frames=2)
     assert (full.observed, short.observed, short.horizon) == (3, 2, full.horizon)
     assert full.predictor.hparams.observed == 3  # the module passed in is left as it is
     records = stream(short, segments[0])
     assert records[0].future is None and all(r.future is not None for r in records[1:])
-    module, mask_source = _load_model(cfg, LONGER_PREDICTOR)
+    module, mask_source = _load_model(cfg, OBSERVED3_PREDICTOR)
     module.hparams.observed = 2
     dataset = _datamodule(cfg, mask_source).dataset("test")
     assert len(dataset) >= 2
@@ -250,14 +250,26 @@ def test_a_shorter_observed_window_forecasts_as_evaluate_on_its_last_frames(segm
         assert np.abs(expected - whole_window.future_own_frames).max() > 1e-6
 
 
-@pytest.mark.parametrize("observed_frames", [1, 4, True, 2.5, "2"])
+@pytest.mark.parametrize("observed_frames", [1, 4, True, np.True_, 2.5, "2"])
 def test_a_bad_observed_window_is_refused(pipeline, observed_frames):
     with pytest.raises(ConfigError, match="observed_frames must be an integer from 2"):
         StreamingForecaster.from_run(
-            "models", predictor=LONGER_PREDICTOR, observed_frames=observed_frames
+            "models", predictor=OBSERVED3_PREDICTOR, observed_frames=observed_frames
         )
     with pytest.raises(ConfigError, match="there is no predictor"):
         StreamingForecaster.from_run("models", predictor=None, observed_frames=2)
+
+
+def test_numpy_integers_set_the_observed_window(pipeline):
+    for observed_frames, observed in ((np.int64(2), 2), (3, 3), (None, 3)):
+        forecaster = StreamingForecaster.from_run(
+            "models", predictor=OBSERVED3_PREDICTOR, observed_frames=observed_frames
+        )
+        assert forecaster.observed == observed and forecaster.horizon == 2
+        assert forecaster.predictor.hparams.observed == observed
+        # the module it runs gives the same forecaster again (another backend, say)
+        again = StreamingForecaster(forecaster.params, forecaster.segmenter, forecaster.predictor)
+        assert (again.observed, again.horizon) == (observed, 2)
 
 
 def test_a_still_ego_predicts_the_same_in_current_and_own_frames(pipeline):
@@ -607,17 +619,27 @@ def test_replay_names_a_missing_segment(pipeline):
         ("onnxruntime", "double_prong_predicted"),
         ("openvino", "double_prong_predicted"),
         ("openvino", "prednet_ego"),  # compensated, with the learned footprint
+        ("openvino", OBSERVED3_PREDICTOR),  # exported for the shorter observed window
     ],
 )
 def test_an_exported_backend_forecasts_as_torch_does(pipeline, segments, backend, predictor):
     pytest.importorskip(backend, reason="the onnx extra is not installed")
-    torch_backend = StreamingForecaster.from_run("models", predictor=predictor)
+    observed_frames = 2 if predictor == OBSERVED3_PREDICTOR else None
+    torch_backend = StreamingForecaster.from_run(
+        "models", predictor=predictor, observed_frames=observed_frames
+    )
     ort_backend = StreamingForecaster(
         torch_backend.params,
         torch_backend.segmenter,
         torch_backend.predictor,
         backend=backend,
     )
+    if observed_frames is not None:  # a network exported for 3 frames cannot observe 2
+        exported = StreamingForecaster.from_run("models", predictor=predictor, backend=backend)
+        with pytest.raises(ConfigError, match="already exported for 3 observed frames"):
+            StreamingForecaster(
+                exported.params, exported.segmenter, exported.predictor, observed_frames=2
+            )
     assert ort_backend.segmenter.net.parity <= 1e-4
     assert ort_backend.predictor.family.parity <= 1e-4
     # the modules passed in are untouched (the backend works on copies)

@@ -438,7 +438,8 @@ class StreamConfig:
             self.observed_frames is None or self.observed_frames >= 2,
             "stream.observed_frames",
             self.observed_frames,
-            "null or >= 2 (at most the predictor's trained window, checked when it loads)",
+            "null or >= 2 (at most the observed frames the predictor was trained on, checked "
+            "when it loads)",
         )
         _require(self.summary_every >= 0, "stream.summary_every", self.summary_every, ">= 0")
 

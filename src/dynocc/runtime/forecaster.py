@@ -144,9 +144,10 @@ class ForecastRecord:
         future: ``(S, 2, H, W)`` float32 predicted masses of the next ``S`` sweeps (0.1 s
             apart) in the *current* vehicle frame; None until the window is full.
         future_own_frames: the same, each in its own future vehicle frame (what ``evaluate``
-            scores). A compensated model makes it on first access (the warp of the 15
-            frames, a few milliseconds, is then outside ``timings_ms``); an implicit one
-            predicts in these frames, so it is always there.
+            scores). A compensated model makes it on first access: the warp of the ``S``
+            frames (4 to 6 ms at demo sizes on 2 cores) is then outside ``timings_ms``, and
+            a failure in it (out of memory, say) raises there, not in ``update``. An implicit
+            model predicts in these frames, so it is always there.
         future_poses: ``(S, 4, 4)`` float64 world-from-vehicle poses those frames assume.
         future_pose_source: ``"constant_velocity"`` or ``"recorded"`` (the caller's planned
             poses).
@@ -201,6 +202,11 @@ def _timestamp(value) -> tuple[int | None, str | None]:
     if not -(2**63) <= stamp < 2**63:
         return None, f"timestamp {value!r} is outside int64 microseconds"
     return stamp, None
+
+
+def _network_context(bf16: bool):
+    """The context the torch networks run in: bf16 autocast, or nothing."""
+    return torch.autocast("cpu", dtype=torch.bfloat16) if bf16 else nullcontext()
 
 
 def _representation_of(module, path: Path) -> RepresentationParams:
@@ -333,9 +339,18 @@ class StreamingForecaster:
                         f"trained on, got {observed_frames!r}"
                     )
                 if observed_frames != trained:  # the families read it from the hparams
+                    from dynocc.runtime.onnx import OnnxFamily
+
+                    if isinstance(predictor.family, OnnxFamily):
+                        raise ConfigError(
+                            "observed_frames: this predictor's network is already exported "
+                            f"for {trained} observed frames; pass its torch module"
+                        )
                     self.observed = int(observed_frames)
                     self.predictor = copy.deepcopy(self.predictor)
                     self.predictor.hparams.observed = self.observed
+                    # the copy's window is its observed frames and the same horizon
+                    self.predictor.hparams.window = self.observed + self.horizon
             self.mask_source = predictor.hparams.get("mask_source")
             if self.mask_source == "gt":
                 raise ConfigError(
@@ -697,10 +712,12 @@ class StreamingForecaster:
         flags.warnings.append(message)
         log.warning(message)
 
+    @property
+    def _torch_bf16(self) -> bool:
+        return self.precision == "bf16" and self.backend == "torch"
+
     def _autocast(self):
-        if self.precision == "bf16" and self.backend == "torch":
-            return torch.autocast("cpu", dtype=torch.bfloat16)
-        return nullcontext()
+        return _network_context(self._torch_bf16)
 
     def _segment(self, sgm: np.ndarray, rgm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         inputs = torch.from_numpy(encode_input(sgm, rgm[self._segmenter_channels])[None])
@@ -754,11 +771,14 @@ class StreamingForecaster:
                 batch, pose_source=source, in_own_frames=not compensated
             )
         if compensated:  # the warp into each future frame waits until it is asked for
-            last_observed = batch["masses"][:, k - 1]
+            # its own copies: the record's arrays may be changed in place before it is read,
+            # and a view of the window would keep all of it alive
+            inputs = (current.clone(), batch["masses"][:, k - 1].clone(), used.clone())
+            bf16 = self._torch_bf16
 
-            def make_own_frames() -> np.ndarray:
-                with torch.inference_mode(), self._autocast():
-                    return predictor.own_frames(current, last_observed, used)[0].float().numpy()
+            def make_own_frames() -> np.ndarray:  # the record keeps no forecaster
+                with torch.inference_mode(), _network_context(bf16):
+                    return predictor.own_frames(*inputs)[0].float().numpy()
 
             record._make_own_frames = make_own_frames
         else:
