@@ -1,4 +1,5 @@
-# dynocc: `make demo` runs the pipeline on the embedded simulated world; `make test` the tests.
+# dynocc: `make demo` runs the pipeline on the embedded simulated world; `make test` the tests;
+# `make docs` builds the manual (mkdocs.yml, docs/) into site/.
 # Both create .venv if it is missing and install the pinned dependencies into it.
 PYTHON ?= python3
 VENV ?= .venv
@@ -6,7 +7,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed-stamp
 export PATH := $(abspath $(VENV))/bin:$(PATH)
 
-.PHONY: install demo test params figure bench lint results clean-demo restore
+.PHONY: install demo test params figure bench lint results docs clean-demo restore
 
 $(STAMP): pyproject.toml constraints.txt
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -15,10 +16,14 @@ $(STAMP): pyproject.toml constraints.txt
 
 install: $(STAMP)
 
+# The README's headline table comes from metrics/headline.json and holds only numbers that a
+# re-run reproduces, so the README is unchanged when the metrics are.
+HEADLINE := $(PY) -m dynocc.report.readme --readme README.md --headline metrics/headline.json --params params.yaml
+
 demo: $(STAMP)
 	dvc repro
-	$(PY) -m dynocc.report.readme --readme README.md --report reports/results.md
-	@sed -n '/^## Occupancy prediction/,/^The paper/p' reports/results.md
+	$(HEADLINE)
+	@sed -n '/^<!-- headline:begin/,/^<!-- headline:end/p' README.md | sed '1d;$$d'
 	@echo "(the whole report: reports/results.md; every metric: dvc metrics show)"
 
 test: $(STAMP)
@@ -26,6 +31,7 @@ test: $(STAMP)
 
 params: $(STAMP)
 	$(PY) -m dynocc.config.compose --write
+	$(PY) -m dynocc.metrics.dvc_plots --write
 
 # After a failed run: params.yaml from conf/, the git-tracked outputs from the last commit,
 # the cached ones with dvc checkout (src/dynocc/workspace.py).
@@ -36,7 +42,11 @@ figure: $(STAMP)
 	$(PY) -m dynocc.viz.sweep --segment 6 --frame 55 --out docs/images/sim_sweep.png data.sim.lidar.azimuth_steps=2650
 
 results: $(STAMP)
-	$(PY) -m dynocc.report.readme --readme README.md --report reports/results.md
+	$(HEADLINE)
+
+# The manual, with --strict: a broken link, anchor or API reference fails the build.
+docs: $(STAMP)
+	NO_MKDOCS_2_WARNING=1 $(VENV)/bin/mkdocs build --strict --site-dir site
 
 # Every benchmark, one JSON line (or block) each; compare numbers within one run only.
 BENCHMARKS := $(sort $(wildcard benchmarks/*.py))

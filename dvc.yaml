@@ -193,7 +193,7 @@ stages:
     do:
       cmd: >-
         python pipelines/train_predictor.py ${hydra_args}
-        predictor.model=${item.model} predictor.mask_source=${item.mask_source}
+        predictor.family=${item.family} predictor.mask_source=${item.mask_source}
         predictor.ego_motion=${item.ego_motion} predictor.name=${key}
       deps:
         - pipelines/train_predictor.py
@@ -220,7 +220,7 @@ stages:
         - trainer
         - preprocess
         - data.source
-        - predictor.networks.${item.model}
+        - predictor.networks.${item.family}
         - predictor.store_dir
         - predictor.masks_dir
         - predictor.output
@@ -316,9 +316,10 @@ stages:
       - plots/eval_by_horizon.png:
           cache: false
 
-# Per-horizon curves of every model (`dvc plots show`): one line per model, from the long
-# table the evaluate stage writes (the `by_model` template colours the lines by its `model`
-# column, so the list of models lives only in params.yaml).
+# Per-horizon curves of every model (`dvc plots show`), one per prediction metric: one line
+# per model, from the long table the evaluate stage writes (the `by_model` template colours
+# the lines by its `model` column, so the list of models lives only in params.yaml).
+# Generated from the metric registry by `make params` (python -m dynocc.metrics.dvc_plots).
 plots:
   - eval_mse_by_horizon:
       template: by_model
@@ -338,7 +339,7 @@ plots:
         plots/eval_by_horizon.json: dynamic_mse
   - eval_image_similarity_by_horizon:
       template: by_model
-      title: Image Similarity by horizon (cells), one line per model
+      title: Image Similarity by horizon, one line per model
       x_label: seconds ahead
       y_label: Image Similarity (cells)
       x: seconds

@@ -57,18 +57,6 @@ data:
       - 0.0
       - 2.18
       rate_hz: 10.0
-  waymo_v2:
-    lidars:
-    - TOP
-    returns: 1
-    segments: []
-  semantickitti:
-    sequences: []
-    use_labels: true
-    sensor_xyz_m:
-    - 0.81
-    - 0.0
-    - 1.73
 trainer:
   accelerator: cpu
   devices: 1
@@ -151,41 +139,41 @@ masks:
   batch_size: 16
 predictors:
   double_prong_predicted:
-    model: double_prong
+    family: double_prong
     mask_source: predicted
     ego_motion: implicit
   prednet:
-    model: prednet
+    family: prednet
     mask_source: none
     ego_motion: implicit
   double_prong_predicted_ego:
-    model: double_prong
+    family: double_prong
     mask_source: predicted
     ego_motion: compensated
   double_prong_gt_ego:
-    model: double_prong
+    family: double_prong
     mask_source: gt
     ego_motion: compensated
   double_prong_none_ego:
-    model: double_prong
+    family: double_prong
     mask_source: none
     ego_motion: compensated
   prednet_ego:
-    model: prednet
+    family: prednet
     mask_source: none
     ego_motion: compensated
   predrnnpp_ego:
-    model: predrnnpp
+    family: predrnnpp
     mask_source: none
     ego_motion: compensated
   mim_ego:
-    model: mim
+    family: mim
     mask_source: none
     ego_motion: compensated
 predictor:
   store_dir: data/grids
   masks_dir: data/masks
-  model: double_prong
+  family: double_prong
   mask_source: predicted
   ego_motion: implicit
   output: residual
@@ -264,7 +252,9 @@ evaluate:
   - ego_compensated_last_frame_border
   - constant_velocity_last_frame_border_vacated
   - ego_compensated_last_frame_border_vacated
-  image_similarity_rule: reference
+  metrics:
+    image_similarity:
+      missing_rule: reference
   checkpoint_root: models/predictor
   store_dir: data/grids
   masks_dir: data/masks

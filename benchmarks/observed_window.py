@@ -32,7 +32,7 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 from dynocc.config.compose import compose_conf  # noqa: E402
-from dynocc.metrics.occupancy import mse_per_step, occupancy_probability  # noqa: E402
+from dynocc.metrics import mse_per_step, occupancy_probability  # noqa: E402
 from dynocc.stages.evaluate import _datamodule, _load_model  # noqa: E402
 
 

@@ -30,7 +30,7 @@ except ImportError:  # not installed: run from a checkout
 import torch  # noqa: E402
 
 from dynocc.config.compose import composed_params  # noqa: E402
-from dynocc.lit.forecasters import family_names  # noqa: E402
+from dynocc.lit.families import family_names  # noqa: E402
 from dynocc.lit.precision import cpu_supports_bf16  # noqa: E402
 from dynocc.lit.predictor import PredictorModule  # noqa: E402
 
@@ -74,7 +74,7 @@ def main() -> None:
     precisions = [p for p in args.precisions.split(",") if p != "bf16" or cpu_supports_bf16()]
     for name in args.models.split(","):
         module = PredictorModule(
-            model_name=name, model_kwargs=dict(networks.get(name) or {}), mode=1
+            family_name=name, network_kwargs=dict(networks.get(name) or {}), mode=1
         )
         optimizer = torch.optim.Adam(module.parameters(), lr=1e-4)
         row = {

@@ -29,7 +29,7 @@ starts a fresh stream), one JSON line per pass with its ``repeat`` index, then o
 ``total_ms_p99`` over the passes: on shared cores the tail moves by tens of percent between
 identical passes, and a single pass does not say how far. ``--observed-frames 5 2`` adds
 the predictor's observed window as a lever (fewer frames, fewer recurrent steps; forecasts
-then differ from ``evaluate``'s, see the README, *Online use*).
+then differ from ``evaluate``'s, see ``reports/latency.md``).
 
     python benchmarks/runtime.py --config demo paper [--frames 40] [--levers fp32 bf16 ...]
     python benchmarks/runtime.py --levers openvino_bf16 --frames 100 --repeats 5
@@ -76,7 +76,7 @@ def build_forecaster(
         compose_conf(
             [
                 *overrides,
-                f"predictor.model={item.model}",
+                f"predictor.family={item.family}",
                 f"predictor.mask_source={item.mask_source}",
                 f"predictor.ego_motion={item.ego_motion}",
             ]

@@ -1,6 +1,6 @@
 """Stage `train_predictor`: one occupancy predictor, mode 1 (t+1) then mode 2 (recursive).
 
-By hand (composes conf/):   python pipelines/train_predictor.py predictor.model=prednet predictor.name=prednet
+By hand (composes conf/):   python pipelines/train_predictor.py predictor.family=prednet predictor.name=prednet
 Sweep:                      python pipelines/train_predictor.py -m predictor.mask_source=gt,predicted,none
 From dvc.yaml:              python pipelines/train_predictor.py --config-dir . --config-name params ...
 """

@@ -7,6 +7,11 @@ import numpy as np
 import pytest
 import torch
 
+from dynocc.baselines import (
+    constant_velocity_last_frame,
+    constant_velocity_poses,
+    ego_compensated_last_frame,
+)
 from dynocc.grids import GridSpec
 from dynocc.grids.raytrace import ego_footprint_mask
 from dynocc.grids.warp import relative_se2 as relative_se2_numpy
@@ -22,11 +27,6 @@ from dynocc.lit.ego_frame import (
     warp,
 )
 from dynocc.lit.predictor import PredictorModule
-from dynocc.metrics.baselines import (
-    constant_velocity_last_frame,
-    constant_velocity_poses,
-    ego_compensated_last_frame,
-)
 
 SPEC = GridSpec(size=64)
 SMALL_NETWORKS = {
@@ -253,7 +253,7 @@ def test_residual_head_learns_and_keeps_masses_valid():
 
 
 def test_occupied_target_cells_weigh_more_in_the_losses():
-    from dynocc.lit.forecasters import target_weighted_mean
+    from dynocc.lit.families import target_weighted_mean
 
     target = torch.zeros(1, 1, 2, 1, 4)
     target[0, 0, 0, 0, 0] = 1.0  # one occupied cell (p = 1), three vacuous (p = 0.5)
@@ -295,9 +295,9 @@ def test_a_checkpoint_from_before_the_fill_option_keeps_the_vacuous_fill(tmp_pat
 
 
 def test_each_trivial_forecaster_kind_is_its_baseline_function():
-    """``TrivialForecaster`` dispatches every kind, the ``_border`` suffix included, to the
+    """``BaselineModule`` dispatches every kind, the ``_border`` suffix included, to the
     numpy baseline with the matching poses and fill (ego footprint kept in place)."""
-    from dynocc.lit.forecasting import TrivialForecaster
+    from dynocc.lit.evaluation import BaselineModule
 
     masses, poses, batch = _window_batch(seed=6)
     ego = ego_footprint_mask(SPEC)
@@ -322,7 +322,7 @@ def test_each_trivial_forecaster_kind_is_its_baseline_function():
     outputs = {}
     for kind, want in expected.items():
         vacated = (0.0, 1.0) if kind.endswith("_vacated") else None
-        module = TrivialForecaster(
+        module = BaselineModule(
             kind, observed=4, resolution_m=SPEC.resolution_m, vacated_masses=vacated
         )
         outputs[kind] = module.predict_future(batch).numpy()
@@ -331,11 +331,11 @@ def test_each_trivial_forecaster_kind_is_its_baseline_function():
     values = list(outputs.values())
     assert all(np.abs(a - b).max() > 1e-3 for i, a in enumerate(values) for b in values[i + 1 :])
     with pytest.raises(ValueError, match="vacated_masses are needed"):
-        TrivialForecaster("constant_velocity_last_frame_border_vacated")
+        BaselineModule("constant_velocity_last_frame_border_vacated")
     with pytest.raises(ValueError, match="vacated_masses are needed"):
-        TrivialForecaster("constant_velocity_last_frame_border", vacated_masses=(0.0, 1.0))
+        BaselineModule("constant_velocity_last_frame_border", vacated_masses=(0.0, 1.0))
     with pytest.raises(ValueError, match="summing to <= 1"):
-        TrivialForecaster("constant_velocity_last_frame_border_vacated", vacated_masses=(0.5, 0.6))
+        BaselineModule("constant_velocity_last_frame_border_vacated", vacated_masses=(0.5, 0.6))
 
 
 def test_reference_coverage_is_where_a_frame_reaches_into_the_fixed_frame():
@@ -400,7 +400,7 @@ def test_covered_loss_cells_leave_out_what_a_target_frame_never_saw():
 def test_covered_layer0_errors_are_the_networks_own_over_every_cell():
     """Mode 1's layer-0 errors over the covered cells: over all cells they are PredNet's own
     ``errors[..., 0]``; a prediction error only outside the covered cells costs nothing."""
-    from dynocc.lit.forecasters.prednet import layer0_errors
+    from dynocc.lit.families.prednet import layer0_errors
     from dynocc.models.prednet import PredNet
 
     torch.manual_seed(0)
@@ -525,7 +525,7 @@ def test_an_untrained_learned_footprint_model_is_the_vacated_baseline(family):
     """With the estimated ``vacated_masses``, an untrained compensated model (border fill,
     learned footprint) is the ``*_border_vacated`` baseline under both pose sources: the
     constant it starts from is a table row of its own."""
-    from dynocc.lit.forecasting import TrivialForecaster
+    from dynocc.lit.evaluation import BaselineModule
 
     masses, poses, batch = _window_batch(seed=11)
     vacated = (0.02, 0.9)
@@ -543,7 +543,7 @@ def test_an_untrained_learned_footprint_model_is_the_vacated_baseline(family):
         ("recorded", "ego_compensated_last_frame_border_vacated"),
     ):
         module.future_pose_source = source
-        baseline = TrivialForecaster(
+        baseline = BaselineModule(
             kind, observed=4, resolution_m=SPEC.resolution_m, vacated_masses=vacated
         )
         with torch.no_grad():

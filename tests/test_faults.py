@@ -1,4 +1,4 @@
-"""What a demanding user breaks on purpose (issue 13), on tiny configurations:
+"""What a demanding user breaks on purpose, on tiny configurations:
 
 * crafted and corrupt checkpoints: refused with one line naming the file, no code runs
   (:mod:`dynocc.lit.checkpoints`; every stage that reads one: ``tests/test_stages.py``,
@@ -434,7 +434,7 @@ RESUME_CASES = {
     "predictor-mode1": (
         "train_predictor",
         [
-            "predictor.model=prednet",
+            "predictor.family=prednet",
             "predictor.name=p",
             "predictor.mode1.max_epochs=3",
             "predictor.mode2.max_epochs=2",
@@ -445,7 +445,7 @@ RESUME_CASES = {
     "predictor-mode2": (
         "train_predictor",
         [
-            "predictor.model=prednet",
+            "predictor.family=prednet",
             "predictor.name=p",
             "predictor.mode1.max_epochs=2",
             "predictor.mode2.max_epochs=3",
@@ -535,7 +535,7 @@ def test_a_resumable_checkpoint_of_another_configuration_is_refused(
 def test_the_run_of_a_killed_stage_is_marked_killed_at_the_next_start(workdir):
     from mlflow.tracking import MlflowClient
 
-    from dynocc.tracking import HOST_TAG, PID_TAG, stage_run, tracking_uri
+    from dynocc.mlflow_runs import HOST_TAG, PID_TAG, stage_run, tracking_uri
 
     gone = subprocess.Popen([sys.executable, "-c", "pass"])
     gone.wait()
@@ -564,12 +564,12 @@ def test_the_run_of_a_killed_stage_is_marked_killed_at_the_next_start(workdir):
 def test_sigterm_stops_a_stage_with_status_143_and_a_killed_run(workdir):
     from mlflow.tracking import MlflowClient
 
-    from dynocc.tracking import tracking_uri
+    from dynocc.mlflow_runs import tracking_uri
 
     script = workdir / "stage.py"
     script.write_text(
         "import time\n"
-        "from dynocc.tracking import stage_run\n"
+        "from dynocc.mlflow_runs import stage_run\n"
         "with stage_run('simulate', {}):\n"
         "    print('ready', flush=True)\n"
         "    time.sleep(60)\n"

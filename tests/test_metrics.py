@@ -1,4 +1,7 @@
-"""Metrics of occupancy prediction (MSE, dynamic MSE, Image Similarity, SE) and baselines."""
+"""Metrics of occupancy prediction (MSE, dynamic MSE, Image Similarity, SE) and baselines.
+
+The metrics' plug-in machinery (registry, evaluation, report) is tested in
+``tests/test_metric_plugins.py``."""
 
 from __future__ import annotations
 
@@ -8,6 +11,12 @@ import numpy as np
 import pytest
 import torch
 
+from dynocc.baselines import (
+    constant_velocity_last_frame,
+    constant_velocity_poses,
+    ego_compensated_last_frame,
+    last_frame,
+)
 from dynocc.grids import GridSpec
 from dynocc.metrics import (
     FREE,
@@ -15,17 +24,14 @@ from dynocc.metrics import (
     UNKNOWN,
     OccupancyPredictionMetrics,
     classify_occupancy,
-    constant_velocity_last_frame,
-    constant_velocity_poses,
     dynamic_mse_per_step,
-    ego_compensated_last_frame,
     horizon_seconds,
     image_similarity,
     image_similarity_per_step,
-    last_frame,
     manhattan_distance_transform,
     mse_per_step,
     occupancy_probability,
+    prediction_metrics,
     sequence_metrics,
     standard_error,
     summarize,
@@ -321,9 +327,11 @@ def test_accumulator_equals_pure_functions():
     metric.reset()
     with pytest.raises(RuntimeError):
         metric.per_sequence()
-    fast = OccupancyPredictionMetrics(with_image_similarity=False)
+    fast = OccupancyPredictionMetrics(
+        [m for m in prediction_metrics() if m.name != "image_similarity"]
+    )
     fast.update(*(torch.from_numpy(x).float() for x in batches[0]))
-    assert "image_similarity" not in fast.compute()
+    assert fast.names == ("mse", "dynamic_mse") and "image_similarity" not in fast.compute()
 
 
 # ----------------------------------------------------------------------------- baselines
@@ -513,7 +521,7 @@ def test_is_rejects_bad_class_codes_and_rules():
         image_similarity_of_classes(good.astype(float), good)
     with pytest.raises(ValueError, match="missing_rule"):
         image_similarity_of_classes(good, good, missing_rule="twice")
-    metrics = OccupancyPredictionMetrics()
     with pytest.raises(ValueError, match="missing_rule"):
-        metrics.missing_rule = "twice"
-    assert metrics.missing_rule == "reference"
+        OccupancyPredictionMetrics({"image_similarity": {"missing_rule": "twice"}})
+    (similarity,) = [m for m in prediction_metrics() if m.name == "image_similarity"]
+    assert similarity.missing_rule == "reference"

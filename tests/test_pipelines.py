@@ -11,7 +11,7 @@ import yaml
 from mlflow.tracking import MlflowClient
 
 from dynocc.config.compose import composed_params
-from dynocc.tracking import PARENT_TAG, tracking_uri
+from dynocc.mlflow_runs import PARENT_TAG, tracking_uri
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 

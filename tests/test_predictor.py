@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from dynocc.lit.forecasters.prednet import time_weights, weighted_layer0_loss
+from dynocc.lit.families.prednet import time_weights, weighted_layer0_loss
 from dynocc.lit.predictor import PredictorModule
 from dynocc.lit.predictor_data import PredictorDataModule, SequenceDataset
 from dynocc.store.grids import SegmentGrids, read_segment_grids, write_manifest, write_segment_grids
@@ -320,9 +320,9 @@ def test_trivial_forecaster_through_trainer_test_matches_numpy(store):
     the MSE of the repeated last observed frame computed by hand, per step and overall, with
     the standard error over the two windows; the moving square makes the error grow with the
     horizon."""
-    from dynocc.lit.forecasting import TrivialForecaster
+    from dynocc.lit.evaluation import BaselineModule
 
-    module = TrivialForecaster("last_frame", observed=OBSERVED)
+    module = BaselineModule("last_frame", observed=OBSERVED)
     dm = PredictorDataModule(store, window=T, batch_size=1)
     trainer = L.Trainer(
         accelerator="cpu", logger=False, enable_progress_bar=False, enable_model_summary=False

@@ -89,9 +89,9 @@ def test_prednet_rejects_bad_shapes():
 
 
 def test_double_prong_shapes_and_registry():
-    net = build("predictor", "double_prong", static_stack=(2, 8, 16), dynamic_stack=(2, 8))
+    net = build("predictor_network", "double_prong", static_stack=(2, 8, 16), dynamic_stack=(2, 8))
     assert isinstance(net, DoubleProng)
-    assert isinstance(build("predictor", "prednet", stack_sizes=(2, 4)), PredNet)
+    assert isinstance(build("predictor_network", "prednet", stack_sizes=(2, 4)), PredNet)
     masses, mask = _moving_squares(B, T)
     for m in (mask, mask[:, :, 0]):  # (B, T, 1, H, W) and (B, T, H, W)
         out = net(masses, m, observed=OBS)
@@ -300,7 +300,7 @@ def test_paper_configuration_sizes_the_predictors_to_the_paper():
     networks = composed_params(["experiment=paper"])["predictor"]["networks"]
     paper = {"double_prong": 1.8e6, "prednet": 1.2e6, "predrnnpp": 1.8e6, "mim": 6.8e6}
     for name, target in paper.items():
-        net = build("predictor", name, **networks[name])
+        net = build("predictor_network", name, **networks[name])
         assert abs(sum(p.numel() for p in net.parameters()) / target - 1.0) < 0.10, name
 
 

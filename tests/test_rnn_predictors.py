@@ -153,5 +153,5 @@ def test_overfits_moving_squares(name):
 def test_registered_as_predictors():
     from dynocc.models import available, build
 
-    assert {"mim", "predrnnpp"} <= set(available("predictor"))
-    assert isinstance(build("predictor", "mim", num_hidden=(8, 8)), MIM)
+    assert {"mim", "predrnnpp"} <= set(available("predictor_network"))
+    assert isinstance(build("predictor_network", "mim", num_hidden=(8, 8)), MIM)

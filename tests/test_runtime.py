@@ -66,7 +66,7 @@ def pipeline(tmp_path_factory):
                 compose_conf(
                     [
                         *CONFIG,
-                        f"predictor.model={model}",
+                        f"predictor.family={model}",
                         f"predictor.mask_source={mask}",
                         f"predictor.name={name}",
                         f"predictor.ego_motion={ego_motion}",
@@ -78,7 +78,7 @@ def pipeline(tmp_path_factory):
                 [
                     *CONFIG,
                     *OBSERVED3_WINDOW,
-                    "predictor.model=double_prong",
+                    "predictor.family=double_prong",
                     "predictor.mask_source=predicted",
                     f"predictor.name={OBSERVED3_PREDICTOR}",
                     "predictor.ego_motion=compensated",
@@ -587,7 +587,8 @@ def test_replay_writes_a_summary_a_gif_and_a_recording_that_reads_back(pipeline,
     assert saved == summary
     with Image.open("outputs/stream/replay.gif") as gif:
         assert gif.n_frames == sweeps
-        assert gif.size == (2 * (6 * 128 + 5 * 2), 2 * 128 + 14)
+        # six 128-cell panels at 2 px a cell, 2-cell gaps, a title and a legend line
+        assert gif.size == (2 * (6 * 128 + 5 * 2), 2 * 128 + 18 + 20)
     # the recording: every entity, one row per sweep on the sweep timeline
     assert rerun.__version__
     reader = RrdReader("outputs/stream/replay.rrd")

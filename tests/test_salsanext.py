@@ -83,11 +83,13 @@ def test_gradient_reaches_every_parameter():
 
 
 def test_registry_builds_by_kind_and_name():
-    assert "salsanext" in available("segmenter")
+    assert "salsanext" in available("segmenter_network")
     assert isinstance(build_segmenter("salsanext", in_channels=5, width=0.125), SalsaNext)
-    assert isinstance(build("segmenter", "salsanext", in_channels=5, width=0.125), SalsaNext)
-    with pytest.raises(KeyError, match="no segmenter named"):
-        build("segmenter", "nope")
+    assert isinstance(
+        build("segmenter_network", "salsanext", in_channels=5, width=0.125), SalsaNext
+    )
+    with pytest.raises(KeyError, match="no segmenter_network named"):
+        build("segmenter_network", "nope")
 
     @register("test-kind", "identity")
     class Identity(nn.Module):

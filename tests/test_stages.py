@@ -13,19 +13,19 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from manual_examples import code_block, scratch_plugin
 from mlflow.tracking import MlflowClient
 from scratch import enter_scratch_checkout
 
+from dynocc.baselines import BASELINE_KINDS
 from dynocc.config.compose import compose_conf
 from dynocc.data import archive
 from dynocc.grids import Cell
-from dynocc.metrics.baselines import BASELINE_KINDS
+from dynocc.mlflow_runs import tracking_uri
 from dynocc.stages import preprocess, simulate
 from dynocc.store import grids as store
-from dynocc.tracking import tracking_uri
 
 TINY = ["experiment=tiny"]
-README = Path(__file__).resolve().parents[1] / "README.md"
 # The tiny experiment's store: 3 segments of 4 frames, RGM offsets 1, 2, 5.
 SEGMENTS, FRAMES = 3, 4
 
@@ -114,7 +114,7 @@ def predictors(masks):
             compose_conf(
                 [
                     *TINY,
-                    f"predictor.model={model}",
+                    f"predictor.family={model}",
                     f"predictor.mask_source={mask}",
                     f"predictor.name={name}",
                     f"predictor.ego_motion={ego_motion}",
@@ -452,72 +452,55 @@ def test_evaluate_writes_table_curves_report_and_figures(evaluated, checkout):
         "The paper's table",
         "qualitative.png",
         "eval_by_horizon.png",
+        "figures/mse_vs_is.png",
         "figures/window.gif",
         "Static / dynamic segmentation",
     ):
         assert text in report, text
-    assert (checkout / "reports/figures/qualitative.png").stat().st_size > 1000
-    # The animated window (5 observed + 2 predicted frames here; the GIF writer merges
-    # identical neighbours), with the ground truth, the best learned model and the best
-    # baseline side by side.
+    assert "| model | baseline | result |" not in report  # the scatter plot says it
     from PIL import Image
 
+    for figure in ("qualitative.png", "mse_vs_is.png"):
+        with Image.open(checkout / "reports/figures" / figure) as image:
+            assert image.size[0] <= 1800 and image.size[1] <= 1400, (figure, image.size)
+    # The animated window (5 observed + 2 predicted frames here; the GIF writer merges
+    # identical neighbours), with the ground truth, the paper's method and the best
+    # baseline side by side.
     with Image.open(checkout / "reports/figures/window.gif") as animation:
-        assert 2 <= animation.n_frames <= 7 and animation.size[0] > 2.5 * animation.size[1]
+        assert 2 <= animation.n_frames <= 7 and animation.size[0] > 2 * animation.size[1]
     assert (checkout / "plots/eval_by_horizon.png").stat().st_size > 1000
 
 
 # ----------------------------------------------------------------------------- a plug-in
 
 
-def readme_plugin_code() -> str:
-    """The Python block of the README's *Adding a model* section."""
-    section = README.read_text().split("## Adding a model", 1)[1].split("\n## ", 1)[0]
-    return section.split("```python\n", 1)[1].split("```", 1)[0]
-
-
 @pytest.fixture
 def plugin_package(tmp_path, monkeypatch):
-    """The README's example saved as a file of a forecaster package that the registry scans,
-    as ``src/dynocc/lit/forecasters/persistence.py`` would be (a scratch package, so that the
-    test writes nothing into the source tree)."""
-    import sys
-
-    from dynocc import registry
-
-    package = tmp_path / "plugins" / "dynocc_test_forecasters"
-    package.mkdir(parents=True)
-    (package / "__init__.py").write_text("")
-    (package / "persistence.py").write_text(readme_plugin_code())
-    monkeypatch.syspath_prepend(str(tmp_path / "plugins"))
-    scanned = (*registry.BUILTIN_PACKAGES["forecaster"], package.name)
-    monkeypatch.setitem(registry.BUILTIN_PACKAGES, "forecaster", scanned)
-    yield package
-    registry.unregister("forecaster", "persistence")
-    registry.unregister("predictor", "persistence_net")
-    registry._imported.discard(package.name)
-    for name in [n for n in sys.modules if n.startswith(package.name)]:
-        del sys.modules[name]
+    """The manual's example family, as ``src/dynocc/lit/families/persistence.py`` would be."""
+    code = code_block("extending.md", "A model")
+    registered = [("family", "persistence"), ("predictor_network", "persistence_net")]
+    with scratch_plugin(tmp_path, monkeypatch, "family", "persistence", code, registered) as pkg:
+        yield pkg
 
 
-def test_a_family_from_the_readme_trains_and_evaluates_as_one_new_file(
+def test_a_family_from_the_manual_trains_and_evaluates_as_one_new_file(
     plugin_package, masks, checkout
 ):
-    """The README's example family, one new file found by the registry, runs through
+    """The manual's example family, one new file found by the registry, runs through
     train_predictor and evaluate on the tiny configuration with only its config added."""
-    from dynocc.lit.forecasters import family_names, reads_masks
+    from dynocc.lit.families import family_names, reads_masks
     from dynocc.stages import evaluate, train_predictor
 
     assert "persistence" in family_names() and not reads_masks("persistence")
     overrides = [
         *TINY,
         "+predictor.networks.persistence={hidden: 4}",
-        "+predictors.persistence={model: persistence, mask_source: none}",
+        "+predictors.persistence={family: persistence, mask_source: none, ego_motion: implicit}",
     ]
     result = train_predictor.run(
-        compose_conf([*overrides, "predictor.model=persistence", "predictor.name=persistence"])
+        compose_conf([*overrides, "predictor.family=persistence", "predictor.name=persistence"])
     )
-    assert result["model"] == "persistence" and result["mask_source"] is None
+    assert result["family"] == "persistence" and result["mask_source"] is None
     head = 2 * 4 * 9 + 2  # the residual output (predictor.output: residual)
     assert result["parameters"] == (2 * 4 * 9 + 4) + (4 * 2 * 9 + 2) + head, "3x3 2-4-2"
     assert (checkout / "models/predictor/persistence/mode2.ckpt").exists()
@@ -533,8 +516,8 @@ def test_families_are_checked_against_the_registry(masks):
 
     with pytest.raises(ConfigError, match="predictors.prednet.mask_source must be 'none'"):
         train_predictor.run(compose_conf([*TINY, "predictors.prednet.mask_source=gt"]))
-    with pytest.raises(ConfigError, match="predictor.model must be one of"):
-        train_predictor.run(compose_conf([*TINY, "predictor.model=nonesuch"]))
+    with pytest.raises(ConfigError, match="predictor.family must be one of"):
+        train_predictor.run(compose_conf([*TINY, "predictor.family=nonesuch"]))
 
 
 def _crafted_copy(real: Path, target: Path, marker: Path) -> Path:
@@ -602,18 +585,46 @@ def test_every_stage_refuses_a_crafted_checkpoint_with_exit_3(evaluated, checkou
     assert after == before
 
 
-def test_readme_results_block_is_replaced_with_the_report():
-    from dynocc.report import README_BEGIN, README_END, readme_with_results
+def test_readme_headline_block_comes_from_the_headline_json_and_is_stable(tmp_path):
+    import yaml
+
+    from dynocc.report import README_BEGIN, README_END, headline_block, readme_with_headline
+    from dynocc.report.readme import main
+
+    headline = {
+        "mse": {"dp_ego": 0.0141855, "last": 0.040587},
+        "is": {"dp_ego": 5.5093711},
+        "latency_ms": {"dp_ego": 312.0},
+        "seg_iou_dyn": 0.67713,
+    }
+    rows = {"mse": {"dp_ego": "double_prong_predicted_ego", "last": "last_frame"}}
+    block = headline_block(headline, rows)
+    table = [line for line in block.splitlines() if line.startswith("| ")]
+    assert table[0] == "| model | MSE ×1e-2 | IS (cells) |"  # no latency column
+    assert table[1].startswith("| double prong + predicted masks")
+    assert table[1].endswith("| 1.419 | 5.51 |")
+    assert table[2] == "| last frame (no motion) | 4.059 |  |"
+    assert "0.677" in block and "312" not in block and "reports/results.md" in block
+    assert headline_block(headline, rows) == block  # the same metrics, the same text
 
     readme = f"# x\n\nintro\n\n## Results\n{README_BEGIN}\nold\n{README_END}\n\n## Next\n"
-    report = "# dynocc results\n\ntext\n\n## Occupancy prediction\n\n![curves](../plots/a.png)\n![q](figures/q.png)\n"
-    out = readme_with_results(readme, report, "reports")
-    assert "old" not in out and "### Occupancy prediction" in out and "dynocc results" not in out
-    assert "![curves](plots/a.png)" in out and "![q](reports/figures/q.png)" in out
+    out = readme_with_headline(readme, block)
+    assert "old" not in out and block in out
     assert out.startswith("# x\n\nintro") and out.endswith(f"{README_END}\n\n## Next\n")
-    assert readme_with_results(out, report, "reports") == out  # idempotent
-    with pytest.raises(ValueError, match="results:begin"):
-        readme_with_results("# no block\n", report)
+    assert readme_with_headline(out, block) == out  # idempotent
+    with pytest.raises(ValueError, match="headline:begin"):
+        readme_with_headline("# no block\n", block)
+
+    # The CLI: a second run with unchanged metrics leaves the README byte-identical.
+    (tmp_path / "headline.json").write_text(json.dumps(headline))
+    (tmp_path / "params.yaml").write_text(yaml.safe_dump({"evaluate": {"headline": rows}}))
+    (tmp_path / "README.md").write_text(readme)
+    args = ["--readme", str(tmp_path / "README.md"), "--headline", str(tmp_path / "headline.json")]
+    args += ["--params", str(tmp_path / "params.yaml")]
+    assert main(args) == 0
+    first = (tmp_path / "README.md").read_bytes()
+    assert main(args) == 0 and (tmp_path / "README.md").read_bytes() == first
+    assert "double prong + predicted masks" in first.decode()
 
 
 # ----------------------------------------------------------------------------- pinned values
@@ -687,15 +698,13 @@ def test_report_compares_each_row_with_the_baseline_of_the_same_information():
         "ego_compensated_last_frame": row(0.02, 5.0),
     }
     text = "\n".join(comparison_lines(results))
-    assert "| double_prong_gt_ego | constant_velocity_last_frame | MSE below, IS below |" in text
+    # double_prong_gt_ego is below constant_velocity_last_frame in both metrics but not
+    # below its border fill: no row is below every baseline of its pose information.
     assert (
-        "| double_prong_gt_ego | constant_velocity_last_frame_border | "
-        "MSE **not below**, IS **not below** |"
+        "Of the 3 learned rows, none has a lower MSE than every baseline with the same pose "
+        "information and none has also a lower Image Similarity"
     ) in text
-    assert (
-        "| double_prong_predicted_ego | constant_velocity_last_frame | "
-        "MSE **not below**, IS **not below** |"
-    ) in text
+    assert "| model | baseline |" not in text
     assert (
         "best first): double_prong_gt_ego 2.0000 ± 0.1000, double_prong_predicted_ego 2.1000"
         in text

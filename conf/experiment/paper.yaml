@@ -38,10 +38,10 @@ predictor:
     prednet: {stack_sizes: [2, 42, 84]}                                  # 1.23 M (paper 1.2 M)
     predrnnpp: {num_hidden: [28, 28, 28, 28], filter_size: 5, patch_size: 4}   # 1.83 M
     mim: {num_hidden: [54, 54, 54, 54], filter_size: 5, patch_size: 4}         # 6.89 M
-# Every family in both settings: the default table (conf/config.yaml) plus the implicit
-# rows it leaves out.
+# Every family in both settings: the default table (conf/predictors/default.yaml) plus the
+# implicit rows it leaves out.
 predictors:
-  double_prong_gt: {model: double_prong, mask_source: gt, ego_motion: implicit}
-  double_prong_none: {model: double_prong, mask_source: none, ego_motion: implicit}
-  predrnnpp: {model: predrnnpp, mask_source: none, ego_motion: implicit}
-  mim: {model: mim, mask_source: none, ego_motion: implicit}
+  double_prong_gt: {family: double_prong, mask_source: gt, ego_motion: implicit}
+  double_prong_none: {family: double_prong, mask_source: none, ego_motion: implicit}
+  predrnnpp: {family: predrnnpp, mask_source: none, ego_motion: implicit}
+  mim: {family: mim, mask_source: none, ego_motion: implicit}

@@ -1,9 +1,9 @@
 # Lightning Trainer on this machine: one CPU process.
-accelerator: cpu
-devices: 1
-num_nodes: 1
-strategy: auto
-precision: 32-true        # bf16-mixed: about 2x faster training on a CPU with AMX / AVX-512 BF16 (falls back to 32-true without)
-deterministic: true
-num_threads: 2
-log_every_n_steps: 10
+accelerator: cpu          # Lightning's accelerator: cpu | gpu | auto
+devices: 1                # devices per node
+num_nodes: 1              # nodes
+strategy: auto            # Lightning's strategy: auto | ddp
+precision: 32-true        # Lightning's: 32-true | bf16-mixed (32-true on a CPU without native bf16: AMX, AVX-512 BF16) | 16-mixed (GPU)
+deterministic: true       # deterministic algorithms (the demo's metrics reproduce exactly)
+num_threads: 2            # torch intra-op threads per process
+log_every_n_steps: 10     # optimiser steps between logged training losses

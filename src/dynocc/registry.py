@@ -1,19 +1,24 @@
 """A registry of interchangeable parts by kind and name.
 
 Kinds:
-    ``"segmenter"``   networks of the static/dynamic segmenter (:mod:`dynocc.models`)
-    ``"predictor"``   networks of the occupancy predictors (:mod:`dynocc.models`)
-    ``"forecaster"``  predictor families: the losses, ``predict_future`` and mask use that
-                      :class:`dynocc.lit.predictor.PredictorModule` delegates to
-                      (:mod:`dynocc.lit.forecasters`, one file per family)
+    ``"segmenter_network"``  networks of the static/dynamic segmenter (:mod:`dynocc.models`)
+    ``"predictor_network"``  networks of the occupancy predictors (:mod:`dynocc.models`)
+    ``"family"``             predictor families: the losses, ``predict_future`` and mask use
+                             that :class:`dynocc.lit.predictor.PredictorModule` delegates to
+                             (:mod:`dynocc.lit.families`, one file per family; the config's
+                             ``predictor.family`` picks one)
+    ``"metric"``             occupancy-prediction metrics, every one computed by the
+                             evaluation (:mod:`dynocc.metrics.prediction`, one file per metric)
+    ``"source"``             data sources: readers of a dataset layout, ``data.source`` picks
+                             one (:mod:`dynocc.data.sources`, one file per source)
 
 A part registers itself when its module is imported::
 
-    @register("forecaster", "toy")
-    class ToyFamily(ForecasterFamily): ...
+    @register("family", "toy")
+    class ToyFamily(PredictorFamily): ...
 
 The built-in parts are imported on the first look-up: every module of the packages named in
-``BUILTIN_PACKAGES`` (so a new file in ``dynocc/lit/forecasters/`` is found with no other
+``BUILTIN_PACKAGES`` (so a new file in ``dynocc/lit/families/`` is found with no other
 change). Imports are by name (importlib), so this module depends on no other of dynocc.
 """
 
@@ -25,9 +30,11 @@ from collections.abc import Callable
 from typing import Any
 
 BUILTIN_PACKAGES: dict[str, tuple[str, ...]] = {
-    "segmenter": ("dynocc.models",),
-    "predictor": ("dynocc.models",),
-    "forecaster": ("dynocc.lit.forecasters",),
+    "segmenter_network": ("dynocc.models",),
+    "predictor_network": ("dynocc.models",),
+    "family": ("dynocc.lit.families",),
+    "metric": ("dynocc.metrics.prediction",),
+    "source": ("dynocc.data.sources",),
 }
 
 _REGISTRY: dict[str, dict[str, Callable[..., Any]]] = {}

@@ -26,7 +26,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from dynocc.tracking import repo_root
+from dynocc.mlflow_runs import repo_root
 
 log = logging.getLogger(__name__)
 

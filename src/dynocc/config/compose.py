@@ -14,7 +14,7 @@ from pathlib import Path
 import yaml
 from omegaconf import DictConfig, OmegaConf
 
-from dynocc.tracking import repo_root
+from dynocc.mlflow_runs import repo_root
 
 
 def conf_dir() -> Path:

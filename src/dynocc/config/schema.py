@@ -2,12 +2,19 @@
 
 DVC composes ``conf/`` into ``params.yaml`` outside this code, so Hydra cannot enforce the
 schema at composition time; every stage therefore calls :func:`validate_config` first. It
-rejects unknown keys and wrongly typed values (OmegaConf structured merge) and out-of-range
-values (each dataclass's ``validate``), always naming the offending key and value.
+rejects unknown keys and wrongly typed values (OmegaConf structured merge), keys that
+``conf/`` leaves unset, and out-of-range values (each dataclass's ``validate``), always
+naming the offending key and value.
+
+The schema holds types and checks, not values: every value has its one home in ``conf/``
+(``conf/<section>/default.yaml``, picked by the defaults list of ``conf/config.yaml``), so a
+field has no default (``MISSING``). The simulator's own dataclasses (``data.sim.world``,
+``data.sim.lidar``) keep the defaults of their Python API; a composition must still set
+every one of their keys.
 
 The sections live in :mod:`dynocc.config.sections_data` (paths, grid, data, simulate,
 preprocess) and :mod:`dynocc.config.sections_models` (trainer, segmenter, masks, predictors,
-evaluate, tracking); this module assembles them into :class:`RootConfig`.
+evaluate, stream, tracking); this module assembles them into :class:`RootConfig`.
 """
 
 from __future__ import annotations
@@ -15,7 +22,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field, fields, is_dataclass
 from typing import Any
 
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import MISSING, DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
 from dynocc.config.checks import require as _require
@@ -24,13 +31,11 @@ from dynocc.config.sections_data import (
     GridConfig,
     PathsConfig,
     PreprocessConfig,
-    SemanticKittiConfig,
     SimConfig,
     SimulateStageConfig,
-    WaymoV2Config,
+    data_config_type,
 )
 from dynocc.config.sections_models import (
-    DEFAULT_PREDICTORS,
     EvaluateConfig,
     MasksConfig,
     PredictorConfig,
@@ -47,7 +52,7 @@ from dynocc.errors import ConfigError
 
 @dataclass
 class RootConfig:
-    seed: int = 0
+    seed: int = MISSING
     paths: PathsConfig = field(default_factory=PathsConfig)
     data: DataConfig = field(default_factory=DataConfig)
     grid: GridConfig = field(default_factory=GridConfig)
@@ -57,11 +62,7 @@ class RootConfig:
     segmenter: SegmenterConfig = field(default_factory=SegmenterConfig)
     masks: MasksConfig = field(default_factory=MasksConfig)
     segmenter_ablation: SegmenterAblationConfig = field(default_factory=SegmenterAblationConfig)
-    predictors: dict[str, PredictorEntryConfig] = field(
-        default_factory=lambda: {
-            k: PredictorEntryConfig(**v) for k, v in DEFAULT_PREDICTORS.items()
-        }
-    )
+    predictors: dict[str, PredictorEntryConfig] = MISSING
     predictor: PredictorConfig = field(default_factory=PredictorConfig)
     evaluate: EvaluateConfig = field(default_factory=EvaluateConfig)
     stream: StreamConfig = field(default_factory=StreamConfig)
@@ -82,12 +83,48 @@ def _validate_tree(node: Any) -> None:
         _validate_tree(getattr(node, f.name))
 
 
+def _has_value(cfg: Any, key: str) -> bool:
+    if isinstance(cfg, DictConfig):
+        return key in cfg and not OmegaConf.is_missing(cfg, key)
+    return isinstance(cfg, dict) and key in cfg and cfg[key] != MISSING
+
+
+def unset_key(schema: DictConfig, cfg: Any, prefix: str = "") -> str | None:
+    """The first key of the structured ``schema`` that ``cfg`` leaves unset (dotted), or
+    None. A schema key with a default of its own (the simulator's dataclasses) counts too:
+    its value must come from ``conf/``; a section whose default is None is optional."""
+    for key in schema:
+        path = f"{prefix}{key}"
+        if OmegaConf.is_missing(schema, key) or OmegaConf.is_interpolation(schema, key):
+            if not _has_value(cfg, key):
+                return path
+            continue
+        value = schema[key]
+        if not _has_value(cfg, key):
+            if value is None:
+                continue
+            return path
+        if isinstance(value, DictConfig) and is_dataclass(OmegaConf.get_type(value)):
+            below = unset_key(value, cfg[key], f"{path}.")
+            if below is not None:
+                return below
+    return None
+
+
 def validate_config(cfg: DictConfig | dict) -> DictConfig:
     """Merge ``cfg`` onto the schema; return a typed, read-only config or raise ConfigError."""
     if isinstance(cfg, DictConfig) and "hydra" in cfg:
         cfg = OmegaConf.masked_copy(cfg, [k for k in cfg if k != "hydra"])
     try:
-        typed = OmegaConf.merge(OmegaConf.structured(RootConfig), cfg)
+        schema = OmegaConf.structured(RootConfig)
+        schema.data = OmegaConf.structured(data_config_type())  # with each source's options
+        typed = OmegaConf.merge(schema, cfg)
+        unset = unset_key(schema, cfg)
+        if unset is not None:
+            raise ConfigError(
+                f"invalid config key '{unset}': not set (its value lives in conf/; "
+                "the schema has no defaults)"
+            )
         _validate_tree(OmegaConf.to_object(typed))
     except OmegaConfBaseException as error:
         key = getattr(error, "full_key", None) or "?"
@@ -111,12 +148,10 @@ __all__ = [
     "RootConfig",
     "SegmenterAblationConfig",
     "SegmenterConfig",
-    "SemanticKittiConfig",
     "SimConfig",
     "SimulateStageConfig",
     "TrackingConfig",
     "TrainerConfig",
-    "WaymoV2Config",
     "ConfigError",
     "validate_config",
 ]

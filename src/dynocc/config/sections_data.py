@@ -1,47 +1,48 @@
 """Typed schemas of the data sections of ``conf/``: paths, grid, data sources, simulate and
-preprocess. Each dataclass's ``validate`` names the offending key and value."""
+preprocess. The values live in ``conf/`` (``conf/<section>/default.yaml``, ``conf/data/``):
+the fields of paths, grid, data, the simulator, simulate and preprocess have no default
+(``MISSING``). Each dataclass's ``validate`` names the offending key and value."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import functools
+from dataclasses import dataclass, field, fields, make_dataclass
+from typing import Optional
+
+from omegaconf import MISSING
 
 from dynocc.config.checks import require as _require
 from dynocc.data.sim.lidar import LidarConfig
 from dynocc.data.sim.world import WorldConfig
 from dynocc.errors import ConfigError
-from dynocc.grids import (
-    DYNAMIC_OTHER_MPS,
-    DYNAMIC_VEHICLE_MPS,
-    EGO_FOOTPRINT_X_M,
-    EGO_FOOTPRINT_Y_M,
-    FREE_SPACE_OPTIONS,
-)
+from dynocc.grids import FREE_SPACE_OPTIONS
+from dynocc.registry import available, get
 
 
 @dataclass
 class PathsConfig:
     """Where the stages read and write (``conf/paths/``); other paths interpolate these."""
 
-    output_root: str = "."
-    data: str = "data"
-    sim: str = "${paths.data}/sim"
-    grids: str = "${paths.data}/grids"
-    masks: str = "${paths.data}/masks"
-    models: str = "models"
-    metrics: str = "metrics"
-    plots: str = "plots"
-    reports: str = "reports"
+    output_root: str = MISSING
+    data: str = MISSING
+    sim: str = MISSING
+    grids: str = MISSING
+    masks: str = MISSING
+    models: str = MISSING
+    metrics: str = MISSING
+    plots: str = MISSING
+    reports: str = MISSING
 
 
 @dataclass
 class GridConfig:
     """The bird's-eye grid around the ego vehicle (vehicle frame, metres)."""
 
-    size_cells: int = 128
-    resolution_m: float = 1.0 / 3.0
-    max_point_height_m: float = 3.0
-    ego_footprint_x_m: list[float] = field(default_factory=lambda: list(EGO_FOOTPRINT_X_M))
-    ego_footprint_y_m: list[float] = field(default_factory=lambda: list(EGO_FOOTPRINT_Y_M))
+    size_cells: int = MISSING
+    resolution_m: float = MISSING
+    max_point_height_m: float = MISSING
+    ego_footprint_x_m: list[float] = MISSING
+    ego_footprint_y_m: list[float] = MISSING
 
     def validate(self) -> None:
         _require(self.size_cells > 0, "grid.size_cells", self.size_cells, "> 0")
@@ -60,12 +61,14 @@ class GridConfig:
 class SimConfig:
     """The simulated urban LiDAR world: how many segments, how long, world and sensor."""
 
-    num_segments: int = 10
-    frames_per_segment: int = 60
+    num_segments: int = MISSING
+    frames_per_segment: int = MISSING
     # The paper's dynamic thresholds (5 km/h vehicles, 3 km/h others) define the per-point
     # moving flag, so simulated labels mean what box-derived labels mean on real data.
-    moving_speed_vehicle_mps: float = "${preprocess.dynamic_vehicle_mps}"  # type: ignore[assignment]
-    moving_speed_other_mps: float = "${preprocess.dynamic_other_mps}"  # type: ignore[assignment]
+    moving_speed_vehicle_mps: float = MISSING
+    moving_speed_other_mps: float = MISSING
+    # The simulator's own dataclasses, whose defaults are its Python API's; the schema lists
+    # their keys so that validate_config rejects a composition that leaves one of them out.
     world: WorldConfig = field(default_factory=WorldConfig)
     lidar: LidarConfig = field(default_factory=LidarConfig)
 
@@ -86,68 +89,73 @@ class SimConfig:
                 raise ConfigError(f"{prefix}: {error}") from error
 
 
-SOURCES = ("sim", "waymo_v2", "semantickitti")
-WAYMO_LASERS = ("TOP", "FRONT", "SIDE_LEFT", "SIDE_RIGHT", "REAR")
-
-
-@dataclass
-class WaymoV2Config:
-    """Waymo Open Dataset v2 reader (``data.source=waymo_v2``, :mod:`dynocc.data.waymo_v2`)."""
-
-    lidars: list[str] = field(default_factory=lambda: ["TOP"])
-    returns: int = 1
-    segments: list[str] = field(default_factory=list)
-
-    def validate(self) -> None:
-        lidars = list(self.lidars)
-        _require(
-            len(lidars) > 0 and all(name in WAYMO_LASERS for name in lidars),
-            "data.waymo_v2.lidars",
-            lidars,
-            f"a non-empty list of {list(WAYMO_LASERS)}",
-        )
-        _require(
-            self.returns in (1, 2),
-            "data.waymo_v2.returns",
-            self.returns,
-            "1 (first return) or 2 (both)",
-        )
-
-
-@dataclass
-class SemanticKittiConfig:
-    """SemanticKITTI-layout reader (``data.source=semantickitti``, :mod:`dynocc.data.semantickitti`)."""
-
-    sequences: list[str] = field(default_factory=list)
-    use_labels: bool = True
-    sensor_xyz_m: list[float] = field(default_factory=lambda: [0.81, 0.0, 1.73])
-
-    def validate(self) -> None:
-        xyz = list(self.sensor_xyz_m)
-        _require(len(xyz) == 3, "data.semantickitti.sensor_xyz_m", xyz, "three numbers [x, y, z]")
-
-
 @dataclass
 class DataConfig:
-    """Where frames come from: ``source`` picks the reader, ``root`` its folder; each real
-    source's options live under its own key (``waymo_v2``, ``semantickitti``)."""
+    """Where frames come from: ``source`` picks a registered reader
+    (:mod:`dynocc.data.sources`), ``root`` its folder, ``sim`` the simulator (the simulate
+    stage reads it whatever the source). A source with options reads them from
+    ``data.<source>``, whose defaults are in ``conf/data/<source>.yaml`` and whose schema is
+    the source's own dataclass: :func:`data_config_type` adds one section per source."""
 
-    source: str = "sim"
-    root: str = "${paths.sim}"
+    source: str = MISSING
+    root: str = MISSING
     sim: SimConfig = field(default_factory=SimConfig)
-    waymo_v2: WaymoV2Config = field(default_factory=WaymoV2Config)
-    semantickitti: SemanticKittiConfig = field(default_factory=SemanticKittiConfig)
 
     def validate(self) -> None:
-        _require(self.source in SOURCES, "data.source", self.source, f"one of {list(SOURCES)}")
+        names = available("source")
+        _require(self.source in names, "data.source", self.source, f"one of {names}")
         _require(bool(self.root), "data.root", self.root, "a non-empty path")
+        if (
+            get("source", self.source).options is not None
+            and getattr(self, self.source, None) is None
+        ):
+            raise ConfigError(
+                f"data.{self.source} is missing: data.source={self.source} reads its options "
+                f"there (compose with data={self.source}, conf/data/{self.source}.yaml)"
+            )
+
+
+SOURCES_DATA_CONFIG = "SourcesDataConfig"
+
+
+def data_config_type() -> type[DataConfig]:
+    """:class:`DataConfig` plus an optional section ``<name>`` (None unless configured) for
+    every registered source that has options, typed by its options dataclass."""
+    sections = []
+    for name in available("source"):
+        options = get("source", name).options
+        if options is None:
+            continue
+        if name in {f.name for f in fields(DataConfig)}:
+            raise ConfigError(f"data source {name!r} would hide the key data.{name}")
+        sections.append((name, options))
+    return _data_config_with(tuple(sections))
+
+
+@functools.lru_cache(maxsize=8)
+def _data_config_with(sections: tuple[tuple[str, type], ...]) -> type[DataConfig]:
+    config_type = make_dataclass(
+        SOURCES_DATA_CONFIG,
+        [(name, Optional[options], None) for name, options in sections],  # noqa: UP045
+        bases=(DataConfig,),
+    )
+    config_type.__module__ = __name__
+    return config_type
+
+
+def __getattr__(name: str):
+    """The current :func:`data_config_type` by name, so that a validated configuration
+    pickles (its data section's type is found here again)."""
+    if name == SOURCES_DATA_CONFIG:
+        return data_config_type()
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 @dataclass
 class SimulateStageConfig:
-    num_workers: int = 2
-    figure_segment: int = 0
-    figure_frame: int = 10
+    num_workers: int = MISSING
+    figure_segment: int = MISSING
+    figure_frame: int = MISSING
 
     def validate(self) -> None:
         _require(self.num_workers >= 1, "simulate.num_workers", self.num_workers, ">= 1")
@@ -157,23 +165,21 @@ class SimulateStageConfig:
 class PreprocessConfig:
     """The ``preprocess`` stage: ground removal, grids, labels, splits."""
 
-    out_dir: str = "${paths.grids}"
-    num_workers: int = 2
-    ground_method: str = "mrf"
-    free_space: str = "all_returns"
-    rgm_offsets: list[int] = field(default_factory=lambda: [1, 2, 5])
-    rgm_tolerance_cells: int = 1
-    alpha: float = 0.9
-    occupied_mass: float = 0.95
-    free_mass: float = 0.95
-    dynamic_source: str = "auto"
-    dynamic_vehicle_mps: float = DYNAMIC_VEHICLE_MPS
-    dynamic_other_mps: float = DYNAMIC_OTHER_MPS
-    box_enlarge_m: float = 0.4
-    split_ratios: dict[str, float] = field(
-        default_factory=lambda: {"train": 0.6, "val": 0.1, "test": 0.3}
-    )
-    figure_frame: int = 30
+    out_dir: str = MISSING
+    num_workers: int = MISSING
+    ground_method: str = MISSING
+    free_space: str = MISSING
+    rgm_offsets: list[int] = MISSING
+    rgm_tolerance_cells: int = MISSING
+    alpha: float = MISSING
+    occupied_mass: float = MISSING
+    free_mass: float = MISSING
+    dynamic_source: str = MISSING
+    dynamic_vehicle_mps: float = MISSING
+    dynamic_other_mps: float = MISSING
+    box_enlarge_m: float = MISSING
+    split_ratios: dict[str, float] = MISSING
+    figure_frame: int = MISSING
 
     def validate(self) -> None:
         _require(self.num_workers >= 1, "preprocess.num_workers", self.num_workers, ">= 1")

@@ -1,13 +1,18 @@
 """Typed schemas of the training and evaluation sections of ``conf/``: trainer, segmenter,
-its ablation, masks, the predictors table, predictor, evaluate and tracking. Each dataclass's
-``validate`` names the offending key and value."""
+its ablation, masks, the predictors table, predictor, evaluate, stream and tracking.
+
+The values live in ``conf/<section>/default.yaml``: every field here is typed and has no
+default (``MISSING``), so a key that ``conf/`` leaves out is an error, not a silent value.
+Each dataclass's ``validate`` names the offending key and value."""
 
 from __future__ import annotations
 
-import copy
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
+from omegaconf import MISSING
+
+from dynocc.baselines import BASELINE_KINDS
 from dynocc.config.checks import require as _require
 from dynocc.ego_motion import (
     EGO_MOTION_MODES,
@@ -18,8 +23,6 @@ from dynocc.ego_motion import (
     PREDICTION_ERRORS,
     PREDICTOR_OUTPUTS,
 )
-from dynocc.metrics.baselines import BASELINE_KINDS
-from dynocc.metrics.similarity import MISSING_RULES
 from dynocc.store.masks import MASK_SOURCES
 
 
@@ -27,14 +30,14 @@ from dynocc.store.masks import MASK_SOURCES
 class TrainerConfig:
     """Lightning ``Trainer`` settings shared by every training stage (``trainer=ddp`` for DDP)."""
 
-    accelerator: str = "cpu"
-    devices: int = 1
-    num_nodes: int = 1
-    strategy: str = "auto"
-    precision: str = "32-true"
-    deterministic: bool = True
-    num_threads: int = 2
-    log_every_n_steps: int = 10
+    accelerator: str = MISSING
+    devices: int = MISSING
+    num_nodes: int = MISSING
+    strategy: str = MISSING
+    precision: str = MISSING
+    deterministic: bool = MISSING
+    num_threads: int = MISSING
+    log_every_n_steps: int = MISSING
 
     def validate(self) -> None:
         _require(self.devices >= 1, "trainer.devices", self.devices, ">= 1")
@@ -50,28 +53,28 @@ SEGMENTER_SELECTION = ("iou_dynamic", "iou_mean")
 class SegmenterConfig:
     """SalsaNext on SGM + RGM (``train_segmenter``), its threshold baseline and outputs."""
 
-    store_dir: str = "${paths.grids}"
-    rgm_offsets: list[int] = field(default_factory=lambda: [5])
-    width: float = 0.125
-    dropout: float = 0.2
-    batch_size: int = 8
-    max_epochs: int = 10
-    lr: float = 0.005
-    momentum: float = 0.9
-    weight_decay: float = 1e-4
-    warmup_epochs: float = 1.0
-    decay_per_epoch: float = 0.99
-    augment: bool = True
-    max_frames_per_split: int | None = 200
-    threshold_dilation: int = 0
-    class_weight_power: float = 0.0
-    calibrate_threshold: bool = False
-    select_on: str = "iou_dynamic"
-    checkpoint_dir: str = "${paths.models}/segmenter"
-    metrics_path: str = "${paths.metrics}/segmenter.json"
-    variant: str = "main"
-    ablation_group: str = ""
-    resume: bool = False
+    store_dir: str = MISSING
+    rgm_offsets: list[int] = MISSING
+    width: float = MISSING
+    dropout: float = MISSING
+    batch_size: int = MISSING
+    max_epochs: int = MISSING
+    lr: float = MISSING
+    momentum: float = MISSING
+    weight_decay: float = MISSING
+    warmup_epochs: float = MISSING
+    decay_per_epoch: float = MISSING
+    augment: bool = MISSING
+    max_frames_per_split: int | None = MISSING
+    threshold_dilation: int = MISSING
+    class_weight_power: float = MISSING
+    calibrate_threshold: bool = MISSING
+    select_on: str = MISSING
+    checkpoint_dir: str = MISSING
+    metrics_path: str = MISSING
+    variant: str = MISSING
+    ablation_group: str = MISSING
+    resume: bool = MISSING
 
     def validate(self) -> None:
         offsets = list(self.rgm_offsets)
@@ -98,15 +101,15 @@ class SegmenterConfig:
 @dataclass
 class SegmenterAblationConfig:
     """The equal, smaller budget every RGM-offset ablation variant trains under, and the
-    validation metric that picks each variant's checkpoint (``iou_mean``: a network that
-    marks every occupied cell dynamic scores the dynamic class's share as its dynamic IoU,
-    which picked that degenerate first epoch for the variants that had not learned)."""
+    validation metric that picks each variant's checkpoint (on ``iou_dynamic``, a network
+    that marks every occupied cell dynamic scores the dynamic class's share; ``iou_mean``
+    also counts the static class)."""
 
-    max_epochs: int = 8
-    max_frames_per_split: int | None = 100
-    width: float = 0.125
-    lr: float = 0.005
-    select_on: str = "iou_mean"
+    max_epochs: int = MISSING
+    max_frames_per_split: int | None = MISSING
+    width: float = MISSING
+    lr: float = MISSING
+    select_on: str = MISSING
 
     def validate(self) -> None:
         _require(self.max_epochs >= 1, "segmenter_ablation.max_epochs", self.max_epochs, ">= 1")
@@ -124,9 +127,9 @@ class SegmenterAblationConfig:
 class MasksConfig:
     """``generate_masks``: predicted dynamic masks for every frame of every split."""
 
-    out_dir: str = "${paths.masks}"
-    checkpoint: str = "${paths.models}/segmenter/best.ckpt"
-    batch_size: int = 16
+    out_dir: str = MISSING
+    checkpoint: str = MISSING
+    batch_size: int = MISSING
 
     def validate(self) -> None:
         _require(self.batch_size >= 1, "masks.batch_size", self.batch_size, ">= 1")
@@ -136,32 +139,22 @@ class MasksConfig:
 class PredictorModeConfig:
     """The budget and learning rate of one training mode of the predictors."""
 
-    max_epochs: int = 1
-    lr: float = 1e-4
-
-
-# The CPU demo's network sizes (``predictor.networks``); the paper's are in
-# ``conf/experiment/paper.yaml``.
-DEMO_PREDICTOR_NETWORKS = {
-    "double_prong": {"static_stack": [2, 16, 32], "dynamic_stack": [2, 16]},
-    "prednet": {"stack_sizes": [2, 16, 32]},
-    "predrnnpp": {"num_hidden": [16, 16], "filter_size": 5, "patch_size": 4},
-    "mim": {"num_hidden": [16, 16, 16], "filter_size": 5, "patch_size": 4},
-}
+    max_epochs: int = MISSING
+    lr: float = MISSING
 
 
 @dataclass
 class PredictorEntryConfig:
     """One trained predictor of the pipeline (an entry of ``predictors``)."""
 
-    model: str = "double_prong"
-    mask_source: str = "none"
-    ego_motion: str = "implicit"
+    family: str = MISSING
+    mask_source: str = MISSING
+    ego_motion: str = MISSING
 
     def validate_entry(self, name: str) -> None:
         """The mask source; the family is checked against the registry by the stages that
-        build models (:func:`dynocc.lit.forecasters.check_families`), which import torch."""
-        _require(bool(self.model), f"predictors.{name}.model", self.model, "a family name")
+        build models (:func:`dynocc.lit.families.check_families`), which import torch."""
+        _require(bool(self.family), f"predictors.{name}.family", self.family, "a family name")
         _require(
             self.mask_source in MASK_SOURCES,
             f"predictors.{name}.mask_source",
@@ -176,67 +169,45 @@ class PredictorEntryConfig:
         )
 
 
-def _entry(model: str, mask_source: str, ego_motion: str) -> dict[str, str]:
-    return {"model": model, "mask_source": mask_source, "ego_motion": ego_motion}
-
-
-# The demo's table: the paper's implicit setting for the double prong and PredNet, and
-# every family with the ego motion compensated (evaluated with constant-velocity and with
-# recorded future poses; ``conf/config.yaml`` holds the same).
-DEFAULT_PREDICTORS = {
-    "double_prong_predicted": _entry("double_prong", "predicted", "implicit"),
-    "prednet": _entry("prednet", "none", "implicit"),
-    "double_prong_predicted_ego": _entry("double_prong", "predicted", "compensated"),
-    "double_prong_gt_ego": _entry("double_prong", "gt", "compensated"),
-    "double_prong_none_ego": _entry("double_prong", "none", "compensated"),
-    "prednet_ego": _entry("prednet", "none", "compensated"),
-    "predrnnpp_ego": _entry("predrnnpp", "none", "compensated"),
-    "mim_ego": _entry("mim", "none", "compensated"),
-}
-
-
 @dataclass
 class PredictorConfig:
     """``train_predictor``: one occupancy predictor, trained in mode 1 (t+1) then mode 2
-    (recursive), on windows of ``window`` frames of which ``observed`` are given."""
+    (recursive), on windows of ``window`` frames of which ``observed`` are given;
+    ``networks`` maps each family to its network's keyword arguments."""
 
-    store_dir: str = "${paths.grids}"
-    masks_dir: str = "${paths.masks}"
-    model: str = "double_prong"
-    mask_source: str = "predicted"
-    ego_motion: str = "implicit"
-    output: str = "residual"
-    future_poses: str = "constant_velocity"
-    outside_fill: str = "border"
-    loss_cells: str = "covered"
-    footprint: str = "learned"
-    name: str = "double_prong_predicted"
-    checkpoint_root: str = "${paths.models}/predictor"
-    metrics_dir: str = "${paths.metrics}/predictor"
-    window: int = 20
-    observed: int = 5
-    batch_size: int = 4
-    require_dynamic: bool = True
-    train_stride: int = 1
-    max_windows: int | None = 100
-    max_eval_windows: int | None = 4
-    train_crop_cells: int | None = 32
-    gradient_clip_val: float = 1.0
-    dynamic_weight: float = 10.0
-    full_weight: float = 10.0
-    prediction_error: str = "abs"
-    occupied_weight: float = 1.0
-    ss_start: float = 1.0
-    ss_steps: int | None = None
-    num_workers: int = 0
-    resume: bool = False
-    mode1: PredictorModeConfig = field(
-        default_factory=lambda: PredictorModeConfig(max_epochs=2, lr=3e-3)
-    )
-    mode2: PredictorModeConfig = field(
-        default_factory=lambda: PredictorModeConfig(max_epochs=1, lr=3e-4)
-    )
-    networks: dict[str, Any] = field(default_factory=lambda: copy.deepcopy(DEMO_PREDICTOR_NETWORKS))
+    store_dir: str = MISSING
+    masks_dir: str = MISSING
+    family: str = MISSING
+    mask_source: str = MISSING
+    ego_motion: str = MISSING
+    output: str = MISSING
+    future_poses: str = MISSING
+    outside_fill: str = MISSING
+    loss_cells: str = MISSING
+    footprint: str = MISSING
+    name: str = MISSING
+    checkpoint_root: str = MISSING
+    metrics_dir: str = MISSING
+    window: int = MISSING
+    observed: int = MISSING
+    batch_size: int = MISSING
+    require_dynamic: bool = MISSING
+    train_stride: int = MISSING
+    max_windows: int | None = MISSING
+    max_eval_windows: int | None = MISSING
+    train_crop_cells: int | None = MISSING
+    gradient_clip_val: float = MISSING
+    dynamic_weight: float = MISSING
+    full_weight: float = MISSING
+    prediction_error: str = MISSING
+    occupied_weight: float = MISSING
+    ss_start: float = MISSING
+    ss_steps: int | None = MISSING
+    num_workers: int = MISSING
+    resume: bool = MISSING
+    mode1: PredictorModeConfig = MISSING
+    mode2: PredictorModeConfig = MISSING
+    networks: dict[str, Any] = MISSING
 
     def validate(self) -> None:
         _require(
@@ -324,66 +295,53 @@ class PredictorConfig:
         )
 
 
-# The short names of evaluate.headline -> the metrics/eval.json field they read.
-HEADLINE_METRICS = {
-    "mse": "mse",
-    "dyn_mse": "dynamic_mse",
-    "is": "image_similarity",
-    "latency_ms": "latency_ms",
-}
+def headline_metrics() -> dict[str, str]:
+    """The short names of ``evaluate.headline`` -> the ``metrics/eval.json`` field they
+    read: each prediction metric's ``short_name`` (:func:`dynocc.metrics.headline_fields`)
+    and ``latency_ms``."""
+    from dynocc.metrics import headline_fields
+
+    return {**headline_fields(), "latency_ms": "latency_ms"}
+
+
+def _metric_options_error(options: dict) -> str | None:
+    """Why ``evaluate.metrics`` (``{metric: {option: value}}``) builds no metrics, or None."""
+    from dynocc.metrics import prediction_metrics
+
+    try:
+        prediction_metrics(options)
+    except (TypeError, ValueError) as error:
+        return str(error)
+    return None
 
 
 @dataclass
 class EvaluateConfig:
     """``evaluate``: the trained predictors and trivial baselines on the test windows."""
 
-    models: list[str] = "${oc.dict.keys:predictors}"  # type: ignore[assignment]
-    baselines: list[str] = field(default_factory=lambda: list(BASELINE_KINDS))
-    image_similarity_rule: str = "reference"
-    checkpoint_root: str = "${predictor.checkpoint_root}"
-    store_dir: str = "${paths.grids}"
-    masks_dir: str = "${paths.masks}"
-    batch_size: int = 4
-    max_test_windows: int | None = None
-    latency_repeats: int = 3
-    report_path: str = "${paths.reports}/results.md"
+    models: list[str] = MISSING
+    baselines: list[str] = MISSING
+    # {metric: {option: value}} for the prediction metrics (dynocc.metrics.prediction)
+    metrics: dict[str, dict[str, Any]] = MISSING
+    checkpoint_root: str = MISSING
+    store_dir: str = MISSING
+    masks_dir: str = MISSING
+    batch_size: int = MISSING
+    max_test_windows: int | None = MISSING
+    latency_repeats: int = MISSING
+    report_path: str = MISSING
     # metrics/headline.json: {metric: {column: table row}}, the few numbers `dvc exp show`
-    # keeps (the README's filter); metrics are short names of HEADLINE_METRICS.
-    headline: dict[str, dict[str, str]] = field(
-        default_factory=lambda: {
-            "mse": {
-                "dp_ego": "double_prong_predicted_ego",
-                "cv_border": "constant_velocity_last_frame_border",
-                "cv_vacated": "constant_velocity_last_frame_border_vacated",
-                "cv_last": "constant_velocity_last_frame",
-                "dp": "double_prong_predicted",
-                "last": "last_frame",
-            },
-            "is": {
-                "dp_ego": "double_prong_predicted_ego",
-                "cv_border": "constant_velocity_last_frame_border",
-                "cv_vacated": "constant_velocity_last_frame_border_vacated",
-                "cv_last": "constant_velocity_last_frame",
-            },
-        }
-    )
+    # keeps (the filter of docs/usage.md, DVC); metrics are short names of headline_metrics().
+    headline: dict[str, dict[str, str]] = MISSING
 
     def validate(self) -> None:
-        bad_metrics = [m for m in self.headline if m not in HEADLINE_METRICS]
-        _require(
-            not bad_metrics,
-            "evaluate.headline",
-            bad_metrics,
-            f"metrics among {list(HEADLINE_METRICS)}",
-        )
+        known = headline_metrics()
+        bad_metrics = [m for m in self.headline if m not in known]
+        _require(not bad_metrics, "evaluate.headline", bad_metrics, f"metrics among {list(known)}")
         bad = [b for b in self.baselines if b not in BASELINE_KINDS]
         _require(not bad, "evaluate.baselines", bad, f"among {list(BASELINE_KINDS)}")
-        _require(
-            self.image_similarity_rule in MISSING_RULES,
-            "evaluate.image_similarity_rule",
-            self.image_similarity_rule,
-            f"one of {list(MISSING_RULES)}",
-        )
+        error = _metric_options_error(self.metrics)
+        _require(error is None, "evaluate.metrics", self.metrics, f"valid options ({error})")
         _require(
             len(set(self.models)) == len(self.models),
             "evaluate.models",
@@ -406,19 +364,19 @@ class EvaluateConfig:
 class StreamConfig:
     """``stream``: the replay of one segment through :mod:`dynocc.runtime` (not a DVC stage)."""
 
-    models_dir: str = "${paths.models}"
-    predictor: str | None = "double_prong_predicted_ego"
-    segment: str = "0"
-    max_frames: int | None = None
-    realtime: bool = False
-    precision: str = "bf16"
-    backend: str = "openvino"
-    observed_frames: int | None = None
-    summary_every: int = 10
-    viewer: bool = False
-    recording: str | None = None
-    gif: str | None = None
-    summary_path: str | None = None
+    models_dir: str = MISSING
+    predictor: str | None = MISSING
+    segment: str = MISSING
+    max_frames: int | None = MISSING
+    realtime: bool = MISSING
+    precision: str = MISSING
+    backend: str = MISSING
+    observed_frames: int | None = MISSING
+    summary_every: int = MISSING
+    viewer: bool = MISSING
+    recording: str | None = MISSING
+    gif: str | None = MISSING
+    summary_path: str | None = MISSING
 
     def validate(self) -> None:
         _require(self.precision in ("32", "bf16"), "stream.precision", self.precision, "32 or bf16")
@@ -448,6 +406,6 @@ class StreamConfig:
 class TrackingConfig:
     """MLflow: ``uri`` null means the checkout's ``sqlite:///<root>/mlflow.db``."""
 
-    enabled: bool = True
-    experiment: str = "dynocc"
-    uri: str | None = None
+    enabled: bool = MISSING
+    experiment: str = MISSING
+    uri: str | None = MISSING

@@ -32,6 +32,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from dynocc.baselines import constant_velocity_poses
 from dynocc.ego_motion import (
     EGO_MOTION_MODES,
     FOOTPRINT_MODES,
@@ -41,7 +42,6 @@ from dynocc.ego_motion import (
     PREDICTOR_OUTPUTS,
 )
 from dynocc.grids.warp import relative_se2 as relative_se2_numpy
-from dynocc.metrics.baselines import constant_velocity_poses
 
 
 def relative_se2(pose_from: torch.Tensor, pose_to: torch.Tensor) -> torch.Tensor:
@@ -221,7 +221,7 @@ def reference_footprints(
 def future_poses(poses: torch.Tensor, observed: int, source: str) -> torch.Tensor:
     """``(B, T, 4, 4)`` float64 poses of a window whose future ones come from ``source``:
     ``"recorded"``, the window's own poses; ``"constant_velocity"``,
-    :func:`dynocc.metrics.baselines.constant_velocity_poses` (the motion between the last two
+    :func:`dynocc.baselines.constant_velocity_poses` (the motion between the last two
     observed frames repeated; only the first ``observed`` poses are read)."""
     if source not in FUTURE_POSE_SOURCES:
         raise ValueError(f"future pose source must be one of {FUTURE_POSE_SOURCES}, got {source!r}")
@@ -253,7 +253,7 @@ def from_reference_frame(
     frame's footprint takes the last observed frame's masses (the ego is always there), and
     with ``vacate_footprint`` (default) the footprint cells of ``predicted`` are vacuous
     before the warp (where the ego was is no observation), as
-    :func:`dynocc.metrics.baselines.ego_compensated_last_frame` does; without it, what
+    :func:`dynocc.baselines.ego_compensated_last_frame` does; without it, what
     ``predicted`` holds there moves out with the rest (``predictor.footprint: learned``).
     """
     k = int(observed)

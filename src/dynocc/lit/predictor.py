@@ -1,7 +1,7 @@
 """Occupancy prediction: the Lightning module that trains and evaluates every predictor family.
 
 The module owns what is common (the two training modes' plumbing, the optimiser, NaN guard,
-logging, example figures); a family (:mod:`dynocc.lit.forecasters`, picked by ``model_name``)
+logging, example figures); a family (:mod:`dynocc.lit.families`, picked by ``family_name``)
 provides the network, its mode-1 and mode-2 losses and ``predict_future``. The data are
 :class:`dynocc.lit.predictor_data.SequenceDataset` windows.
 
@@ -12,7 +12,7 @@ Training modes (``docs/method.md``, "Double-prong prediction")
 
 Evaluation (``val`` / ``test``): :meth:`PredictorModule.predict_future` runs free after
 ``observed`` frames; logged ``{stage}/loss`` (the mode's loss), ``{stage}/mse`` and
-``{stage}/dynamic_mse`` (:class:`dynocc.lit.forecasting.OccupancyForecaster`).
+``{stage}/dynamic_mse`` (:class:`dynocc.lit.evaluation.ForecastModule`).
 
 Non-finite losses raise ``FloatingPointError`` so that a run stops with a clear message (a
 checkpoint callback keeps the last good checkpoint).
@@ -40,18 +40,18 @@ from dynocc.lit.ego_frame import (
     into_frame,
     window_in_reference_frame,
 )
-from dynocc.lit.forecasters import ForecasterFamily, family_class, family_names
-from dynocc.lit.forecasting import OccupancyForecaster
+from dynocc.lit.evaluation import ForecastModule
+from dynocc.lit.families import PredictorFamily, family_class, family_names
 
 
-class PredictorModule(OccupancyForecaster):
+class PredictorModule(ForecastModule):
     """Occupancy predictor of any registered family with the two training modes of the module
     doc. Batches are :class:`dynocc.lit.predictor_data.SequenceDataset` dicts.
 
     Args:
-        model_name: a family registered under ``("forecaster", name)``: ``"double_prong"``,
+        family_name: a family registered under ``("family", name)``: ``"double_prong"``,
             ``"prednet"``, ``"predrnnpp"``, ``"mim"`` or a plug-in.
-        model_kwargs: keyword arguments of the family's network.
+        network_kwargs: keyword arguments of the family's network.
         mode: 1 (t+1, teacher forcing) or 2 (recursive after ``observed``).
         observed: observed frames (paper: 5 of 20).
         lr: Adam learning rate (paper: 1e-4 in mode 1, 1e-5 in mode 2; chosen by the stage).
@@ -118,8 +118,8 @@ class PredictorModule(OccupancyForecaster):
 
     def __init__(
         self,
-        model_name: str = "double_prong",
-        model_kwargs: dict | None = None,
+        family_name: str = "double_prong",
+        network_kwargs: dict | None = None,
         mode: int = 1,
         observed: int = 5,
         lr: float = 1e-4,
@@ -146,8 +146,8 @@ class PredictorModule(OccupancyForecaster):
         representation: dict | None = None,
     ):
         super().__init__()
-        if model_name not in family_names():
-            raise ValueError(f"model_name must be one of {family_names()}, got {model_name!r}")
+        if family_name not in family_names():
+            raise ValueError(f"family_name must be one of {family_names()}, got {family_name!r}")
         if mode not in (1, 2):
             raise ValueError(f"mode must be 1 or 2, got {mode}")
         if observed < 1:
@@ -170,11 +170,11 @@ class PredictorModule(OccupancyForecaster):
             raise ValueError(
                 f"prediction_error must be one of {PREDICTION_ERRORS}, got {prediction_error!r}"
             )
-        model_kwargs = dict(model_kwargs or {})
+        network_kwargs = dict(network_kwargs or {})
         self.save_hyperparameters()
-        self.hparams["model_kwargs"] = model_kwargs
-        self.family: ForecasterFamily = family_class(model_name)(self.hparams)
-        self.model = self.family.build_network(**model_kwargs)
+        self.hparams["network_kwargs"] = network_kwargs
+        self.family: PredictorFamily = family_class(family_name)(self.hparams)
+        self.model = self.family.build_network(**network_kwargs)
         residual = output == "residual" or ego_motion == "compensated"
         self.residual_head = ResidualMassHead() if residual else None
         self.future_pose_source = future_poses
@@ -426,7 +426,7 @@ class PredictorModule(OccupancyForecaster):
                 + [eogm_rgb(example["truth"][s - 1]) for s in steps],
             ),
             (
-                self.hparams.model_name,
+                self.hparams.family_name,
                 [None] + [eogm_rgb(example["predicted"][s - 1]) for s in steps],
             ),
         ]

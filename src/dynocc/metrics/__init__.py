@@ -1,14 +1,16 @@
-"""Metrics and baselines.
+"""Metrics of segmentation and occupancy prediction.
 
-    occupancy.py      occupancy prediction metrics (MSE, dynamic MSE, Image Similarity,
-                      standard errors); see ``docs/method.md``, "Metrics"
-    accumulator.py    their torchmetrics accumulator over test windows
-    baselines.py      the trivial prediction baselines (last frame, ego-compensated)
-    similarity.py         the Image Similarity kernels and its missing-class rules
+    prediction/       the occupancy prediction metrics as plug-ins, one file each (MSE,
+                      dynamic MSE, Image Similarity), found by the registry (kind
+                      ``"metric"``); :func:`prediction_metrics` lists them in table order
+    occupancy.py      their shared parts: occupancy probability, Image Similarity, standard
+                      errors and summaries; see ``docs/method.md``, "Metrics"
+    accumulator.py    the torchmetrics accumulator of every prediction metric over test windows
+    similarity.py     the Image Similarity kernels and its missing-class rules
     segmentation.py   static / dynamic segmentation metrics and the RGM-threshold baseline
 
 Names are imported on first use (PEP 562), so that reading a constant such as
-``dynocc.metrics.baselines.BASELINE_KINDS`` (the configuration schema does) imports no torch.
+``dynocc.metrics.MISSING_RULES`` (the configuration schema does) imports no torch.
 """
 
 from __future__ import annotations
@@ -18,12 +20,20 @@ from typing import Any
 
 _HOMES = {
     "OccupancyPredictionMetrics": "accumulator",
-    "BASELINE_KINDS": "baselines",
-    "ego_compensated_last_frame": "baselines",
-    "constant_velocity_last_frame": "baselines",
-    "constant_velocity_poses": "baselines",
-    "last_frame": "baselines",
     "MISSING_RULES": "similarity",
+    "mse_per_step": "prediction.mse",
+    "dynamic_mse_per_step": "prediction.dynamic_mse",
+    **{
+        name: "prediction"
+        for name in (
+            "CellMeanMetric",
+            "PredictionMetric",
+            "headline_fields",
+            "metric_names",
+            "prediction_metrics",
+            "sequence_metrics",
+        )
+    },
     **{
         name: "occupancy"
         for name in (
@@ -31,19 +41,15 @@ _HOMES = {
             "FRAME_PERIOD_S",
             "FREE",
             "FREE_BELOW",
-            "METRIC_NAMES",
             "OCCUPIED",
             "OCCUPIED_FROM",
             "UNKNOWN",
             "classify_occupancy",
-            "dynamic_mse_per_step",
             "horizon_seconds",
             "image_similarity",
             "image_similarity_per_step",
             "manhattan_distance_transform",
-            "mse_per_step",
             "occupancy_probability",
-            "sequence_metrics",
             "standard_error",
             "summarize",
         )

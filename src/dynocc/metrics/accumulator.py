@@ -1,49 +1,43 @@
 """A torchmetrics accumulator of the occupancy prediction metrics over test sequences.
 
 :class:`OccupancyPredictionMetrics` keeps one value per sequence (window) and prediction step
-for each metric of :mod:`dynocc.metrics.occupancy`, so that ``compute`` can give the means
+for each metric of :mod:`dynocc.metrics.prediction`, so that ``compute`` can give the means
 per step and overall with their standard errors over sequences. Under DDP the per-sequence
 values of all processes are concatenated (``dist_reduce_fx="cat"``).
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
+from typing import Any
+
 import numpy as np
 import torch
 from torchmetrics import Metric
 from torchmetrics.utilities import dim_zero_cat
 
-from dynocc.metrics.occupancy import (
-    FREE_BELOW,
-    METRIC_NAMES,
-    OCCUPIED_FROM,
-    dynamic_mse_per_step,
-    image_similarity_per_step,
-    mse_per_step,
-    occupancy_probability,
-    summarize,
-)
-from dynocc.metrics.similarity import MISSING_RULES
+from dynocc.metrics.occupancy import occupancy_probability, summarize
+from dynocc.metrics.prediction import PredictionMetric, prediction_metrics
 
 
 class OccupancyPredictionMetrics(Metric):
-    """MSE, dynamic MSE and Image Similarity per sequence and step, summarised over sequences.
+    """Every prediction metric per sequence and step, summarised over sequences.
 
     Args:
-        with_image_similarity: compute the Image Similarity (on CPU numpy, the slow part).
-        free_below, occupied_from, missing_penalty, missing_rule: see
-            :func:`dynocc.metrics.occupancy.image_similarity` (``missing_rule`` may also be
-            set on the instance before ``update``).
+        metrics: :class:`dynocc.metrics.prediction.PredictionMetric` instances, or
+            ``{name: options}`` for :func:`dynocc.metrics.prediction_metrics` (the
+            configuration's ``evaluate.metrics``); None: every registered metric with its
+            defaults.
 
     ``update(pred_masses, target_masses, true_mask)``:
         * ``pred_masses``, ``target_masses``: ``(B, S, 2, H, W)`` eOGM masses (m_O, m_F) of the
           S predicted frames of B sequences (any float dtype, any device);
         * ``true_mask``: ``(B, S, H, W)`` (or ``(B, S, 1, H, W)``) ground-truth dynamic mask.
-        MSE and dynamic MSE are computed on the inputs' device in float64; each sequence of
-        the batch is one sequence of the summary.
+        The occupancy probabilities and the mask are cast to float64 on the inputs' device,
+        then each metric's ``per_step`` gives its ``(B, S)`` values; each sequence of the
+        batch is one sequence of the summary.
 
-    ``compute()`` returns float64 tensors, for each name in ``("mse", "dynamic_mse",
-    "image_similarity")`` (the last only when ``with_image_similarity``):
+    ``compute()`` returns float64 tensors, for each metric ``name`` in :attr:`names`:
         * ``name``: mean over sequences and steps (scalar);
         * ``name + "_se"``: standard error over sequences of the per-sequence step means;
         * ``name + "_per_step"``: ``(S,)`` means over sequences, step 1 .. S;
@@ -59,37 +53,23 @@ class OccupancyPredictionMetrics(Metric):
 
     def __init__(
         self,
-        with_image_similarity: bool = True,
-        free_below: float = FREE_BELOW,
-        occupied_from: float = OCCUPIED_FROM,
-        missing_penalty: float | None = None,
-        missing_rule: str = "reference",
+        metrics: Sequence[PredictionMetric] | Mapping[str, Mapping[str, Any]] | None = None,
         **kwargs,
     ):
         super().__init__(**kwargs)
-        self.with_image_similarity = bool(with_image_similarity)
-        self.free_below = float(free_below)
-        self.occupied_from = float(occupied_from)
-        self.missing_penalty = missing_penalty
-        self.missing_rule = missing_rule
-
-    @property
-    def missing_rule(self) -> str:
-        """The Image Similarity's missing-class rule (``MISSING_RULES``)."""
-        return self._missing_rule
-
-    @missing_rule.setter
-    def missing_rule(self, rule: str) -> None:
-        if rule not in MISSING_RULES:
-            raise ValueError(f"missing_rule must be one of {MISSING_RULES}, got {rule!r}")
-        self._missing_rule = rule
-        for name in self.names:
-            self.add_state(name, default=[], dist_reduce_fx="cat")
+        if metrics is None or isinstance(metrics, Mapping):
+            metrics = prediction_metrics(metrics)
+        self.prediction_metrics: tuple[PredictionMetric, ...] = tuple(metrics)
+        names = [m.name for m in self.prediction_metrics]
+        if not names or len(set(names)) != len(names) or not all(names):
+            raise ValueError(f"metrics must have distinct, non-empty names, got {names}")
+        for name in names:
+            self.add_state(_state(name), default=[], dist_reduce_fx="cat")
 
     @property
     def names(self) -> tuple[str, ...]:
-        """The metrics this instance accumulates."""
-        return METRIC_NAMES if self.with_image_similarity else METRIC_NAMES[:2]
+        """The metrics this instance accumulates, in table order."""
+        return tuple(m.name for m in self.prediction_metrics)
 
     def update(
         self, pred_masses: torch.Tensor, target_masses: torch.Tensor, true_mask: torch.Tensor
@@ -108,24 +88,21 @@ class OccupancyPredictionMetrics(Metric):
         pred_p = occupancy_probability(pred_masses.detach().to(torch.float64))
         target_p = occupancy_probability(target_masses.detach().to(torch.float64))
         mask = true_mask.detach().to(device=pred_p.device, dtype=torch.float64)
-        self.mse.append(mse_per_step(pred_p, target_p).to(self.device))
-        self.dynamic_mse.append(dynamic_mse_per_step(pred_p, target_p, mask).to(self.device))
-        if self.with_image_similarity:
-            values = image_similarity_per_step(
-                pred_p,
-                target_p,
-                self.free_below,
-                self.occupied_from,
-                self.missing_penalty,
-                self.missing_rule,
-            )
-            self.image_similarity.append(torch.from_numpy(values).to(self.device))
+        for metric in self.prediction_metrics:
+            values = metric.per_step(pred_p, target_p, mask)
+            values = torch.as_tensor(values, dtype=torch.float64)
+            if tuple(values.shape) != (batch, steps):
+                raise ValueError(
+                    f"metric {metric.name!r} gave {tuple(values.shape)} values, expected "
+                    f"(B, S) = {(batch, steps)}"
+                )
+            getattr(self, _state(metric.name)).append(values.to(self.device))
 
     def per_sequence(self) -> dict[str, torch.Tensor]:
         """``{name: (N, S) float64}``: every accumulated sequence's per-step values."""
         out = {}
         for name in self.names:
-            state = getattr(self, name)
+            state = getattr(self, _state(name))
             if isinstance(state, list) and not state:
                 raise RuntimeError(f"{type(self).__name__}: no sequences accumulated (call update)")
             try:
@@ -149,6 +126,11 @@ class OccupancyPredictionMetrics(Metric):
 
     def _tensor(self, value) -> torch.Tensor:
         return torch.as_tensor(np.asarray(value, np.float64), device=self.device)
+
+
+def _state(name: str) -> str:
+    """The state attribute of metric ``name`` (prefixed, so that no name shadows a method)."""
+    return f"per_sequence_{name}"
 
 
 __all__ = ["OccupancyPredictionMetrics"]

@@ -1,14 +1,16 @@
-"""Occupancy prediction metrics: MSE, dynamic MSE, Image Similarity, standard errors.
+"""Occupancy prediction metrics' shared parts: the occupancy probability, the Image
+Similarity, standard errors and summaries over sequences.
 
-Definitions (``docs/method.md``, "Metrics"), all over the predicted frames
-(15 of the non-overlapping 20-frame test windows):
+The metrics themselves are plug-ins, one file each in :mod:`dynocc.metrics.prediction`
+(definitions in ``docs/method.md``, "Metrics"), all over the predicted frames (15 of the
+non-overlapping 20-frame test windows):
 
 * ``p = 0.5 m_O + 0.5 (1 - m_F)``, the occupancy probability of eOGM masses
   (:func:`occupancy_probability`, which calls the project's numpy / torch versions).
 * **MSE**: ``mean over cells of (p_pred - p_true)^2``, per predicted frame (step); the
   headline number averages it over steps and sequences (paper: x 1e-2).
-* **Dynamic MSE**: the ground-truth dynamic mask ``D`` (1 dynamic, 0 else) multiplies both
-  sides, then the MSE over *all* cells: ``mean((D p_pred - D p_true)^2)`` (paper: x 1e-3).
+* **Dynamic MSE**: the ground-truth dynamic mask ``D`` (1 dynamic, 0 else) multiplies the
+  difference, then the MSE over *all* cells: ``mean((D (p_pred - p_true))^2)`` (paper: x 1e-3).
 * **Image Similarity** (Birk & Carpin), in cells, lower is better: see
   :func:`image_similarity`.
 
@@ -41,10 +43,9 @@ OCCUPIED_FROM = 0.85
 #: Seconds between frames (10 Hz LiDAR).
 FRAME_PERIOD_S = 0.1
 
-METRIC_NAMES = ("mse", "dynamic_mse", "image_similarity")
 
-
-def _is_torch(x: Any) -> bool:
+def is_torch(x: Any) -> bool:
+    """Whether ``x`` is a torch tensor (without importing torch)."""
     return type(x).__module__.startswith("torch")
 
 
@@ -54,55 +55,18 @@ def occupancy_probability(masses):
     numpy input goes to :func:`dynocc.grids.evidential.occupancy_probability` (channel axis
     ``-3``); a torch tensor keeps its device and dtype (the same formula, differentiable).
     """
-    if _is_torch(masses):
+    if is_torch(masses):
         if masses.ndim < 3 or masses.shape[-3] != 2:
             raise ValueError(f"masses must be (..., 2, H, W), got {tuple(masses.shape)}")
         return 0.5 * masses[..., 0, :, :] + 0.5 * (1.0 - masses[..., 1, :, :])
     return _occupancy_probability_numpy(np.asarray(masses), axis=-3)
 
 
-def _check_same_shape(*arrays) -> None:
+def check_same_shape(*arrays) -> None:
+    """ValueError unless every array has the same shape ``(..., H, W)`` (at least 2-D)."""
     shapes = [tuple(a.shape) for a in arrays]
     if any(s != shapes[0] for s in shapes) or len(shapes[0]) < 2:
         raise ValueError(f"expected equal shapes (..., H, W), got {shapes}")
-
-
-def mse_per_step(pred_p, target_p):
-    """Mean over the cells (last two axes) of ``(pred_p - target_p)^2``.
-
-    Args:
-        pred_p, target_p: ``(..., H, W)`` occupancy probabilities (numpy or torch, same type).
-
-    Returns ``(...)``: e.g. ``(B, S, H, W) -> (B, S)``; numpy float64, or a torch tensor of
-    the inputs' dtype and device.
-    """
-    _check_same_shape(pred_p, target_p)
-    if _is_torch(pred_p):
-        return (pred_p - target_p).pow(2).mean(dim=(-2, -1))
-    diff = np.asarray(pred_p, np.float64) - np.asarray(target_p, np.float64)
-    return np.mean(diff * diff, axis=(-2, -1))
-
-
-def dynamic_mse_per_step(pred_p, target_p, dynamic_mask):
-    """Dynamic MSE: ``mean over all cells of (D pred_p - D target_p)^2``.
-
-    ``D`` is the ground-truth dynamic mask (bool or 0/1), applied to both prediction and
-    target; static cells contribute 0 but still count in the mean (the cell count is
-    ``H * W``, as the paper's definition, not the number of dynamic cells).
-
-    Args:
-        pred_p, target_p: ``(..., H, W)`` occupancy probabilities.
-        dynamic_mask: ``(..., H, W)`` ground-truth dynamic mask, same shape.
-
-    Returns ``(...)``, like :func:`mse_per_step`.
-    """
-    _check_same_shape(pred_p, target_p, dynamic_mask)
-    if _is_torch(pred_p):
-        mask = dynamic_mask.to(pred_p.dtype)
-        return (pred_p * mask - target_p * mask).pow(2).mean(dim=(-2, -1))
-    mask = np.asarray(dynamic_mask, np.float64)
-    diff = np.asarray(pred_p, np.float64) * mask - np.asarray(target_p, np.float64) * mask
-    return np.mean(diff * diff, axis=(-2, -1))
 
 
 def classify_occupancy(
@@ -113,7 +77,7 @@ def classify_occupancy(
     ``p < free_below``, :data:`UNKNOWN` (1) otherwise. Torch input is moved to CPU numpy."""
     if not free_below <= occupied_from:
         raise ValueError(f"free_below {free_below} must be <= occupied_from {occupied_from}")
-    p = _to_numpy(p)
+    p = to_numpy(p)
     classes = np.full(p.shape, UNKNOWN, np.uint8)
     classes[p < free_below] = FREE
     classes[p >= occupied_from] = OCCUPIED
@@ -167,9 +131,9 @@ def image_similarity_per_step(
 ) -> np.ndarray:
     """:func:`image_similarity` of every map pair: ``(..., H, W) -> (...)`` float64 numpy
     (e.g. ``(B, S, H, W) -> (B, S)``). Torch input is moved to CPU numpy."""
-    _check_same_shape(pred_p, target_p)
-    pred = _to_numpy(pred_p)
-    target = _to_numpy(target_p)
+    check_same_shape(pred_p, target_p)
+    pred = to_numpy(pred_p)
+    target = to_numpy(target_p)
     lead = pred.shape[:-2]
     pred = pred.reshape(-1, *pred.shape[-2:])
     target = target.reshape(-1, *target.shape[-2:])
@@ -180,45 +144,6 @@ def image_similarity_per_step(
     return np.asarray(values, np.float64).reshape(lead)
 
 
-def sequence_metrics(
-    pred_masses,
-    target_masses,
-    dynamic_mask,
-    with_image_similarity: bool = True,
-    free_below: float = FREE_BELOW,
-    occupied_from: float = OCCUPIED_FROM,
-    missing_penalty: float | None = None,
-    missing_rule: str = "reference",
-) -> dict[str, np.ndarray]:
-    """All three metrics per step of predicted against true eOGM masses.
-
-    Args:
-        pred_masses, target_masses: ``(..., S, 2, H, W)`` masses (m_O, m_F) of the predicted
-            frames, e.g. ``(S, 2, H, W)`` or ``(B, S, 2, H, W)``; numpy or torch.
-        dynamic_mask: ``(..., S, H, W)`` ground-truth dynamic mask of the same frames (a
-            ``(..., S, 1, H, W)`` mask is accepted and squeezed).
-        with_image_similarity: skip the (CPU) Image Similarity when False.
-
-    The masses are cast to float64 first (so the thresholds of the Image Similarity see the
-    same ``p`` as :class:`dynocc.metrics.OccupancyPredictionMetrics`).
-
-    Returns ``{"mse", "dynamic_mse", "image_similarity"}`` -> float64 numpy ``(..., S)``
-    (``"image_similarity"`` only when ``with_image_similarity``).
-    """
-    pred_p = occupancy_probability(_float64(pred_masses))
-    target_p = occupancy_probability(_float64(target_masses))
-    mask = _squeeze_mask(dynamic_mask, pred_p.ndim)
-    out = {
-        "mse": _to_numpy(mse_per_step(pred_p, target_p)).astype(np.float64),
-        "dynamic_mse": _to_numpy(dynamic_mse_per_step(pred_p, target_p, mask)).astype(np.float64),
-    }
-    if with_image_similarity:
-        out["image_similarity"] = image_similarity_per_step(
-            pred_p, target_p, free_below, occupied_from, missing_penalty, missing_rule
-        )
-    return out
-
-
 def standard_error(values, axis: int = 0) -> np.ndarray | float:
     """Standard error of the mean along ``axis``: ``std(ddof=1) / sqrt(n)``.
 
@@ -226,7 +151,7 @@ def standard_error(values, axis: int = 0) -> np.ndarray | float:
     which would claim a certain estimate); writers of JSON should map NaN to null. Returns a
     float for 1-D input, else an array without ``axis``.
     """
-    values = np.asarray(_to_numpy(values), np.float64)
+    values = np.asarray(to_numpy(values), np.float64)
     n = values.shape[axis]
     if n < 2:
         result = np.full(np.delete(values.shape, axis), np.nan) if values.ndim > 1 else np.nan
@@ -250,7 +175,7 @@ def summarize(per_sequence) -> dict[str, Any]:
         ``n``: the number of sequences N.
     Empty input (N = 0) gives NaN means; N = 1 gives NaN standard errors.
     """
-    values = np.asarray(_to_numpy(per_sequence), np.float64)
+    values = np.asarray(to_numpy(per_sequence), np.float64)
     if values.ndim != 2:
         raise ValueError(f"per_sequence must be (N, S), got {values.shape}")
     n, steps = values.shape
@@ -269,22 +194,10 @@ def horizon_seconds(num_steps: int, frame_period_s: float = FRAME_PERIOD_S) -> n
     return np.arange(1, num_steps + 1) * frame_period_s
 
 
-def _squeeze_mask(mask, ndim: int):
-    if mask.ndim == ndim + 1 and mask.shape[-3] == 1:
-        return mask[..., 0, :, :]
-    return mask
-
-
-def _float64(x):
-    if _is_torch(x):
-        import torch
-
-        return x.detach().to(torch.float64)
-    return np.asarray(x, np.float64)
-
-
-def _to_numpy(x) -> np.ndarray:
-    if _is_torch(x):
+def to_numpy(x) -> np.ndarray:
+    """numpy of ``x``; a torch tensor is detached and moved to the CPU (float16 / bfloat16
+    as float32, which numpy has)."""
+    if is_torch(x):
         x = x.detach().cpu()
         if x.is_floating_point() and x.element_size() < 4:
             x = x.float()  # float16 / bfloat16: numpy has no bfloat16
@@ -297,19 +210,18 @@ __all__ = [
     "FREE",
     "FREE_BELOW",
     "FRAME_PERIOD_S",
-    "METRIC_NAMES",
     "OCCUPIED",
     "OCCUPIED_FROM",
     "UNKNOWN",
+    "check_same_shape",
     "classify_occupancy",
-    "dynamic_mse_per_step",
     "horizon_seconds",
     "image_similarity",
     "image_similarity_per_step",
+    "is_torch",
     "manhattan_distance_transform",
-    "mse_per_step",
     "occupancy_probability",
-    "sequence_metrics",
     "standard_error",
     "summarize",
+    "to_numpy",
 ]

@@ -1,12 +1,12 @@
 """Plain ``nn.Module`` networks, registered by kind and name in :mod:`dynocc.registry`.
 
-Kinds group interchangeable networks (``"segmenter"``, ``"predictor"``); a stage picks one
+Kinds group interchangeable networks (``"segmenter_network"``, ``"predictor_network"``); a stage picks one
 by name from its config::
 
-    @register("segmenter", "salsanext")
+    @register("segmenter_network", "salsanext")
     class SalsaNext(nn.Module): ...
 
-    net = build("segmenter", "salsanext", in_channels=6)
+    net = build("segmenter_network", "salsanext", in_channels=6)
 
 Modules here hold no losses, optimisers or metrics (those live in ``dynocc.lit``).
 """
@@ -19,8 +19,8 @@ from dynocc.registry import available, build, register
 
 
 def build_segmenter(name: str, **kwargs: Any) -> Any:
-    """``build("segmenter", name, **kwargs)``."""
-    return build("segmenter", name, **kwargs)
+    """``build("segmenter_network", name, **kwargs)``."""
+    return build("segmenter_network", name, **kwargs)
 
 
 def count_parameters(module: Any, trainable_only: bool = True) -> int:

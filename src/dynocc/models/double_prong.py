@@ -64,7 +64,7 @@ def dempster_fuse(
     return torch.stack([m_o, m_f], dim=-3)
 
 
-@register("predictor", "double_prong")
+@register("predictor_network", "double_prong")
 class DoubleProng(nn.Module):
     """Static and dynamic PredNet prongs fused by Dempster's rule.
 

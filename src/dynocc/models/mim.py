@@ -175,7 +175,7 @@ class MIMBlock(nn.Module):
         return h_new, c_new, m_new, n_state, s_cell
 
 
-@register("predictor", "mim")
+@register("predictor_network", "mim")
 class MIM(PatchRecurrentPredictor):
     """MIM: an ST-LSTM layer under MIM blocks.
 

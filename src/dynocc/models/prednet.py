@@ -79,7 +79,7 @@ def _conv(in_channels: int, out_channels: int, kernel_size: int) -> nn.Conv2d:
     return nn.Conv2d(in_channels, out_channels, kernel_size, padding=kernel_size // 2)
 
 
-@register("predictor", "prednet")
+@register("predictor_network", "prednet")
 class PredNet(nn.Module):
     """PredNet over sequences ``(B, T, C, H, W)``; see the module docstring for the
     recurrence and the meaning of "the prediction at t".

@@ -247,7 +247,7 @@ def _check_hidden(num_hidden: Sequence[int], minimum_layers: int) -> tuple[int, 
     return hidden
 
 
-@register("predictor", "predrnnpp")
+@register("predictor_network", "predrnnpp")
 class PredRNNpp(PatchRecurrentPredictor):
     """PredRNN++: causal LSTM stack with a gradient highway unit between layers 1 and 2.
 

@@ -129,7 +129,7 @@ class UpBlock(nn.Module):
         return self.dropout_out(self.stack(joined))
 
 
-@register("segmenter", "salsanext")
+@register("segmenter_network", "salsanext")
 class SalsaNext(nn.Module):
     """SalsaNext segmenter: ``(B, in_channels, H, W)`` float -> ``(B, num_classes, H, W)``
     logits. ``H`` and ``W`` must be divisible by 16 (four 2x poolings).

@@ -1,10 +1,11 @@
-"""What ``reports/results.md`` and the README's *Results* block show, from the results of
+"""What ``reports/results.md`` and the README's headline table show, from the results of
 the ``evaluate`` stage (:mod:`dynocc.stages.evaluate`, which runs the evaluation).
 
     tables.py    the Markdown tables: the models' (``LABELS``), the paper's (``PAPER``), segmentation
-    figures.py   the per-horizon curves and the qualitative figure
+    figures.py   the per-horizon curves, the MSE-against-IS scatter plot, the qualitative
+                 figure and the window animation
     results.py   ``render_report``: the whole ``reports/results.md`` page
-    readme.py    the README's results block and its CLI (``make results``)
+    readme.py    the README's headline table (from ``metrics/headline.json``) and its CLI
 
 The names below are re-exported lazily, so that ``python -m dynocc.report.readme`` imports
 neither torch nor matplotlib. Nothing here imports :mod:`dynocc.stages`.
@@ -28,7 +29,8 @@ _EXPORTS = {
     "render_report": "results",
     "README_BEGIN": "readme",
     "README_END": "readme",
-    "readme_with_results": "readme",
+    "headline_block": "readme",
+    "readme_with_headline": "readme",
 }
 
 __all__ = sorted(_EXPORTS)

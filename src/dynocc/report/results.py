@@ -9,7 +9,8 @@ from pathlib import Path
 import torch
 from omegaconf import DictConfig
 
-from dynocc.metrics.baselines import BASELINE_KINDS
+from dynocc.baselines import BASELINE_KINDS
+from dynocc.metrics import prediction_metrics
 from dynocc.report.tables import _read_json, paper_table, prediction_table, segmentation_section
 
 # Which baselines a learned row is compared with: those that use the same pose information
@@ -36,34 +37,61 @@ def fair_baselines(name: str) -> tuple[str, ...]:
     return next(b for suffix, b in FAIR_BASELINES.items() if name.endswith(suffix))
 
 
+#: The scatter plot's panels: one per pose setting (a suffix of :data:`FAIR_BASELINES`).
+POSE_PANEL_TITLES = {
+    "": "implicit (no pose)",
+    "_ego": "ego compensated, constant-velocity poses",
+    "_ego_planned": "ego compensated, recorded poses",
+}
+
+
+def pose_panels(names: list[str]) -> dict[str, list[str]]:
+    """The rows of ``names`` by pose information, one panel of the MSE-against-IS plot
+    each (:data:`POSE_PANEL_TITLES`): the learned rows of a setting with the baselines they
+    are compared with (:func:`fair_baselines`); the baselines of no setting go last, under
+    ``"other baselines"``. Every row is in exactly one panel; empty panels are left out."""
+    panels: dict[str, list[str]] = {title: [] for title in POSE_PANEL_TITLES.values()}
+    placed = set()
+    for suffix, title in POSE_PANEL_TITLES.items():
+        learned = [
+            n
+            for n in names
+            if n not in BASELINE_KINDS
+            and next(s for s in FAIR_BASELINES if n.endswith(s)) == suffix
+        ]
+        panels[title] = learned + [n for n in FAIR_BASELINES[suffix] if n in names]
+        placed.update(panels[title])
+    panels["other baselines"] = [n for n in names if n not in placed]
+    return {title: rows for title, rows in panels.items() if rows}
+
+
 def comparison_lines(results: dict) -> list[str]:
-    """Each learned row against the baselines with the same pose information (a compensated
-    row against each fill of its moving baseline the run evaluated; MSE and IS, as
-    measured), then the mask-source ordering of the double prong, with standard errors."""
+    """One sentence on how the learned rows compare with the baselines that use the same
+    pose information (:func:`fair_baselines`; measured means), then the mask-source
+    ordering of the double prong, with standard errors."""
     lines = []
-    trained = [n for n in results if n not in BASELINE_KINDS]
-    rows = []
-    for name in trained:
-        for baseline in fair_baselines(name):
-            if baseline not in results:
-                continue
-            r, b = results[name], results[baseline]
-            verdicts = []
-            for metric, label in (("mse", "MSE"), ("image_similarity", "IS")):
-                if r[metric] is None or b[metric] is None:
-                    continue
-                below = r[metric] < b[metric]
-                verdicts.append(f"{label} {'below' if below else '**not below**'}")
-            rows.append(f"| {name} | {baseline} | {', '.join(verdicts)} |")
-    if rows:
+    compared = {}
+    for name in [n for n in results if n not in BASELINE_KINDS]:
+        fair = [b for b in fair_baselines(name) if b in results]
+        if fair:
+            compared[name] = {
+                metric: all(
+                    results[name][metric] is not None
+                    and results[b][metric] is not None
+                    and results[name][metric] < results[b][metric]
+                    for b in fair
+                )
+                for metric in ("mse", "image_similarity")
+            }
+    if compared:
+        learned = list(compared)
+        mse = [n for n in learned if compared[n]["mse"]]
+        both = [n for n in mse if compared[n]["image_similarity"]]
         lines += [
-            "Each learned row against the trivial baselines that use the same pose information, "
-            "a compensated row against each fill of its moving baseline (measured means; the "
-            "differences are often far inside the standard errors):",
-            "",
-            "| model | baseline | result |",
-            "|---|---|---|",
-            *rows,
+            f"Of the {len(learned)} learned rows, {_count(mse, learned)} a lower MSE than "
+            f"every baseline with the same pose information and {_count(both, learned)} "
+            "also a lower Image Similarity (measured means; the differences are often far "
+            "inside the standard errors, as the plot below shows).",
             "",
         ]
     for suffix in ("_ego", "_ego_planned", ""):
@@ -76,6 +104,19 @@ def comparison_lines(results: dict) -> list[str]:
             )
             lines += [f"Mask sources of the double prong by MSE ×1e-2 (best first): {cells}.", ""]
     return lines
+
+
+def _count(chosen: list[str], of: list[str]) -> str:
+    """``chosen`` of ``of`` in words: "all 3 have", "none has", "2 (a, b) have" or, when
+    more than half are chosen, "5 (all but c) have"."""
+    if len(chosen) == len(of):
+        return f"all {len(of)} have" if len(of) > 1 else "it has"
+    if not chosen:
+        return "none has"
+    verb = "has" if len(chosen) == 1 else "have"
+    if 2 * len(chosen) > len(of):
+        return f"{len(chosen)} (all but {', '.join(n for n in of if n not in chosen)}) {verb}"
+    return f"{len(chosen)} ({', '.join(chosen)}) {verb}"
 
 
 def render_report(
@@ -119,7 +160,8 @@ def render_report(
         )
         lines.append("")
     penalty = 2 * cfg.grid.size_cells
-    reference = cfg.evaluate.image_similarity_rule == "reference"
+    metrics = {m.name: m for m in prediction_metrics(cfg.evaluate.metrics)}
+    reference = metrics["image_similarity"].missing_rule == "reference"
     threshold = 2 * penalty if reference else penalty
     if any(
         r["image_similarity"] is not None and r["image_similarity"] >= threshold
@@ -144,6 +186,8 @@ def render_report(
         lines.append("")
     lines += comparison_lines(results)
     lines += [
+        f"![MSE against Image Similarity]({rel(figures['scatter'])})",
+        "",
         "The paper's table (Waymo, full-size models trained on a GPU), for reference:",
         "",
         paper_table(),
@@ -152,7 +196,7 @@ def render_report(
         "",
         f"![qualitative]({rel(figures['qualitative'])})",
         "",
-        "One test window over time (left to right: the ground truth, the learned model and "
+        "One test window over time (left to right: the ground truth, the paper's method and "
         "the baseline with the lowest MSE; the observed frames first):",
         "",
         f"![test window]({rel(figures['animation'])})",

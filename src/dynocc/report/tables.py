@@ -1,7 +1,9 @@
 """The Markdown tables of ``reports/results.md``: the models' table, the paper's, segmentation.
 
 :data:`LABELS` names each model of ``evaluate.models`` / ``evaluate.baselines`` in the
-tables (:func:`model_label`, which also names the ``_ego`` / ``_ego_planned`` rows); :data:`PAPER` is the paper's table, shown beside the measured one.
+tables (:func:`model_label`, which also names the ``_ego`` / ``_ego_planned`` rows);
+:data:`PAPER` is the paper's table, shown beside the measured one. The models' table has a
+column per prediction metric (:func:`dynocc.metrics.prediction_metrics`).
 """
 
 from __future__ import annotations
@@ -74,22 +76,33 @@ def _read_json(path: Path) -> dict | None:
         return None
 
 
-def prediction_table(results: dict) -> str:
-    """The paper-style Markdown table: models as rows, the best of each column in bold."""
-    columns = (("mse", 1e2, 3), ("dynamic_mse", 1e3, 3), ("image_similarity", 1.0, 2))
-    best = {
-        m: min((r[m] for r in results.values() if r[m] is not None), default=None)
-        for m, _, _ in columns
-    }
+def prediction_table(results: dict, metrics=None) -> str:
+    """The paper-style Markdown table: models as rows, one column per prediction metric
+    (``metrics``: :class:`dynocc.metrics.PredictionMetric` instances; default every
+    registered one, :func:`dynocc.metrics.prediction_metrics`), each shown as
+    ``value * scale`` ± its standard error with the metric's digits, the best of each
+    column (by ``higher_is_better``) in bold."""
+    from dynocc.metrics import prediction_metrics
+
+    metrics = prediction_metrics() if metrics is None else tuple(metrics)
+    best = {}
+    for metric in metrics:
+        values = [r.get(metric.name) for r in results.values()]
+        values = [v for v in values if v is not None]
+        pick = max if metric.higher_is_better else min
+        best[metric.name] = pick(values, default=None)
+    headings = [m.table_label for m in metrics]
     lines = [
-        "| model | params (M) | MSE ×1e-2 | dynamic MSE ×1e-3 | IS (cells) | latency (ms) |",
-        "|---|---|---|---|---|---|",
+        f"| model | params (M) | {' | '.join(headings)} | latency (ms) |",
+        "|---|---|" + "---|" * len(metrics) + "---|",
     ]
     for name, r in results.items():
-        cells = [
-            _cell(r[m], r[f"{m}_se"], s, d, r[m] is not None and r[m] == best[m])
-            for m, s, d in columns
-        ]
+        cells = []
+        for metric in metrics:
+            value = r.get(metric.name)
+            is_best = value is not None and value == best[metric.name]
+            se = r.get(f"{metric.name}_se")
+            cells.append(_cell(value, se, metric.scale, metric.digits, is_best))
         params = f"{r['params_m']:.3f}" if r["params_m"] else "0"
         lines.append(
             f"| {model_label(name)} | {params} | {' | '.join(cells)} | {r['latency_ms']:.1f} |"

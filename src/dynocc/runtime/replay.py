@@ -5,7 +5,8 @@ stages do, builds :class:`~dynocc.runtime.StreamingForecaster` from the pipeline
 (``stream.models_dir``, ``stream.predictor``) and feeds it one segment sweep by sweep, at the
 sensor's 10 Hz (``stream.realtime=true``) or as fast as it goes, printing a latency line
 every ``stream.summary_every`` sweeps. Optional outputs: a live rerun viewer, a rerun
-recording, an animated GIF, and the latency summary as JSON; the summary is also logged to
+recording, an animated GIF in the report's colours with a legend
+(:class:`dynocc.viz.stream_gif.GifWriter`), and the latency summary as JSON; the summary is also logged to
 one MLflow run (``stream``).
 """
 
@@ -24,8 +25,9 @@ from dynocc.config import validate_config
 from dynocc.data.frame import Segment
 from dynocc.data.sources import open_segments
 from dynocc.errors import ConfigError
-from dynocc.runtime.forecaster import STEPS, ForecastRecord, StreamingForecaster
-from dynocc.tracking import SweepContext
+from dynocc.mlflow_runs import SweepContext
+from dynocc.runtime.records import STEPS, ForecastRecord
+from dynocc.runtime.stream import StreamingForecaster
 
 log = logging.getLogger(__name__)
 
@@ -131,8 +133,9 @@ def run(
     cfg: DictConfig | dict, sweep: SweepContext | None = None, output_dir: Path = Path(".")
 ) -> dict:
     """The replay of ``cfg.stream`` (see the module doc); returns the latency summary."""
-    from dynocc.runtime.viewer import GifWriter, RerunViewer
+    from dynocc.runtime.viewer import RerunViewer
     from dynocc.stages import tracked_run
+    from dynocc.viz.stream_gif import GifWriter
 
     cfg = validate_config(cfg)
     st = cfg.stream

@@ -1,5 +1,5 @@
-"""Showing a stream: a live rerun viewer or recording (optional extra ``viewer``), and an
-animated GIF of the replay (matplotlib's Pillow, always available).
+"""Showing a stream: a live rerun viewer or recording (optional extra ``viewer``); the
+animated GIF of a replay is :class:`dynocc.viz.stream_gif.GifWriter`.
 
 rerun (``pip install 'dynocc[viewer]'``) gets, per sweep on the ``sweep`` and ``time``
 timelines: ``lidar/points`` (the returns, vehicle frame, metres; ground grey, the rest by
@@ -16,16 +16,13 @@ from pathlib import Path
 
 import numpy as np
 
-from dynocc import io
 from dynocc.errors import ConfigError
 from dynocc.grids import Cell
 from dynocc.grids.evidential import occupancy_probability
 from dynocc.grids.ground import finite_rows
-from dynocc.runtime.forecaster import STEPS, ForecastRecord
+from dynocc.runtime.records import STEPS, ForecastRecord
 
 FORECAST_SECONDS = (0.5, 1.0, 1.5)
-GIF_FRAME_MS = 100  # real time at 10 Hz
-GIF_SCALE = 2
 
 
 def _rerun():
@@ -112,69 +109,4 @@ class RerunViewer:
             self._partial.replace(self.recording)
 
 
-class GifWriter:
-    """An animated GIF of the replay at real time: per sweep the SGM, the predicted dynamic
-    mask, the eOGM's occupancy and the forecast at +0.5 / +1.0 / +1.5 s (occupancy
-    probability, current vehicle frame; grey until the window is full), side by side."""
-
-    TITLES = ("SGM", "dynamic", "eOGM", *(f"+{s:.1f} s" for s in FORECAST_SECONDS))
-
-    def __init__(self, path: Path | str, max_frames: int = 600) -> None:
-        self.path = Path(path)
-        self.max_frames = max_frames
-        self.frames: list[np.ndarray] = []
-
-    def log(self, record: ForecastRecord, points: np.ndarray | None = None) -> None:
-        from dynocc.viz.grids import mask_rgb, sgm_rgb
-
-        if not record.flags.accepted or len(self.frames) >= self.max_frames:
-            return
-        shape = record.sgm.shape
-
-        def grey(p: np.ndarray) -> np.ndarray:
-            return np.repeat(p[..., None], 3, axis=2)
-
-        panels = [
-            sgm_rgb(record.sgm),
-            mask_rgb(
-                record.dynamic_mask if record.dynamic_mask is not None else np.zeros(shape, bool)
-            ),
-            grey(1.0 - _probability(record.eogm)),
-        ]
-        for seconds in FORECAST_SECONDS:
-            index = int(round(seconds * 10)) - 1
-            if record.future is not None and index < len(record.future):
-                panels.append(grey(1.0 - _probability(record.future[index])))
-            else:
-                panels.append(np.full((*shape, 3), 0.5))
-        gap = np.ones((shape[0], 2, 3))
-        tiles = [p for panel in panels for p in (panel, gap)][:-1]
-        image = (np.concatenate(tiles, axis=1) * 255).astype(np.uint8)
-        self.frames.append(image.repeat(GIF_SCALE, axis=0).repeat(GIF_SCALE, axis=1))
-
-    def close(self) -> None:
-        from PIL import Image, ImageDraw
-
-        if not self.frames:
-            return
-        width = self.frames[0].shape[1] // len(self.TITLES)
-        images = []
-        for n, frame in enumerate(self.frames):
-            canvas = Image.new("RGB", (frame.shape[1], frame.shape[0] + 14), "white")
-            canvas.paste(Image.fromarray(frame), (0, 14))
-            draw = ImageDraw.Draw(canvas)
-            for k, title in enumerate(self.TITLES):
-                draw.text((k * width + 4, 1), title if k else f"{title}  #{n}", fill="black")
-            images.append(canvas.convert("P", palette=Image.Palette.ADAPTIVE))
-        with io.atomic_path(self.path, suffix=".gif") as tmp:
-            images[0].save(
-                tmp,
-                format="GIF",
-                save_all=True,
-                append_images=images[1:],
-                duration=GIF_FRAME_MS,
-                loop=0,
-            )
-
-
-__all__ = ["FORECAST_SECONDS", "GifWriter", "RerunViewer", "shown_horizons"]
+__all__ = ["FORECAST_SECONDS", "RerunViewer", "shown_horizons"]

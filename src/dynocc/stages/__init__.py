@@ -14,7 +14,7 @@ from dynocc.errors import ConfigError
 if TYPE_CHECKING:
     import lightning
 
-    from dynocc.tracking import SweepContext
+    from dynocc.mlflow_runs import SweepContext
 
 
 def tracked_run(cfg: DictConfig, stage: str, sweep=None, params: dict | None = None):
@@ -24,7 +24,7 @@ def tracked_run(cfg: DictConfig, stage: str, sweep=None, params: dict | None = N
     """
     from omegaconf import OmegaConf
 
-    from dynocc.tracking import stage_run
+    from dynocc.mlflow_runs import stage_run
 
     return stage_run(
         stage,
@@ -53,7 +53,7 @@ def variant_parent(
     from omegaconf import OmegaConf
 
     from dynocc import io
-    from dynocc.tracking import SweepContext, dvc_sweep_context, repo_root
+    from dynocc.mlflow_runs import SweepContext, dvc_sweep_context, repo_root
 
     if dvc_sweep_context(repo_root()) is not None:
         return None  # inside `dvc exp run`: every stage nests under the experiment's parent
@@ -165,10 +165,10 @@ def hydra_entry(run: Callable[..., Any], cfg: DictConfig) -> Any:
     never overwrite each other or the pipeline's DVC outputs; inputs are still read from
     the working directory (the checkout).
     """
-    from dynocc.tracking import hydra_sweep_context
+    from dynocc.mlflow_runs import hydra_sweep_context
 
     sweep = hydra_sweep_context()
-    output_dir = Path(cfg.paths.output_root) if "paths" in cfg else Path(".")
+    output_dir = Path(cfg.paths.output_root)
     if sweep is not None:
         from hydra.core.hydra_config import HydraConfig
 
@@ -199,7 +199,7 @@ def _after_failure() -> None:
 
     if not in_dvc_experiment():
         return
-    from dynocc.tracking import repo_root
+    from dynocc.mlflow_runs import repo_root
 
     try:
         restore_params(repo_root())

@@ -7,18 +7,20 @@ windows (``predictor.window`` frames, ``predictor.observed`` observed), with
 it was trained with (recorded in its checkpoint); a model that reads no mask, and each
 baseline, gets none. A model trained with ``ego_motion: compensated`` is evaluated twice
 without retraining: with constant-velocity future poses as ``<name>`` and with the recorded
-ones as ``<name>_planned``. ``evaluate.models`` defaults to every entry of ``predictors``. The
-Image Similarity counts missing classes by ``evaluate.image_similarity_rule`` (default
+ones as ``<name>_planned``. ``evaluate.models`` defaults to every entry of ``predictors``.
+Every registered prediction metric is computed (:func:`dynocc.metrics.prediction_metrics`,
+in its order: ``mse``, ``dynamic_mse``, ``image_similarity``, then any plug-in), with the
+options of ``evaluate.metrics`` (e.g. the Image Similarity's ``missing_rule``, default
 ``reference``, the paper's code; see :mod:`dynocc.metrics.similarity`). Writes:
 
-    metrics/eval.json              model -> params_m, mse, mse_se, dynamic_mse,
-                                   dynamic_mse_se, image_similarity, image_similarity_se,
-                                   latency_ms, test_windows
+    metrics/eval.json              model -> params_m, then <metric>, <metric>_se for each
+                                   metric (mse, mse_se, dynamic_mse, dynamic_mse_se,
+                                   image_similarity, image_similarity_se), latency_ms,
+                                   test_windows
     metrics/headline.json          the few numbers of ``evaluate.headline`` ({metric:
                                    {column: value}}) and the segmenter's test dynamic IoU
                                    (``seg_iou_dyn``): what ``dvc exp show`` keeps
-    plots/eval_by_horizon.json     rows: model, step, seconds, mse, dynamic_mse,
-                                   image_similarity
+    plots/eval_by_horizon.json     rows: model, step, seconds and each metric
     plots/eval_by_horizon/<metric>.json   the same per metric, one column per model (DVC plots)
     plots/eval_by_horizon.png      the curves
     reports/results.md             the paper-style table beside the paper's, segmentation
@@ -45,25 +47,25 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 
 from dynocc import io
+from dynocc.baselines import BASELINE_KINDS, baseline_settings
 from dynocc.config import validate_config
-from dynocc.config.sections_models import HEADLINE_METRICS
+from dynocc.config.sections_models import headline_metrics
 from dynocc.ego_motion import PLANNED_SUFFIX
 from dynocc.errors import ConfigError
 from dynocc.lit.checkpoints import module_from_checkpoint
-from dynocc.lit.forecasters import check_families
-from dynocc.lit.forecasting import OccupancyForecaster, TrivialForecaster
+from dynocc.lit.evaluation import BaselineModule, ForecastModule
+from dynocc.lit.families import check_families
 from dynocc.lit.precision import EVALUATION_PRECISION
 from dynocc.lit.predictor import PredictorModule
 from dynocc.lit.predictor_data import PredictorDataModule
-from dynocc.metrics import METRIC_NAMES, horizon_seconds
-from dynocc.metrics.baselines import BASELINE_KINDS, baseline_settings
+from dynocc.metrics import horizon_seconds, prediction_metrics
+from dynocc.mlflow_runs import SweepContext
 from dynocc.report import draw_figures, render_report
 from dynocc.stages import make_trainer, tracked_run
 from dynocc.stages.train_predictor import check_inputs, predictor_datamodule
-from dynocc.tracking import SweepContext
 
 log = logging.getLogger(__name__)
 
@@ -137,7 +139,7 @@ def _load_model(cfg: DictConfig, name: str) -> tuple[PredictorModule, str | None
     return module, module.hparams.get("mask_source")
 
 
-def _latency_ms(module: OccupancyForecaster, batch: dict, repeats: int) -> float:
+def _latency_ms(module: ForecastModule, batch: dict, repeats: int) -> float:
     module.eval()
     with torch.inference_mode():
         module.predict_future(batch)  # warm-up
@@ -156,10 +158,10 @@ def _finite(value: float) -> float | None:
     return None if value is None or not math.isfinite(float(value)) else float(value)
 
 
-def _summary_row(module: OccupancyForecaster, params: int, latency: float) -> dict:
+def _summary_row(module: ForecastModule, params: int, latency: float) -> dict:
     s = module.test_summary
     row = {"params_m": round(params / 1e6, 4)}
-    for name in METRIC_NAMES:
+    for name in module.test_metrics.names:
         row[name] = _finite(round(float(s[name]), 7))
         row[f"{name}_se"] = _finite(round(float(s[f"{name}_se"]), 7))
     row["latency_ms"] = round(latency, 2)
@@ -189,8 +191,9 @@ def headline(spec: dict, results: dict, segmenter_metrics: Path) -> dict:
     ``seg_iou_dyn`` is the segmenter's test dynamic IoU (occupied cells) when its metrics
     file exists."""
     out: dict = {}
+    fields = headline_metrics()
     for short, columns in spec.items():
-        field_name = HEADLINE_METRICS[short]
+        field_name = fields[short]
         values = {
             column: results[row][field_name] for column, row in columns.items() if row in results
         }
@@ -216,6 +219,8 @@ def run(
     check_families(cfg)
     ev, pred = cfg.evaluate, cfg.predictor
     check_headline(ev.headline, headline_rows(cfg))
+    metric_options = OmegaConf.to_container(ev.metrics, resolve=True)
+    metric_names = [m.name for m in prediction_metrics(metric_options)]
     torch.manual_seed(cfg.seed)
     observed = pred.observed
     steps = pred.window - observed
@@ -243,9 +248,11 @@ def run(
     examples["ground truth"] = example["masses"][0].numpy()
 
     # (name, module, mask source, parameters, future pose source of a compensated model)
-    entries: list[tuple[str, OccupancyForecaster, str | None, int, str | None]] = []
+    entries: list[tuple[str, ForecastModule, str | None, int, str | None]] = []
+    families: dict[str, str] = {}  # learned row -> its family, for the figures
     for name in ev.models:
         module, mask_source = _load_model(cfg, name)
+        families[name] = families[name + PLANNED_SUFFIX] = module.hparams.family_name
         if module.compensated:  # the same weights under both pose sources
             entries.append((name, module, mask_source, module.parameter_count, "constant_velocity"))
             entries.append(
@@ -257,7 +264,7 @@ def run(
     for name in ev.baselines:
         if baseline_settings(name)[2] and vacated is None:
             vacated = vacated_baseline_masses(cfg)
-        module = TrivialForecaster(
+        module = BaselineModule(
             name,
             observed=observed,
             resolution_m=cfg.grid.resolution_m,
@@ -277,7 +284,7 @@ def run(
         for name, module, mask_source, params, pose_source in entries:
             if pose_source is not None:
                 module.future_pose_source = pose_source
-            module.test_metrics.missing_rule = ev.image_similarity_rule
+            module.use_metrics(metric_options)
             datamodule = datamodule_for(mask_source)
             trainer.test(module, datamodule=datamodule, verbose=False)
             latency = _latency_ms(module, _first_item(datamodule), ev.latency_repeats)
@@ -291,7 +298,7 @@ def run(
                         "seconds": round(seconds[step], 2),
                         **{
                             m: _finite(round(float(summary[f"{m}_per_step"][step]), 7))
-                            for m in METRIC_NAMES
+                            for m in metric_names
                         },
                     }
                 )
@@ -312,7 +319,7 @@ def run(
             headline(ev.headline, results, Path(cfg.paths.metrics) / "segmenter.json"),
         )
         io.write_json(plots_dir / "eval_by_horizon.json", curves)
-        for metric in METRIC_NAMES:
+        for metric in metric_names:
             wide = [
                 {
                     "step": s + 1,
@@ -324,7 +331,7 @@ def run(
             io.write_json(plots_dir / "eval_by_horizon" / f"{metric}.json", wide)
         report = output_dir / ev.report_path
         figures = draw_figures(
-            plots_dir, report.parent / "figures", results, curves, examples, observed
+            plots_dir, report.parent / "figures", results, curves, examples, observed, families
         )
         # The other stages' metrics are inputs: read from the checkout.
         io.write_text(report, render_report(cfg, results, figures, report.parent, Path(".")))

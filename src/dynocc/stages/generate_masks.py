@@ -26,11 +26,11 @@ from dynocc.lit.precision import EVALUATION_PRECISION
 from dynocc.lit.segmenter import SegmenterModule
 from dynocc.lit.segmenter_data import segment_inputs, segmenter_in_channels
 from dynocc.metrics.segmentation import confusion_counts, merge_scopes, metrics_from_counts
+from dynocc.mlflow_runs import SweepContext
 from dynocc.stages import make_trainer, tracked_run
 from dynocc.stages.preprocess import checked_store
 from dynocc.store import grids as store
 from dynocc.store.masks import MANIFEST, write_masks
-from dynocc.tracking import SweepContext
 
 log = logging.getLogger(__name__)
 

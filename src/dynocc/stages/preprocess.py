@@ -34,6 +34,7 @@ from dynocc.data.frame import Segment
 from dynocc.data.sources import has_dynamic_labels, open_segments, source_fingerprint
 from dynocc.errors import FrameError, SourceError
 from dynocc.grids import GridSpec
+from dynocc.mlflow_runs import SweepContext
 from dynocc.representations import (
     STEPS,
     RepresentationParams,
@@ -43,7 +44,6 @@ from dynocc.representations import (
 from dynocc.stages import tracked_run, write_metrics
 from dynocc.stages.pool import run_segments
 from dynocc.store import grids as store
-from dynocc.tracking import SweepContext
 
 log = logging.getLogger(__name__)
 
@@ -74,8 +74,11 @@ def store_identity(cfg: DictConfig) -> dict:
     data) and the representation parameters. ``preprocess`` records it in the manifest and
     every stage that reads the store checks it (:func:`dynocc.store.grids.check_store`)."""
     identity: dict = {"source": cfg.data.source, "params": asdict(representation_params(cfg))}
-    if cfg.data.source != "sim":  # the reader's options (lidars, returns, ...) shape the frames
-        identity["reader"] = OmegaConf.to_container(cfg.data[cfg.data.source], resolve=True)
+    # real data: the reader's options (lidars, returns, ...) shape the frames; the
+    # simulator's segments carry their own fingerprint instead
+    options = cfg.data.get(cfg.data.source) if cfg.data.source != "sim" else None
+    if options is not None:
+        identity["reader"] = OmegaConf.to_container(options, resolve=True)
     return json.loads(json.dumps(identity, default=str))
 
 

@@ -16,9 +16,9 @@ from omegaconf import DictConfig, OmegaConf
 from dynocc import io
 from dynocc.config import validate_config
 from dynocc.errors import ConfigError
+from dynocc.mlflow_runs import SweepContext
 from dynocc.stages import tracked_run
 from dynocc.stages.train_segmenter import ablation_sweep
-from dynocc.tracking import SweepContext
 
 COLUMNS = ("iou_dynamic", "iou_static", "iou_mean", "precision_dynamic", "recall_dynamic")
 
@@ -44,7 +44,7 @@ def run(
             **{k: result[k] for k in COLUMNS},
             "rgm_threshold_iou_dynamic": result["rgm_threshold"].get("iou_dynamic"),
             "best_epoch": result.get("best_epoch"),
-            "select_on": result.get("select_on", "iou_dynamic"),
+            "select_on": result["select_on"],
         }
     order = sorted(table, key=lambda v: (len(table[v]["rgm_offsets"]), table[v]["rgm_offsets"]))
     table = {v: table[v] for v in order}

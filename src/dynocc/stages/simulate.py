@@ -26,9 +26,9 @@ from dynocc import io
 from dynocc.config import validate_config
 from dynocc.data import archive
 from dynocc.data.sim.source import object_is_moving, segment_name, simulate_segment
+from dynocc.mlflow_runs import SweepContext
 from dynocc.stages import tracked_run, write_metrics
 from dynocc.stages.pool import run_segments
-from dynocc.tracking import SweepContext
 
 log = logging.getLogger(__name__)
 

@@ -1,6 +1,6 @@
 """The ``train_predictor`` stage: one occupancy predictor, trained in two modes.
 
-``predictor.model`` picks the family (:mod:`dynocc.lit.forecasters`: ``double_prong``,
+``predictor.family`` picks the family (:mod:`dynocc.lit.families`: ``double_prong``,
 ``prednet``, ``predrnnpp``, ``mim`` or a plug-in; network sizes under
 ``predictor.networks.<model>``), ``predictor.mask_source`` the mask that splits the inputs of
 a family that reads masks (``gt``, ``predicted`` = the ``generate_masks`` output, ``none``);
@@ -46,11 +46,12 @@ from dynocc.config import validate_config
 from dynocc.errors import ConfigError
 from dynocc.lit.artifacts import update_hyperparameters
 from dynocc.lit.checkpoints import module_from_checkpoint
-from dynocc.lit.forecasters import check_families, reads_masks
+from dynocc.lit.families import check_families, reads_masks
 from dynocc.lit.precision import EVALUATION_PRECISION
 from dynocc.lit.predictor import PredictorModule
 from dynocc.lit.predictor_data import PredictorDataModule
 from dynocc.lit.resume import check_resumable, resume_callbacks
+from dynocc.mlflow_runs import SweepContext
 from dynocc.stages import (
     make_trainer,
     mlflow_logger,
@@ -62,12 +63,11 @@ from dynocc.stages import (
 from dynocc.stages.preprocess import checked_store, store_identity
 from dynocc.store.masks import MANIFEST as MASKS_MANIFEST
 from dynocc.store.masks import check_masks
-from dynocc.tracking import SweepContext
 
 log = logging.getLogger(__name__)
 
 # Keys that differ between the models of one pipeline run (not part of the parent key).
-VARIANT_KEYS = ("model", "mask_source", "ego_motion", "name")
+VARIANT_KEYS = ("family", "mask_source", "ego_motion", "name")
 
 
 def predictor_sweep(cfg: DictConfig) -> SweepContext | None:
@@ -85,14 +85,14 @@ def predictor_sweep(cfg: DictConfig) -> SweepContext | None:
 def network_kwargs(cfg: DictConfig) -> dict:
     """Constructor arguments of the configured network (``predictor.networks.<model>``)."""
     networks = OmegaConf.to_container(cfg.predictor.networks, resolve=True)
-    return dict(networks.get(cfg.predictor.model) or {})
+    return dict(networks.get(cfg.predictor.family) or {})
 
 
 def mask_source(cfg: DictConfig) -> str | None:
     """The mask source the configured family reads; None when it reads no mask (then
     ``predictor.mask_source`` does not apply)."""
     pred = cfg.predictor
-    return pred.mask_source if reads_masks(pred.model) else None
+    return pred.mask_source if reads_masks(pred.family) else None
 
 
 def check_inputs(
@@ -171,8 +171,8 @@ def build_module(
     pred = cfg.predictor
     settings = pred.mode1 if mode == 1 else pred.mode2
     return PredictorModule(
-        model_name=pred.model,
-        model_kwargs=network_kwargs(cfg),
+        family_name=pred.family,
+        network_kwargs=network_kwargs(cfg),
         mode=mode,
         observed=pred.observed,
         lr=settings.lr,
@@ -277,7 +277,7 @@ def _copy_as_mode2(mode1: Path, mode2: Path) -> None:
 def run(
     cfg: DictConfig | dict, sweep: SweepContext | None = None, output_dir: Path = Path(".")
 ) -> dict:
-    """Train ``predictor.model`` in mode 1 then mode 2; write checkpoints and metrics."""
+    """Train ``predictor.family`` in mode 1 then mode 2; write checkpoints and metrics."""
     cfg = validate_config(cfg)
     check_families(cfg)
     pred = cfg.predictor
@@ -295,7 +295,7 @@ def run(
         cfg, f"train_predictor[{pred.name}]", sweep=sweep or predictor_sweep(cfg)
     ) as tracker:
         tracker.set_tag("dynocc.variant", pred.name)
-        tracker.set_tag("dynocc.model", pred.model)
+        tracker.set_tag("dynocc.family", pred.family)
         source = mask_source(cfg)
         if source is not None:
             tracker.set_tag("dynocc.mask_source", source)
@@ -317,7 +317,7 @@ def run(
         test2 = _evaluate(cfg, mode2, datamodule)
         result = {
             "name": pred.name,
-            "model": pred.model,
+            "family": pred.family,
             "mask_source": source,
             "ego_motion": pred.ego_motion,
             "parameters": parameters,

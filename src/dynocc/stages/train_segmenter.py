@@ -34,6 +34,7 @@ from dynocc.lit.resume import check_resumable, resume_callbacks
 from dynocc.lit.segmenter import SegmenterModule, calibrate_threshold
 from dynocc.lit.segmenter_data import SegmenterDataModule
 from dynocc.metrics.segmentation import ALL_CELLS_SUFFIX, METRIC_NAMES, threshold_baseline_metrics
+from dynocc.mlflow_runs import SweepContext
 from dynocc.models import count_parameters
 from dynocc.stages import (
     make_trainer,
@@ -43,7 +44,6 @@ from dynocc.stages import (
     variant_parent,
 )
 from dynocc.stages.preprocess import checked_store, store_identity
-from dynocc.tracking import SweepContext
 
 log = logging.getLogger(__name__)
 

@@ -21,6 +21,14 @@ RGM_CHANGE = (0.0, 0.8, 0.0)  # green
 RGM_NONE = (0.45, 0.0, 0.55)  # purple
 MASK_DYNAMIC = (1.0, 1.0, 1.0)
 MASK_STATIC = (0.0, 0.0, 0.0)
+#: The eOGM colours of :func:`eogm_rgb` (a cell's colour mixes them by its masses).
+EOGM_COLOURS = {
+    "occupied": (1.0, 0.0, 0.0),  # red: m(O)
+    "free": (0.0, 0.0, 1.0),  # blue: m(F)
+    "unknown": (0.0, 1.0, 0.0),  # green: 1 - m(O) - m(F)
+}
+#: The sequential colour map of :func:`occupancy_error` images (0 white, 1 dark purple).
+ERROR_CMAP = "Purples"
 
 
 def sgm_rgb(sgm: np.ndarray) -> np.ndarray:
@@ -42,6 +50,24 @@ def eogm_rgb(masses: np.ndarray) -> np.ndarray:
     free = np.clip(masses[1].astype(np.float32), 0, 1)
     unknown = np.clip(1.0 - occupied - free, 0, 1)
     return np.stack([occupied, unknown, free], axis=-1)
+
+
+def eogm_legend_handles() -> list:
+    """Matplotlib legend handles of :data:`EOGM_COLOURS` (for ``legend(handles=...)``)."""
+    from matplotlib.patches import Patch
+
+    return [Patch(facecolor=c, edgecolor="black", label=n) for n, c in EOGM_COLOURS.items()]
+
+
+def occupancy_error(predicted: np.ndarray, truth: np.ndarray) -> np.ndarray:
+    """``|p - p_truth|`` ``(H, W)`` in [0, 1] of two ``(2, H, W)`` mass grids, where
+    ``p = 0.5 m(O) + 0.5 (1 - m(F))`` is the occupancy probability
+    (:func:`dynocc.grids.evidential.occupancy_probability`)."""
+    from dynocc.grids.evidential import occupancy_probability
+
+    p = occupancy_probability(np.asarray(predicted, np.float32), axis=0)
+    p_truth = occupancy_probability(np.asarray(truth, np.float32), axis=0)
+    return np.abs(p - p_truth)
 
 
 def mask_rgb(mask: np.ndarray) -> np.ndarray:

@@ -1,28 +1,39 @@
-"""Exported networks for the streaming forecaster: ONNX Runtime (``backend="onnxruntime"``)
-and OpenVINO (``backend="openvino"``).
+"""The backends the streaming forecaster runs its networks on, and their precisions.
 
-The segmenter's network and the predictor family's free-running forecast (the whole window,
-``observed`` steps then the predicted ones, residual head included, as
-``ForecasterFamily.predict_future`` computes it) are exported once with ``torch.onnx`` for
-the forecaster's fixed shapes and run by the chosen runtime; everything around them (the
-ego-motion warps, the grids) stays in torch and numpy. Each export is checked against torch
-(32 bits) on a random input before use: a largest difference above :data:`PARITY_TOLERANCE`
-(in bf16, a mean difference above :data:`BF16_PARITY_TOLERANCE`) refuses the backend. Needs
-``pip install 'dynocc[onnx]'`` (onnxruntime, onnx, openvino).
+* ``"torch"``: the modules as they are, eager, in 32 bits or under bf16 autocast
+  (:func:`network_context`);
+* ``"onnxruntime"`` (32 bits) and ``"openvino"`` (32 bits, or bf16 with
+  ``precision="bf16"`` on AMX / AVX-512 BF16 CPUs): the segmenter's network and the
+  predictor family's free-running forecast (the whole window, ``observed`` steps then the
+  predicted ones, residual head included, as ``PredictorFamily.predict_future`` computes it)
+  exported once with ``torch.onnx`` for the forecaster's fixed shapes
+  (:func:`exported_modules`) and run by that runtime. Everything around them (the ego-motion
+  warps, the grids) stays in torch and numpy. Each export is checked against torch (32 bits)
+  on a random input before use: a largest difference above :data:`PARITY_TOLERANCE` (in
+  bf16, a mean difference above :data:`BF16_PARITY_TOLERANCE`) refuses the backend. Needs
+  ``pip install 'dynocc[onnx]'`` (onnxruntime, onnx, openvino).
 
-OpenVINO runs in bf16 (``precision="bf16"``, AMX / AVX-512 BF16 CPUs) or f32; ONNX Runtime
-in f32. Measured on the 2-core reference CPU: the README, *Online use*.
+Measured on the 2-core reference CPU: ``reports/latency.md``.
 """
 
 from __future__ import annotations
 
+import copy
+import logging
 import tempfile
+from contextlib import nullcontext
 from pathlib import Path
 
 import numpy as np
 import torch
 
 from dynocc.errors import ConfigError
+from dynocc.lit.precision import cpu_supports_bf16
+
+log = logging.getLogger(__name__)
+
+PRECISIONS = ("32", "bf16")
+BACKENDS = ("torch", "onnxruntime", "openvino")
 
 PARITY_TOLERANCE = 1e-4  # 32 bits against torch's 32 bits
 BF16_PARITY_TOLERANCE = 5e-3  # OpenVINO in bf16: mean difference from torch's 32 bits
@@ -203,10 +214,66 @@ class OnnxFamily:
         return getattr(self.family, name)
 
 
+def check_precision(precision: str) -> None:
+    """ConfigError unless ``precision`` is one of :data:`PRECISIONS`."""
+    if precision not in PRECISIONS:
+        raise ConfigError(f"precision must be one of {PRECISIONS}, got {precision!r}")
+
+
+def runtime_precision(precision: str, backend: str) -> str:
+    """The precision ``backend`` runs ``precision`` in: ConfigError for an unknown backend or
+    bf16 on ONNX Runtime; ``"32"``, with a warning, for bf16 on a CPU without native bf16."""
+    if backend not in BACKENDS:
+        raise ConfigError(f"backend must be one of {BACKENDS}, got {backend!r}")
+    if backend == "onnxruntime" and precision != "32":
+        raise ConfigError(
+            "backend=onnxruntime runs 32 bits: precision=bf16 needs torch or openvino"
+        )
+    if precision == "bf16" and not cpu_supports_bf16():
+        log.warning("precision=bf16: this CPU has no native bf16; running in 32 bits")
+        precision = "32"
+    return precision
+
+
+def network_context(bf16: bool):
+    """The context the torch networks run in: bf16 autocast, or nothing."""
+    return torch.autocast("cpu", dtype=torch.bfloat16) if bf16 else nullcontext()
+
+
+def exported_modules(
+    segmenter,
+    predictor,
+    rgm_channels: int,
+    frames: int,
+    size: int,
+    backend: str,
+    precision: str,
+):
+    """``(segmenter, predictor)``: copies of the modules (either may be None) whose networks
+    run on the exported ``backend``: the segmenter's ``net`` for ``(1, 4 + rgm_channels,
+    size, size)`` inputs (a one-hot SGM and the RGMs it reads), the predictor's family for windows of
+    ``frames`` frames of ``size x size`` cells. The modules passed in are left as they
+    are."""
+    if segmenter is not None:
+        segmenter = copy.deepcopy(segmenter)
+        channels = 4 + rgm_channels
+        segmenter.net = OnnxSegmenterNetwork(segmenter.net, channels, size, backend, precision)
+    if predictor is not None:
+        predictor = copy.deepcopy(predictor)
+        predictor.family = OnnxFamily(predictor, frames, size, backend, precision)
+    return segmenter, predictor
+
+
 __all__ = [
+    "BACKENDS",
     "BF16_PARITY_TOLERANCE",
     "EXPORTED_BACKENDS",
     "PARITY_TOLERANCE",
+    "PRECISIONS",
     "OnnxFamily",
     "OnnxSegmenterNetwork",
+    "check_precision",
+    "exported_modules",
+    "network_context",
+    "runtime_precision",
 ]

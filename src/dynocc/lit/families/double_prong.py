@@ -3,9 +3,9 @@ fused by Dempster's rule (:mod:`dynocc.models.double_prong`). See ``docs/method.
 "Double-prong prediction".
 
 Mode 1: ``loss = sum_t w_t E0_static(t) + dynamic_weight * sum_t w_t E0_dynamic(t)`` (batch
-mean; Lotter's time weights, :func:`dynocc.lit.forecasters.prednet.weighted_layer0_loss`),
+mean; Lotter's time weights, :func:`dynocc.lit.families.prednet.weighted_layer0_loss`),
 plus ``full_weight`` x the MAE of the one-step fused predictions through the residual head
-for a compensated model (:meth:`ForecasterFamily.head_loss`).
+for a compensated model (:meth:`PredictorFamily.head_loss`).
 Mode 2: ``loss = full_weight * full + 1 * dynamic``; ``full`` the MAE of the fused masses
 against the target masses over frames ``1 .. T-1``, ``dynamic`` the MAE of the dynamic
 prong's output against ``masses * true_mask`` over the same frames. With
@@ -16,13 +16,13 @@ from __future__ import annotations
 
 import torch
 
-from dynocc.lit.forecasters._family import Batch, ForecasterFamily, LossParts, loss_cells
-from dynocc.lit.forecasters.prednet import layer0_errors, weighted_layer0_loss
+from dynocc.lit.families._base import Batch, LossParts, PredictorFamily, loss_cells
+from dynocc.lit.families.prednet import layer0_errors, weighted_layer0_loss
 from dynocc.registry import register
 
 
-@register("forecaster", "double_prong")
-class DoubleProngFamily(ForecasterFamily):
+@register("family", "double_prong")
+class DoubleProngFamily(PredictorFamily):
     """Reads the dynamic mask of each frame (``batch["mask"]``, from the configured source)."""
 
     network = "double_prong"

@@ -1,35 +1,44 @@
 """Evaluation shared by every occupancy forecaster, and the trivial baselines as modules.
 
-Evaluation (``val`` / ``test``) runs free after ``observed`` frames and logs
-``{stage}/mse`` (MSE of the occupancy probability ``p = 0.5 m_O + 0.5 (1 - m_F)`` over the
-predicted frames, every cell) and ``{stage}/dynamic_mse`` (the same with the ground-truth mask
-applied to both sides); see ``docs/method.md``, "Metrics".
+Evaluation (``val`` / ``test``) runs free after ``observed`` frames. Every prediction metric
+(:mod:`dynocc.metrics.prediction`, one file each) is computed on the predicted frames: a
+metric that is a mean over cells (MSE, dynamic MSE) is logged after every batch as
+``{stage}/{name}`` (its batch mean in the forecast's dtype; ``val/mse`` picks the
+checkpoints), and on the test split every metric is accumulated per window and step in
+float64 (:class:`dynocc.metrics.OccupancyPredictionMetrics`), the others logged once per
+test epoch as ``test/{name}``; see ``docs/method.md``, "Metrics".
 """
 
 from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
 
 import lightning as L
 import numpy as np
 import torch
 
-from dynocc.grids import EGO_FOOTPRINT_X_M, EGO_FOOTPRINT_Y_M
-from dynocc.metrics import (
-    OccupancyPredictionMetrics,
+from dynocc.baselines import (
+    BASELINE_KINDS,
+    baseline_settings,
+    check_vacated_masses,
     constant_velocity_last_frame,
     ego_compensated_last_frame,
     last_frame,
 )
-from dynocc.metrics.baselines import BASELINE_KINDS, baseline_settings, check_vacated_masses
+from dynocc.grids import EGO_FOOTPRINT_X_M, EGO_FOOTPRINT_Y_M
+from dynocc.metrics import OccupancyPredictionMetrics
 from dynocc.metrics.occupancy import occupancy_probability
 
 
-class OccupancyForecaster(L.LightningModule):
+class ForecastModule(L.LightningModule):
     """Evaluation shared by the learned predictors and the trivial baselines.
 
     Subclasses implement :meth:`predict_future` and set ``hparams.observed``. ``test_step``
-    feeds :class:`dynocc.metrics.OccupancyPredictionMetrics` (MSE, dynamic MSE, Image
-    Similarity per window and step); after ``Trainer.test``, :attr:`test_summary` holds its
-    ``compute()`` as numpy arrays and :attr:`test_per_sequence` the ``(N, S)`` values.
+    feeds :attr:`test_metrics` (every registered prediction metric per window and step,
+    :class:`dynocc.metrics.OccupancyPredictionMetrics`; :meth:`use_metrics` sets their
+    options); after ``Trainer.test``, :attr:`test_summary` holds its ``compute()`` as numpy
+    arrays and :attr:`test_per_sequence` the ``(N, S)`` values.
     """
 
     def __init__(self) -> None:
@@ -37,6 +46,11 @@ class OccupancyForecaster(L.LightningModule):
         self.test_metrics = OccupancyPredictionMetrics()
         self.test_summary: dict[str, np.ndarray] | None = None
         self.test_per_sequence: dict[str, np.ndarray] | None = None
+
+    def use_metrics(self, options: Mapping[str, Mapping[str, Any]] | None) -> None:
+        """Evaluate with every registered metric built with ``options`` (``{name:
+        {option: value}}``, the configuration's ``evaluate.metrics``)."""
+        self.test_metrics = OccupancyPredictionMetrics(options)
 
     def predict_future(self, batch: dict) -> torch.Tensor:
         """``(B, T - observed, 2, H, W)`` predicted masses of frames ``observed .. T-1``."""
@@ -49,11 +63,10 @@ class OccupancyForecaster(L.LightningModule):
         predicted = occupancy_probability(future)
         truth = occupancy_probability(batch["masses"][:, k:])
         true_mask = batch["true_mask"][:, k:, 0]
-        values = {
-            **(extra or {}),
-            "mse": (predicted - truth).pow(2).mean(),
-            "dynamic_mse": ((predicted - truth) * true_mask).pow(2).mean(),
-        }
+        values = dict(extra or {})
+        for metric in self.test_metrics.prediction_metrics:
+            if metric.logged_per_batch:
+                values[metric.name] = metric.batch_mean(predicted, truth, true_mask)
         if stage == "test":
             self.test_metrics.update(future, batch["masses"][:, k:], true_mask)
         size = batch["masses"].shape[0]
@@ -76,13 +89,15 @@ class OccupancyForecaster(L.LightningModule):
         self.test_per_sequence = {
             k: v.detach().cpu().numpy() for k, v in self.test_metrics.per_sequence().items()
         }
-        self.log(
-            "test/image_similarity", float(self.test_summary["image_similarity"]), sync_dist=False
-        )
+        for metric in self.test_metrics.prediction_metrics:
+            if not metric.logged_per_batch:
+                self.log(
+                    f"test/{metric.name}", float(self.test_summary[metric.name]), sync_dist=False
+                )
 
 
-class TrivialForecaster(OccupancyForecaster):
-    """The trivial baselines of every table (:mod:`dynocc.metrics.baselines`), as modules
+class BaselineModule(ForecastModule):
+    """The trivial baselines of every table (:mod:`dynocc.baselines`), as modules
     that ``Trainer.test`` runs like a trained predictor.
 
     Args:
@@ -151,4 +166,4 @@ class TrivialForecaster(OccupancyForecaster):
         )
 
 
-__all__ = ["OccupancyForecaster", "TrivialForecaster"]
+__all__ = ["ForecastModule", "BaselineModule"]

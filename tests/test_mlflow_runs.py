@@ -8,33 +8,33 @@ from pathlib import Path
 import pytest
 from mlflow.tracking import MlflowClient
 
-from dynocc import tracking
+from dynocc import mlflow_runs
 
 
 def test_store_is_absolute_and_follows_dvc_root(workdir, monkeypatch):
-    assert tracking.tracking_uri() == f"sqlite:///{workdir / 'mlflow.db'}"
+    assert mlflow_runs.tracking_uri() == f"sqlite:///{workdir / 'mlflow.db'}"
     nested = workdir / "a" / "b"
     nested.mkdir(parents=True)
     monkeypatch.chdir(nested)
-    assert tracking.repo_root() == workdir
+    assert mlflow_runs.repo_root() == workdir
     monkeypatch.setenv("DVC_ROOT", "/somewhere/else")
-    assert tracking.tracking_uri() == "sqlite:////somewhere/else/mlflow.db"
-    assert tracking.artifact_location().startswith("file:///somewhere/else/mlartifacts")
+    assert mlflow_runs.tracking_uri() == "sqlite:////somewhere/else/mlflow.db"
+    assert mlflow_runs.artifact_location().startswith("file:///somewhere/else/mlartifacts")
 
 
 def test_stage_run_logs_params_metrics_and_tags(workdir, monkeypatch):
     monkeypatch.setenv("DVC_EXP_NAME", "bushy-lamb")
     monkeypatch.setenv("DVC_EXP_BASELINE_REV", "0123456789abcdef")
-    with tracking.stage_run("simulate", {"grid": {"size_cells": 128}, "offsets": [1, 5]}) as run:
+    with mlflow_runs.stage_run("simulate", {"grid": {"size_cells": 128}, "offsets": [1, 5]}) as run:
         run.log_metrics({"frames": 12})
-    client = MlflowClient(tracking.tracking_uri())
+    client = MlflowClient(mlflow_runs.tracking_uri())
     logged = client.get_run(run.run_id)
     assert logged.data.params == {"grid.size_cells": "128", "offsets": "[1, 5]"}
     assert logged.data.metrics == {"frames": 12.0}
     assert logged.data.tags["dvc.exp_name"] == "bushy-lamb"
     assert logged.data.tags["dynocc.stage"] == "simulate"
     assert logged.info.status == "FINISHED"
-    parent = client.get_run(logged.data.tags[tracking.PARENT_TAG])
+    parent = client.get_run(logged.data.tags[mlflow_runs.PARENT_TAG])
     assert parent.info.run_name == "dvc-exp@0123456"
 
 
@@ -50,28 +50,28 @@ def test_variants_of_a_dvc_experiment_nest_under_its_parent(workdir, monkeypatch
     monkeypatch.setenv("DVC_EXP_NAME", "bushy-lamb")
     monkeypatch.setenv("DVC_EXP_BASELINE_REV", "0123456789abcdef")
     assert predictor_sweep(cfg) is None and ablation_sweep(cfg) is None
-    with tracking.stage_run("train_predictor[prednet]", {}, sweep=predictor_sweep(cfg)) as run:
+    with mlflow_runs.stage_run("train_predictor[prednet]", {}, sweep=predictor_sweep(cfg)) as run:
         pass
-    client = MlflowClient(tracking.tracking_uri())
-    parent = client.get_run(client.get_run(run.run_id).data.tags[tracking.PARENT_TAG])
+    client = MlflowClient(mlflow_runs.tracking_uri())
+    parent = client.get_run(client.get_run(run.run_id).data.tags[mlflow_runs.PARENT_TAG])
     assert parent.info.run_name == "dvc-exp@0123456" and parent.info.status == "FINISHED"
 
 
 def test_failed_stage_is_marked_failed(workdir):
     with pytest.raises(RuntimeError):
-        with tracking.stage_run("simulate", {}) as run:
+        with mlflow_runs.stage_run("simulate", {}) as run:
             raise RuntimeError("boom")
-    assert MlflowClient(tracking.tracking_uri()).get_run(run.run_id).info.status == "FAILED"
+    assert MlflowClient(mlflow_runs.tracking_uri()).get_run(run.run_id).info.status == "FAILED"
 
 
 def test_parallel_sweep_jobs_share_one_parent(workdir):
-    sweep = tracking.SweepContext(
+    sweep = mlflow_runs.SweepContext(
         marker=Path(workdir) / "sweep" / "parent", name="sweep:x", tags={}
     )
     run_ids: list[str] = []
 
     def job(i: int) -> None:
-        with tracking.stage_run(f"job{i}", {"i": i}, sweep=sweep) as run:
+        with mlflow_runs.stage_run(f"job{i}", {"i": i}, sweep=sweep) as run:
             run_ids.append(run.run_id)
 
     threads = [threading.Thread(target=job, args=(i,)) for i in range(4)]
@@ -79,17 +79,17 @@ def test_parallel_sweep_jobs_share_one_parent(workdir):
         thread.start()
     for thread in threads:
         thread.join()
-    client = MlflowClient(tracking.tracking_uri())
-    parents = {client.get_run(r).data.tags[tracking.PARENT_TAG] for r in run_ids}
+    client = MlflowClient(mlflow_runs.tracking_uri())
+    parents = {client.get_run(r).data.tags[mlflow_runs.PARENT_TAG] for r in run_ids}
     assert len(run_ids) == 4 and len(parents) == 1
     children = client.search_runs(
         [client.get_experiment_by_name("dynocc").experiment_id],
-        filter_string=f"tags.`{tracking.PARENT_TAG}` = '{parents.pop()}'",
+        filter_string=f"tags.`{mlflow_runs.PARENT_TAG}` = '{parents.pop()}'",
     )
     assert len(children) == 4
 
 
 def test_disabled_tracking_writes_nothing(workdir):
-    with tracking.stage_run("simulate", {"a": 1}, enabled=False) as run:
+    with mlflow_runs.stage_run("simulate", {"a": 1}, enabled=False) as run:
         run.log_metrics({"x": 1.0})
     assert not (workdir / "mlflow.db").exists()

@@ -3,7 +3,7 @@
 Mode 1: Lotter's layer-0 error loss with time weights ``w_0 = 0``, ``w_t = 1 / (T - 1)``
 (:func:`weighted_layer0_loss`; over the covered cells only for a compensated model with
 ``loss_cells: covered``, :func:`layer0_errors`), plus ``full_weight`` x the residual head's one-step MAE for a
-compensated model (:meth:`ForecasterFamily.head_loss`). Mode 2: MAE of the recursive predictions against the target
+compensated model (:meth:`PredictorFamily.head_loss`). Mode 2: MAE of the recursive predictions against the target
 masses over frames ``1 .. T-1``. See ``docs/method.md``, "Double-prong prediction".
 """
 
@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import torch
 
-from dynocc.lit.forecasters._family import Batch, ForecasterFamily, LossParts, loss_cells
+from dynocc.lit.families._base import Batch, LossParts, PredictorFamily, loss_cells
 from dynocc.registry import register
 
 
@@ -44,8 +44,8 @@ def layer0_errors(
     return (0.5 * absolute.flatten(2).sum(dim=2) / cells)[..., None]
 
 
-@register("forecaster", "prednet")
-class PredNetFamily(ForecasterFamily):
+@register("family", "prednet")
+class PredNetFamily(PredictorFamily):
     """Single PredNet on all masses."""
 
     network = "prednet"

@@ -1,6 +1,6 @@
 """The contract of a predictor family: what :class:`dynocc.lit.predictor.PredictorModule`
 delegates to. One file per family in this package registers its class with
-``@register("forecaster", "<name>")``; the name is what ``predictor.model`` selects."""
+``@register("family", "<name>")``; the name is what ``predictor.family`` selects."""
 
 from __future__ import annotations
 
@@ -49,12 +49,12 @@ def loss_cells(batch: Batch) -> torch.Tensor | None:
     return None if valid is None else valid[:, 1:]
 
 
-class ForecasterFamily:
+class PredictorFamily:
     """Base class of a predictor family (see ``docs/method.md``, "Double-prong prediction",
     for the two training modes).
 
     Class attributes:
-        network: name of the ``nn.Module`` in the ``"predictor"`` registry
+        network: name of the ``nn.Module`` registered as ``"predictor_network"``
             (:mod:`dynocc.models`); its keyword arguments are ``predictor.networks.<family>``.
         reads_masks: whether the family reads the ``mask`` of a batch (the dynamic mask that
             splits its inputs). A family that does not is trained and evaluated with mask
@@ -74,8 +74,8 @@ class ForecasterFamily:
         self.hparams = hparams
 
     def build_network(self, **kwargs: Any) -> nn.Module:
-        """The family's network, ``build("predictor", network, **kwargs)``."""
-        return build("predictor", self.network, **kwargs)
+        """The family's network, ``build("predictor_network", network, **kwargs)``."""
+        return build("predictor_network", self.network, **kwargs)
 
     def parameter_count(self, model: nn.Module) -> int:
         """Trainable parameters of the family's network."""
@@ -144,4 +144,4 @@ class ForecasterFamily:
         return {}
 
 
-__all__ = ["Batch", "ForecasterFamily", "LossParts", "loss_cells", "target_weighted_mean"]
+__all__ = ["Batch", "PredictorFamily", "LossParts", "loss_cells", "target_weighted_mean"]

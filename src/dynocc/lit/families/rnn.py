@@ -14,14 +14,14 @@ import math
 
 import torch
 
-from dynocc.lit.forecasters._family import Batch, ForecasterFamily, LossParts, loss_cells
+from dynocc.lit.families._base import Batch, LossParts, PredictorFamily, loss_cells
 from dynocc.registry import register
 
 # Steps of the decay when neither ss_steps nor a trainer's step count is known.
 DEFAULT_SS_STEPS = 50000
 
 
-class RecurrentFamily(ForecasterFamily):
+class RecurrentFamily(PredictorFamily):
     """Shared by the patch-recurrent predictors (``forward(frames, observed,
     teacher_forcing_mask) -> (B, T - 1, C, H, W)``, predictions of frames ``1 .. T-1``)."""
 
@@ -67,12 +67,12 @@ class RecurrentFamily(ForecasterFamily):
         return {"teacher_forcing": self.teacher_forcing_probability(module)}
 
 
-@register("forecaster", "predrnnpp")
+@register("family", "predrnnpp")
 class PredRNNppFamily(RecurrentFamily):
     network = "predrnnpp"
 
 
-@register("forecaster", "mim")
+@register("family", "mim")
 class MIMFamily(RecurrentFamily):
     network = "mim"
 

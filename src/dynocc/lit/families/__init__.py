@@ -1,14 +1,15 @@
 """Predictor families as plug-ins: one file per family, registered under
-``("forecaster", name)`` in :mod:`dynocc.registry` (``predictor.model`` picks one).
+``("family", name)`` in :mod:`dynocc.registry` (``predictor.family`` picks one).
 
     double_prong.py   the paper's double-prong PredNet (reads the dynamic masks)
     prednet.py        single PredNet (Lotter et al.) on the whole eOGM
     rnn.py            PredRNN++ and MIM, trained with their own MSE protocol
 
-Adding a family is one new file here (a :class:`ForecasterFamily` subclass with
-``@register("forecaster", "<name>")``) plus its configuration in ``conf/config.yaml``: its
-network sizes under ``predictor.networks.<name>`` and its entry in the ``predictors`` table
-(which the pipeline trains and evaluates); see the README, "Adding a model".
+Adding a family is one new file here (a :class:`PredictorFamily` subclass with
+``@register("family", "<name>")``) plus its configuration: its network sizes under
+``predictor.networks.<name>`` (``conf/predictor/default.yaml``) and its entry in the
+``predictors`` table (``conf/predictors/default.yaml``, which the pipeline trains and
+evaluates); see ``docs/extending.md``, "A model".
 """
 
 from __future__ import annotations
@@ -16,18 +17,18 @@ from __future__ import annotations
 from typing import Any
 
 from dynocc.errors import ConfigError
-from dynocc.lit.forecasters._family import Batch, ForecasterFamily, LossParts, target_weighted_mean
+from dynocc.lit.families._base import Batch, LossParts, PredictorFamily, target_weighted_mean
 from dynocc.registry import available, get
 
 
 def family_names() -> list[str]:
     """Names of every registered predictor family, sorted."""
-    return available("forecaster")
+    return available("family")
 
 
-def family_class(name: str) -> type[ForecasterFamily]:
+def family_class(name: str) -> type[PredictorFamily]:
     """The family class registered as ``name`` (KeyError naming the known ones)."""
-    return get("forecaster", name)
+    return get("family", name)
 
 
 def reads_masks(name: str) -> bool:
@@ -37,27 +38,29 @@ def reads_masks(name: str) -> bool:
 
 def check_families(cfg: Any) -> None:
     """ConfigError naming the key unless every family the configuration names is registered:
-    ``predictor.model``, the keys of ``predictor.networks`` and each ``predictors`` entry; an
+    ``predictor.family``, the keys of ``predictor.networks`` and each ``predictors`` entry; an
     entry whose family reads no mask must say ``mask_source: none``."""
     names = family_names()
-    if cfg.predictor.model not in names:
-        raise ConfigError(f"predictor.model must be one of {names}, got {cfg.predictor.model!r}")
+    if cfg.predictor.family not in names:
+        raise ConfigError(f"predictor.family must be one of {names}, got {cfg.predictor.family!r}")
     unknown = sorted(set(cfg.predictor.networks) - set(names))
     if unknown:
         raise ConfigError(f"predictor.networks must have keys among {names}, got {unknown}")
     for key, entry in cfg.predictors.items():
-        if entry.model not in names:
-            raise ConfigError(f"predictors.{key}.model must be one of {names}, got {entry.model!r}")
-        if not reads_masks(entry.model) and entry.mask_source != "none":
+        if entry.family not in names:
             raise ConfigError(
-                f"predictors.{key}.mask_source must be 'none' ({entry.model} reads no mask), "
+                f"predictors.{key}.family must be one of {names}, got {entry.family!r}"
+            )
+        if not reads_masks(entry.family) and entry.mask_source != "none":
+            raise ConfigError(
+                f"predictors.{key}.mask_source must be 'none' ({entry.family} reads no mask), "
                 f"got {entry.mask_source!r}"
             )
 
 
 __all__ = [
     "Batch",
-    "ForecasterFamily",
+    "PredictorFamily",
     "LossParts",
     "check_families",
     "family_class",

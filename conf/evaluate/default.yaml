@@ -1,0 +1,22 @@
+# The `evaluate` stage: every trained predictor and the trivial baselines on the test split.
+models: ${oc.dict.keys:predictors}   # every entry of `predictors`
+# *_border: the last grid's border extends outward; *_border_vacated: also the cells the
+# ego leaves at their training-window mean (the constant a compensated model starts from)
+baselines: [last_frame, constant_velocity_last_frame, ego_compensated_last_frame, constant_velocity_last_frame_border, ego_compensated_last_frame_border, constant_velocity_last_frame_border_vacated, ego_compensated_last_frame_border_vacated]
+# Options of the prediction metrics (dynocc.metrics.prediction, one file each; every
+# registered metric is computed): {metric: {option: value}}; a metric not named keeps its defaults
+metrics:
+  image_similarity:
+    missing_rule: reference       # reference (the paper's code: H + W per missing class-direction) | once
+checkpoint_root: ${predictor.checkpoint_root}   # <checkpoint_root>/<model>/mode2.ckpt
+store_dir: ${paths.grids}         # the grid store it reads
+masks_dir: ${paths.masks}         # the mask store it reads
+batch_size: 4                     # windows per forward pass
+max_test_windows: null            # null: every non-overlapping test window
+latency_repeats: 3                # 15-step predictions of one window timed per model
+report_path: ${paths.reports}/results.md         # the generated report
+# metrics/headline.json, the columns `dvc exp show` keeps (docs/usage.md, DVC):
+# {metric: {column: table row}}; metrics: mse | dyn_mse | is | latency_ms
+headline:
+  mse: {dp_ego: double_prong_predicted_ego, cv_border: constant_velocity_last_frame_border, cv_vacated: constant_velocity_last_frame_border_vacated, cv_last: constant_velocity_last_frame, dp: double_prong_predicted, last: last_frame}
+  is: {dp_ego: double_prong_predicted_ego, cv_border: constant_velocity_last_frame_border, cv_vacated: constant_velocity_last_frame_border_vacated, cv_last: constant_velocity_last_frame}

@@ -1,0 +1,15 @@
+# Every predictor the pipeline trains and evaluates: name -> family (dynocc.lit.families),
+# mask source (gt | predicted | none; a family that reads no mask says none) and ego motion
+# (implicit: the paper's, each frame in its own vehicle frame | compensated: predicted in the
+# last observed frame, then warped to each future frame; evaluate reports a compensated
+# model with constant-velocity future poses as <name> and with recorded ones as
+# <name>_planned). The dvc.yaml foreach stage `train_predictor` runs one entry each;
+# `evaluate` runs them all.
+double_prong_predicted: {family: double_prong, mask_source: predicted, ego_motion: implicit}
+prednet: {family: prednet, mask_source: none, ego_motion: implicit}
+double_prong_predicted_ego: {family: double_prong, mask_source: predicted, ego_motion: compensated}
+double_prong_gt_ego: {family: double_prong, mask_source: gt, ego_motion: compensated}
+double_prong_none_ego: {family: double_prong, mask_source: none, ego_motion: compensated}
+prednet_ego: {family: prednet, mask_source: none, ego_motion: compensated}
+predrnnpp_ego: {family: predrnnpp, mask_source: none, ego_motion: compensated}
+mim_ego: {family: mim, mask_source: none, ego_motion: compensated}
