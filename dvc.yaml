@@ -205,6 +205,7 @@ stages:
         - src/dynocc/store
         - src/dynocc/stages/train_predictor.py
         - src/dynocc/ego_motion.py
+        - src/dynocc/baselines.py
         - src/dynocc/grids
         - data/grids
         - data/masks
@@ -264,6 +265,7 @@ stages:
       - src/dynocc/stages/__init__.py
       - src/dynocc/stages/evaluate.py
       - src/dynocc/ego_motion.py
+      - src/dynocc/baselines.py
       - src/dynocc/grids
       - src/dynocc/metrics
       - src/dynocc/report
