@@ -4,9 +4,24 @@ vars:
   - hydra_args: --config-dir . --config-name params hydra.run.dir=. hydra.output_subdir=null hydra/job_logging=stdout hydra/hydra_logging=none
 
 stages:
+  # every parameter checked before any stage removes its outputs: the root stages depend on
+  # its stamp, so a bad `dvc exp run -S key=value` fails here with nothing removed
+  check_config:
+    cmd: python pipelines/check_config.py ${hydra_args}
+    deps:
+      - pipelines/check_config.py
+      - src/dynocc/stages/check_config.py
+      - src/dynocc/config
+    params:
+      - params.yaml:
+    outs:
+      - metrics/config_check.json:
+          cache: false
+
   simulate:
     cmd: python pipelines/simulate.py ${hydra_args}
     deps:
+      - metrics/config_check.json
       - pipelines/simulate.py
       - src/dynocc/stages/__init__.py
       - src/dynocc/data/sim
@@ -35,6 +50,7 @@ stages:
   preprocess:
     cmd: python pipelines/preprocess.py ${hydra_args}
     deps:
+      - metrics/config_check.json
       - pipelines/preprocess.py
       - src/dynocc/stages/__init__.py
       - src/dynocc/grids

@@ -286,6 +286,7 @@ stream:
   observed_frames: null
   summary_every: 10
   viewer: false
+  viewer_address: 127.0.0.1
   recording: null
   gif: null
   summary_path: null

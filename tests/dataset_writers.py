@@ -24,6 +24,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 from omegaconf import OmegaConf
+from scratch import SHORT_SEGMENTS
 
 from dynocc.config import validate_config
 from dynocc.config.compose import compose_conf
@@ -52,7 +53,7 @@ def simulated(num_frames: int = 4, index: int = 0) -> tuple[tuple[Frame, ...], L
     """Frames of a tiny simulated segment (16 x 256 sweeps) and its sensor, cached."""
     sim = OmegaConf.to_object(
         validate_config(
-            compose_conf([*TINY_SIM, f"data.sim.frames_per_segment={num_frames}"])
+            compose_conf([*TINY_SIM, *SHORT_SEGMENTS, f"data.sim.frames_per_segment={num_frames}"])
         ).data.sim
     )
     return tuple(simulate_segment(sim, seed=0, index=index)), sim.lidar

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from scratch import SHORT_SEGMENTS
 from synthetic import KIND_PEDESTRIAN, KIND_VEHICLE, Terrain, street_sweep
 
 from dynocc.grids import GridSpec
@@ -245,6 +246,7 @@ def simulated_frames(azimuth_steps: int = 1024, frames: int = 2):
                 [
                     f"data.sim.lidar.azimuth_steps={azimuth_steps}",
                     f"data.sim.frames_per_segment={frames}",
+                    *SHORT_SEGMENTS,
                 ]
             )
         )

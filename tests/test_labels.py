@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from scratch import SHORT_SEGMENTS
 
 from dynocc.data.frame import Boxes, Frame, ObjectClass
 from dynocc.grids import Cell, GridSpec
@@ -290,7 +291,13 @@ def test_box_motion_agrees_with_the_simulator_labels():
         pytest.skip(f"simulator not available: {error}")
     try:
         cfg = validate_config(
-            compose_conf(["data.sim.lidar.azimuth_steps=512", "data.sim.frames_per_segment=3"])
+            compose_conf(
+                [
+                    "data.sim.lidar.azimuth_steps=512",
+                    "data.sim.frames_per_segment=3",
+                    *SHORT_SEGMENTS,
+                ]
+            )
         )
         frames = list(simulate_segment(OmegaConf.to_object(cfg.data.sim), seed=0, index=0))
     except Exception as error:  # the simulator is being written alongside: not this file's failure

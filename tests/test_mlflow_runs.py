@@ -35,7 +35,7 @@ def test_stage_run_logs_params_metrics_and_tags(workdir, monkeypatch):
     assert logged.data.tags["dynocc.stage"] == "simulate"
     assert logged.info.status == "FINISHED"
     parent = client.get_run(logged.data.tags[mlflow_runs.PARENT_TAG])
-    assert parent.info.run_name == "dvc-exp@0123456"
+    assert parent.info.run_name == "dvc-exp:bushy-lamb@0123456"
 
 
 def test_variants_of_a_dvc_experiment_nest_under_its_parent(workdir, monkeypatch):
@@ -54,7 +54,7 @@ def test_variants_of_a_dvc_experiment_nest_under_its_parent(workdir, monkeypatch
         pass
     client = MlflowClient(mlflow_runs.tracking_uri())
     parent = client.get_run(client.get_run(run.run_id).data.tags[mlflow_runs.PARENT_TAG])
-    assert parent.info.run_name == "dvc-exp@0123456" and parent.info.status == "FINISHED"
+    assert parent.info.run_name == "dvc-exp:bushy-lamb@0123456" and parent.info.status == "FINISHED"
 
 
 def test_failed_stage_is_marked_failed(workdir):

@@ -17,7 +17,9 @@ from dynocc.stages.preprocess import representation_params
 
 @pytest.fixture(scope="module")
 def params():
-    return representation_params(validate_config(compose_conf(["preprocess.rgm_offsets=[1]"])))
+    return representation_params(
+        validate_config(compose_conf(["preprocess.rgm_offsets=[1]", "segmenter.rgm_offsets=[1]"]))
+    )
 
 
 def _pose(x: float = 0.0) -> np.ndarray:

@@ -606,6 +606,39 @@ def test_replay_writes_a_summary_a_gif_and_a_recording_that_reads_back(pipeline,
     assert not list(Path("outputs/stream").glob(".*tmp*"))
 
 
+def test_an_interrupted_replay_of_the_real_models_leaves_nothing_behind(pipeline, monkeypatch):
+    """Ctrl-C at the fourth sweep of a replay that writes a recording, a GIF and a summary:
+    no output and no temp file (the unit cases: ``tests/test_replay_faults.py``)."""
+    from dynocc.runtime import replay
+
+    pytest.importorskip("rerun", reason="the viewer extra (rerun-sdk) is not installed")
+    update = StreamingForecaster.update
+    calls = []
+
+    def interrupted(self, *args, **kwargs):
+        calls.append(1)
+        if len(calls) == 4:
+            raise KeyboardInterrupt
+        return update(self, *args, **kwargs)
+
+    monkeypatch.setattr(StreamingForecaster, "update", interrupted)
+    folder = Path("outputs/interrupted")
+    cfg = compose_conf(
+        [
+            *CONFIG,
+            "stream.predictor=double_prong_predicted",
+            "stream.backend=torch",
+            "stream.gif=outputs/interrupted/replay.gif",
+            "stream.recording=outputs/interrupted/replay.rrd",
+            "stream.summary_path=outputs/interrupted/latency.json",
+        ]
+    )
+    with pytest.raises(KeyboardInterrupt):
+        replay.run(cfg)
+    assert len(calls) == 4
+    assert list(folder.iterdir()) == []
+
+
 def test_replay_names_a_missing_segment(pipeline):
     from dynocc.errors import ConfigError
     from dynocc.runtime import replay

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from omegaconf import OmegaConf
+from scratch import SHORT_SEGMENTS
 
 from dynocc.config import validate_config
 from dynocc.config.compose import compose_conf
@@ -93,12 +94,20 @@ def test_actor_returns_lie_in_their_boxes(frames):
 
 
 def test_same_seed_same_sweeps_different_seed_differs(frames):
-    again = list(simulate_segment(_sim_cfg(["data.sim.frames_per_segment=3"]), seed=0, index=0))
+    again = list(
+        simulate_segment(
+            _sim_cfg(["data.sim.frames_per_segment=3", *SHORT_SEGMENTS]), seed=0, index=0
+        )
+    )
     for a, b in zip(frames[:3], again):
         np.testing.assert_array_equal(a.points, b.points)
         np.testing.assert_array_equal(a.pose, b.pose)
     other = next(
-        iter(simulate_segment(_sim_cfg(["data.sim.frames_per_segment=1"]), seed=1, index=0))
+        iter(
+            simulate_segment(
+                _sim_cfg(["data.sim.frames_per_segment=2", *SHORT_SEGMENTS]), seed=1, index=0
+            )
+        )
     )
     assert other.points.shape != frames[0].points.shape or not np.array_equal(
         other.points, frames[0].points

@@ -26,8 +26,8 @@ from dynocc.stages import preprocess, simulate
 from dynocc.store import grids as store
 
 TINY = ["experiment=tiny"]
-# The tiny experiment's store: 3 segments of 4 frames, RGM offsets 1, 2, 5.
-SEGMENTS, FRAMES = 3, 4
+# The tiny experiment's store: 3 segments of 7 frames, RGM offsets 1, 2, 5.
+SEGMENTS, FRAMES = 3, 7
 
 
 @pytest.fixture(scope="module")
@@ -176,15 +176,15 @@ def test_preprocess_writes_store_manifest_metrics_and_figures(preprocessed, chec
     grids = store.read_segment_grids(checkout / "data/grids" / manifest["segments"][0]["file"])
     assert grids.sgm.shape == (FRAMES, 128, 128) and grids.eogm.shape == (FRAMES, 2, 128, 128)
     assert grids.rgm.shape == (FRAMES, 3, 128, 128)
-    assert grids.rgm_valid[:, 0].tolist() == [False, True, True, True], "offset 1 from frame 1 on"
-    assert not grids.rgm_valid[:, 2].any(), "offset 5 has no predecessor in a 4-frame segment"
+    assert grids.rgm_valid[:, 0].tolist() == [False] + [True] * 6, "offset 1 from frame 1 on"
+    assert grids.rgm_valid[:, 2].tolist() == [False] * 5 + [True] * 2, "offset 5 from frame 5 on"
     masses = grids.eogm.astype(np.float64)
     assert masses.min() >= 0 and (masses.sum(axis=1) <= 1).all()
     assert (grids.sgm == Cell.OCCUPIED).any() and (grids.sgm == Cell.FREE).any()
     assert preprocessed["frames"] == SEGMENTS * FRAMES
     # Seeded simulation and deterministic ground removal: the tiny run's values.
-    assert preprocessed["ground_precision"] == pytest.approx(0.97441, abs=1e-5)
-    assert preprocessed["ground_recall"] == pytest.approx(0.99989, abs=1e-5)
+    assert preprocessed["ground_precision"] == pytest.approx(0.97638, abs=1e-5)
+    assert preprocessed["ground_recall"] == pytest.approx(0.99994, abs=1e-5)
     assert set(preprocessed["timings"]["ms_per_frame"]) == {
         "ground",
         "sgm",
@@ -249,8 +249,8 @@ def test_generate_masks_covers_every_frame_and_only_occupied_cells(masks, checko
     assert set(masks) == {"train", "val", "test"}
     # The one-epoch segmenter marks no cell dynamic; the validation segment has dynamic
     # occupied cells, so its static IoU is the share of static cells among the occupied ones.
-    assert masks["val"]["iou_static"] == pytest.approx(0.85317, abs=1e-5)
-    assert masks["val"]["iou_static_all_cells"] == pytest.approx(0.99767, abs=1e-5)
+    assert masks["val"]["iou_static"] == pytest.approx(0.86516, abs=1e-5)
+    assert masks["val"]["iou_static_all_cells"] == pytest.approx(0.99786, abs=1e-5)
     assert masks["val"]["iou_dynamic"] == masks["val"]["recall_dynamic"] == 0.0
     assert json.loads((checkout / "metrics/masks.json").read_text()) == masks
 
@@ -637,9 +637,9 @@ PINNED_SEGMENTER = {
     "recall_dynamic": 0.0,
 }
 PINNED_RGM_THRESHOLD = {
-    "iou_static": 0.98569,
+    "iou_static": 0.98736,
     "iou_dynamic": 0.0,
-    "iou_mean": 0.49284,
+    "iou_mean": 0.49368,
     "precision_dynamic": 0.0,
     "recall_dynamic": 0.0,
 }
@@ -648,25 +648,25 @@ PINNED_SEGMENTER_PARAMETERS = 106786  # SalsaNext at width 0.125, 5 input channe
 PINNED_PREDICTOR_PARAMETERS = {"double_prong_predicted": 5686, "prednet": 2880, "prednet_ego": 2880}
 PINNED_PREDICTOR_TEST_MSE = {
     # Implicit with the residual output: they start as the last frame (test MSE 0.0107295).
-    "double_prong_predicted": {"mode1": 0.011087, "mode2": 0.010946},
-    "prednet": {"mode1": 0.01099, "mode2": 0.01088},
+    "double_prong_predicted": {"mode1": 0.010772, "mode2": 0.010653},
+    "prednet": {"mode1": 0.010314, "mode2": 0.010342},
     # Starts from the constant-velocity baseline with the border fill (test MSE 0.0050281)
     # and the vacated footprint's estimated masses (the vacated baseline, test MSE
-    # 0.0049078); one tiny training window and a few steps leave it above both.
-    "prednet_ego": {"mode1": 0.005398, "mode2": 0.005254},
+    # 0.0049124); a few training steps take it below both.
+    "prednet_ego": {"mode1": 0.004672, "mode2": 0.004654},
 }
 PINNED_EVAL_MSE = {
-    "double_prong_predicted": 0.0109457,
-    "prednet": 0.0108799,
-    "prednet_ego": 0.0052543,
-    "prednet_ego_planned": 0.0053836,
+    "double_prong_predicted": 0.0106534,
+    "prednet": 0.0103425,
+    "prednet_ego": 0.0046543,
+    "prednet_ego_planned": 0.0047817,
     "last_frame": 0.0107295,
     "constant_velocity_last_frame": 0.0061078,
     "ego_compensated_last_frame": 0.006324,
     "constant_velocity_last_frame_border": 0.0050281,
     "ego_compensated_last_frame_border": 0.0051778,
-    "constant_velocity_last_frame_border_vacated": 0.0049078,
-    "ego_compensated_last_frame_border_vacated": 0.00505,
+    "constant_velocity_last_frame_border_vacated": 0.0049124,
+    "ego_compensated_last_frame_border_vacated": 0.0050549,
 }
 
 

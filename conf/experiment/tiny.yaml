@@ -1,14 +1,16 @@
 # @package _global_
-# A pipeline small enough to run end to end in about a minute on 2 cores (3 segments of
-# 4 frames, 16-beam sensor, one-epoch networks a few thousand parameters big). The tests run
-# it; a person can run the same by hand:
+# A pipeline small enough to run end to end in a few minutes on 2 cores (3 segments of
+# 7 frames, 16-beam sensor, one-epoch networks a few thousand parameters big). Every stage
+# runs, the RGM-offset ablation's k5 variants too: a segment needs more frames than the
+# largest RGM offset (5) to have a frame whose every RGM is valid. The tests run it; a person
+# can run the same by hand:
 #   dvc exp run -S experiment=tiny
 #   python pipelines/<stage>.py experiment=tiny
 # Its numbers say nothing about the method: it checks that every stage runs and connects.
 data:
   sim:
     num_segments: 3
-    frames_per_segment: 4
+    frames_per_segment: 7
     world:
       warmup_s: 2.0
       blocks_x: 2

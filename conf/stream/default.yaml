@@ -10,6 +10,7 @@ backend: openvino                 # torch | onnxruntime | openvino: the networks
 observed_frames: null             # the predictor's observed window, sweeps; null: as trained. 2 or more: fewer recurrent steps, other forecasts
 summary_every: 10                 # sweeps between live latency lines (0: only the final one)
 viewer: false                     # open the live rerun viewer (a display and dynocc[viewer])
+viewer_address: 127.0.0.1         # the viewer listens here only (0.0.0.0: every interface, the whole network)
 recording: null                   # write a rerun recording (.rrd) here (dynocc[viewer])
 gif: null                         # write an animated GIF of the replay here
 summary_path: null                # write the latency summary (JSON) here

@@ -12,24 +12,46 @@ Sweeps
     find their parent through a marker file (created with ``O_EXCL`` so that exactly one job
     creates the parent, even when jobs start in parallel on several hosts of a shared file
     system): ``<sweep dir>/mlflow_parent_run_id`` for Hydra, and
-    ``<repo root>/.dvc/tmp/mlflow_parent_<baseline rev>`` for DVC experiments, so all
-    experiments derived from one baseline commit share a parent.
+    ``<repo root>/.dvc/tmp/mlflow_parent_<baseline rev>_<experiment name>`` for DVC
+    experiments, so every stage of one experiment shares a parent and two experiments never do.
+
+Interrupts
+    SIGINT and SIGTERM end a stage's run (and bring its parent up to date) as KILLED, also when
+    a library turns the interrupt into another exit (Lightning's ``sys.exit(1)``). Ending a run
+    retries a locked store for up to :data:`END_RETRY_S` seconds, with both signals held off.
+
+Tracking servers
+    An ``http(s)://`` tracking URI is probed before the stage starts: a server that cannot be
+    reached fails the stage at once (:class:`~dynocc.errors.TrackingError`, exit status 6)
+    rather than after MLflow's minutes of retries.
 """
 
 from __future__ import annotations
 
 import contextlib
 import json
+import logging
+import math
 import os
+import re
 import signal
 import socket
 import subprocess
-import threading
 import time
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
+
+from dynocc.mlflow_faults import (
+    SIGNALS_SEEN,
+    StageTerminated,
+    check_reachable,
+    current_handlers,
+    drop_pooled_connections,
+    signals_held,
+    watch_signals,
+)
 
 PARENT_TAG = "mlflow.parentRunId"
 # Which process runs a stage's MLflow run: a later stage closes the runs of dead ones.
@@ -90,14 +112,17 @@ def git_commit(root: Path) -> str | None:
 
 
 def dvc_sweep_context(root: Path) -> SweepContext | None:
-    """Parent-run context for ``dvc exp run`` (queued or not), keyed by the baseline commit."""
+    """Parent-run context for ``dvc exp run`` (queued or not), keyed by the baseline commit
+    and the experiment's name (``DVC_EXP_NAME``): one parent per experiment."""
     baseline = os.environ.get("DVC_EXP_BASELINE_REV")
-    if not baseline or not os.environ.get("DVC_EXP_NAME"):
+    exp_name = os.environ.get("DVC_EXP_NAME")
+    if not baseline or not exp_name:
         return None
+    safe_name = re.sub(r"[^A-Za-z0-9._-]", "_", exp_name)
     return SweepContext(
-        marker=root / ".dvc" / "tmp" / f"mlflow_parent_{baseline}",
-        name=f"dvc-exp@{baseline[:7]}",
-        tags={"dynocc.sweep": "dvc-exp", "dvc.baseline_rev": baseline},
+        marker=root / ".dvc" / "tmp" / f"mlflow_parent_{baseline}_{safe_name}",
+        name=f"dvc-exp:{exp_name}@{baseline[:7]}",
+        tags={"dynocc.sweep": "dvc-exp", "dvc.baseline_rev": baseline, "dvc.exp_name": exp_name},
     )
 
 
@@ -169,6 +194,10 @@ def stage_run(
 ) -> Iterator[StageRun]:
     """Open an MLflow run for one stage execution; log params and standard tags.
 
+    The run ends FINISHED, FAILED on an error, KILLED on SIGINT or SIGTERM (also when the
+    interrupt reaches here as another exit, e.g. Lightning's ``sys.exit(1)`` after Ctrl-C, which
+    is raised again as :class:`KeyboardInterrupt`).
+
     Args:
         stage: stage name (``simulate``, ``preprocess``, ...), used as run name and tag.
         params: the stage's resolved configuration (nested mapping), logged flattened.
@@ -177,15 +206,57 @@ def stage_run(
         sweep: parent-run context when this job is part of a sweep; when None, a DVC
             experiment context is used if DVC set one.
         enabled: when False, yields a run object whose logging calls do nothing.
+
+    Raises:
+        TrackingError: an ``http(s)://`` tracking server cannot be reached.
     """
     if not enabled:
         yield StageRun(None, None, None)
         return
     import mlflow
-    from mlflow.tracking import MlflowClient
 
     root = repo_root()
     uri = uri or tracking_uri(root)
+    deferred: list[int] = []  # signals that arrived while the store and the run were created
+    with signals_held(current_handlers(), deferred):
+        client, experiment_id, tags = _open_store(stage, uri, experiment, root, sweep)
+        sweep = sweep or dvc_sweep_context(root)
+        run_name = f"{stage} {sweep.child_suffix}".strip() if sweep is not None else stage
+        run = client.create_run(experiment_id, run_name=run_name, tags=tags)
+        OPENED_RUNS.append(run.info.run_id)
+    handle = StageRun(client, run.info.run_id, uri)
+    status = "FAILED"
+    previous = watch_signals()
+    try:
+        for signum in deferred[:1]:  # now the run exists to be marked KILLED
+            signal.raise_signal(signum)
+        if PARENT_TAG in tags:  # a parent finished by earlier children runs again
+            client.update_run(tags[PARENT_TAG], status="RUNNING")
+        handle.log_params(params)
+        yield handle
+        status = "FINISHED"
+    except (StageTerminated, KeyboardInterrupt):
+        status = "KILLED"
+        raise
+    except SystemExit as exit_:
+        if SIGNALS_SEEN and SIGNALS_SEEN[-1] == signal.SIGINT:
+            status = "KILLED"  # Ctrl-C that a library turned into an exit
+            raise KeyboardInterrupt from exit_
+        status = "FINISHED" if exit_.code in (None, 0) else "FAILED"
+        raise
+    finally:
+        with signals_held(previous):
+            end_run(client, experiment_id, run.info.run_id, status, tags.get(PARENT_TAG), uri)
+        mlflow.set_tracking_uri(uri)
+
+
+def _open_store(
+    stage: str, uri: str, experiment: str, root: Path, sweep: SweepContext | None
+) -> tuple[Any, str, dict[str, str]]:
+    """The client, experiment id and the tags of a new stage run (parent included)."""
+    from mlflow.tracking import MlflowClient
+
+    check_reachable(uri)
     with _store_lock(uri):
         # The first client to touch a new SQLite store creates its tables; parallel sweep
         # jobs doing so at once collide, so the first contact is serialised.
@@ -202,29 +273,76 @@ def stage_run(
         tags.update(sweep.tags)
     close_dead_runs(client, experiment_id)
     tags.update({HOST_TAG: socket.gethostname(), PID_TAG: str(os.getpid())})
-    run_name = f"{stage} {sweep.child_suffix}".strip() if sweep is not None else stage
-    run = client.create_run(experiment_id, run_name=run_name, tags=tags)
-    run_id = run.info.run_id
-    if PARENT_TAG in tags:  # a parent finished by earlier children runs again
-        client.update_run(tags[PARENT_TAG], status="RUNNING")
-    handle = StageRun(client, run_id, uri)
-    status = "FAILED"
-    previous = _raise_on_sigterm()
+    return client, experiment_id, tags
+
+
+# Run ids of the stage runs this process opened (to tell a stage that failed before its
+# run opened: :func:`record_failed_stage`).
+OPENED_RUNS: list[str] = []
+
+
+def record_failed_stage(
+    stage: str, error: BaseException, experiment: str = "dynocc", uri: str | None = None
+) -> str | None:
+    """Give a stage that failed before it opened its MLflow run a run of its own, FAILED
+    (KILLED for an interrupt), tagged ``dynocc.error`` with the error's first line; it joins
+    the DVC experiment's parent like any stage. Does nothing when this process opened a stage
+    run already. Returns the new run's id, or None."""
+    if OPENED_RUNS:
+        return None
+    root = repo_root()
+    uri = uri or tracking_uri(root)
+    with signals_held(current_handlers()):  # a Ctrl-C now would cut a store write short
+        client, experiment_id, tags = _open_store(stage, uri, experiment, root, None)
+        message = (str(error).strip().splitlines() or [type(error).__name__])[0]
+        tags["dynocc.error"] = f"{type(error).__name__}: {message}"[:5000]
+        run = client.create_run(experiment_id, run_name=stage, tags=tags)
+        OPENED_RUNS.append(run.info.run_id)
+        interrupted = isinstance(error, KeyboardInterrupt | StageTerminated)
+        status = "KILLED" if interrupted else "FAILED"
+        end_run(client, experiment_id, run.info.run_id, status, tags.get(PARENT_TAG), uri)
+    return run.info.run_id
+
+
+# How long ending a run retries a store that is locked or failing, in seconds.
+END_RETRY_S = 5.0
+
+
+def end_run(
+    client: Any, experiment_id: str, run_id: str, status: str, parent_id: str | None, uri: str
+) -> bool:
+    """Mark ``run_id`` ended with ``status`` and bring its parent up to date, retrying for up to
+    :data:`END_RETRY_S` seconds (a write that an interrupt cut short can leave a SQLite
+    connection holding the lock: each retry drops the store's pooled connections). On giving
+    up, one line on stderr (the next stage that starts marks a dead process's run KILLED).
+    Returns whether the run was ended."""
+    import sys
+
+    deadline = time.monotonic() + END_RETRY_S
+    quiet = logging.getLogger("mlflow.store.db.utils")
+    level = quiet.level
+    quiet.setLevel(logging.CRITICAL)  # a locked store logs a long traceback per attempt
     try:
-        handle.log_params(params)
-        yield handle
-        status = "FINISHED"
-    except (StageTerminated, KeyboardInterrupt):
-        status = "KILLED"
-        raise
+        while True:
+            try:
+                client.set_terminated(run_id, status=status)
+                if parent_id is not None:
+                    with _store_lock(uri):
+                        summarise_parent(client, experiment_id, parent_id)
+                return True
+            except Exception as error:
+                if time.monotonic() >= deadline:
+                    line = (str(error).strip().splitlines() or [type(error).__name__])[-1]
+                    print(
+                        f"dynocc: could not mark MLflow run {run_id} {status} in {uri}: "
+                        f"{line[:200]}",
+                        file=sys.stderr,
+                    )
+                    return False
+                drop_pooled_connections(client)
+                time.sleep(0.25)
     finally:
-        if previous is not None:
-            signal.signal(signal.SIGTERM, previous)
-        client.set_terminated(run_id, status=status)
-        if PARENT_TAG in tags:
-            with _store_lock(uri):
-                summarise_parent(client, experiment_id, tags[PARENT_TAG])
-        mlflow.set_tracking_uri(uri)
+        quiet.setLevel(level)
 
 
 # The headline metric of a child run, to name the best child in its parent's summary:
@@ -234,8 +352,10 @@ HEADLINE_METRICS = (("mode2.test_mse", "min"), ("test/iou_dynamic", "max"))
 
 def summarise_parent(client: Any, experiment_id: str, parent_id: str) -> dict:
     """Bring a parent run up to date with its children: RUNNING while one is, then FINISHED
-    (FAILED or KILLED if a child was), with ``summary.children`` (and per status) and the
-    best child's headline metric (``summary.best.<metric>``, tag ``summary.best_child``).
+    (FAILED or KILLED if a child was), with ``summary.children`` (and per status) and, for
+    each headline metric that a child has (a finite value), the best value
+    (``summary.best.<metric>``) and the child that has it (tag ``summary.best_child.<metric>``);
+    tags ``summary.best_child`` / ``summary.best_metric``: the first such metric's.
     Called whenever a child ends, so a parent never stays RUNNING after its last child."""
     children = client.search_runs(
         [experiment_id], filter_string=f"tags.`{PARENT_TAG}` = '{parent_id}'", max_results=5000
@@ -244,14 +364,19 @@ def summarise_parent(client: Any, experiment_id: str, parent_id: str) -> dict:
     summary: dict[str, float] = {"summary.children": float(len(children))}
     for status in set(statuses):
         summary[f"summary.children_{status.lower()}"] = float(statuses.count(status))
+    named = False
     for metric, direction in HEADLINE_METRICS:
-        scored = [c for c in children if metric in c.data.metrics]
-        if scored:
-            pick = min if direction == "min" else max
-            best = pick(scored, key=lambda c: c.data.metrics[metric])
-            summary[f"summary.best.{metric}"] = best.data.metrics[metric]
+        scored = [c for c in children if math.isfinite(c.data.metrics.get(metric, math.nan))]
+        if not scored:
+            continue
+        pick = min if direction == "min" else max
+        best = pick(scored, key=lambda c: c.data.metrics[metric])
+        summary[f"summary.best.{metric}"] = best.data.metrics[metric]
+        client.set_tag(parent_id, f"summary.best_child.{metric}", best.info.run_name)
+        if not named:  # the first headline metric that a child has names the best child
             client.set_tag(parent_id, "summary.best_child", best.info.run_name)
-            break
+            client.set_tag(parent_id, "summary.best_metric", metric)
+            named = True
     for key, value in summary.items():
         client.log_metric(parent_id, key, value)
     if "RUNNING" in statuses:
@@ -260,24 +385,6 @@ def summarise_parent(client: Any, experiment_id: str, parent_id: str) -> dict:
         failed = next((s for s in ("FAILED", "KILLED") if s in statuses), None)
         client.set_terminated(parent_id, status=failed or "FINISHED")
     return summary
-
-
-class StageTerminated(SystemExit):
-    """SIGTERM reached a stage: it stops at once (exit status 143) and its MLflow run is
-    marked KILLED; a training stage resumes from its last whole epoch."""
-
-
-def _terminate(signum: int, _frame: Any) -> None:
-    raise StageTerminated(128 + signum)
-
-
-def _raise_on_sigterm() -> Any:
-    """Turn SIGTERM into :class:`StageTerminated` (main thread only); the previous handler."""
-    if threading.current_thread() is not threading.main_thread():
-        return None
-    previous = signal.getsignal(signal.SIGTERM)
-    signal.signal(signal.SIGTERM, _terminate)
-    return previous
 
 
 def _process_alive(pid: int) -> bool:

@@ -8,6 +8,7 @@ python -m dynocc.config.compose --check    # exit 1 if params.yaml differs from 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 
@@ -85,9 +86,20 @@ def unknown_override(argv: list[str]) -> str | None:
     return None
 
 
-def check_command_line(argv: list[str] | None = None) -> None:
-    """Exit with status 2 and one line if the command line names an unknown key."""
-    message = unknown_override(sys.argv[1:] if argv is None else argv)
+def check_command_line(argv: list[str] | None = None, script: str | None = None) -> None:
+    """Exit with status 2 and one line if the command line names an unknown key, or if the
+    configuration it composes sets a Hydra setting the stages do not take or a ``_target_``
+    (:mod:`dynocc.config.hydra_settings`). A stage's ``__main__`` calls it before
+    ``@hydra.main``: Hydra instantiates ``hydra.callbacks`` before the stage's code runs.
+
+    ``argv``: the command line less the program (default ``sys.argv[1:]``); ``script``: the
+    stage's file (default ``sys.argv[0]``), whose ``@hydra.main`` reads ``../conf``."""
+    from dynocc.config.hydra_settings import hydra_settings_problem
+
+    argv = sys.argv[1:] if argv is None else argv
+    message = unknown_override(argv)
+    if message is None:
+        message = hydra_settings_problem(argv, os.path.abspath(script or sys.argv[0]))
     if message is not None:
         print(f"dynocc: configuration error: {message}", file=sys.stderr)
         sys.exit(2)

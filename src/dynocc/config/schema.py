@@ -3,8 +3,9 @@
 DVC composes ``conf/`` into ``params.yaml`` outside this code, so Hydra cannot enforce the
 schema at composition time; every stage therefore calls :func:`validate_config` first. It
 rejects unknown keys and wrongly typed values (OmegaConf structured merge), keys that
-``conf/`` leaves unset, and out-of-range values (each dataclass's ``validate``), always
-naming the offending key and value.
+``conf/`` leaves unset, out-of-range values (each dataclass's ``validate``) and values of
+one section that another's cannot use (:mod:`dynocc.config.consistency`: RGM offsets
+against the frames of a segment, the grid against the sensor), always naming the key.
 
 The schema holds types and checks, not values: every value has its one home in ``conf/``
 (``conf/<section>/default.yaml``, picked by the defaults list of ``conf/config.yaml``), so a
@@ -26,6 +27,7 @@ from omegaconf import MISSING, DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
 from dynocc.config.checks import require as _require
+from dynocc.config.consistency import check_sections
 from dynocc.config.sections_data import (
     DataConfig,
     GridConfig,
@@ -125,7 +127,9 @@ def validate_config(cfg: DictConfig | dict) -> DictConfig:
                 f"invalid config key '{unset}': not set (its value lives in conf/; "
                 "the schema has no defaults)"
             )
-        _validate_tree(OmegaConf.to_object(typed))
+        root = OmegaConf.to_object(typed)
+        _validate_tree(root)
+        check_sections(root)
     except OmegaConfBaseException as error:
         key = getattr(error, "full_key", None) or "?"
         message = getattr(error, "msg", None) or str(error)

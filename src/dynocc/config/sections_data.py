@@ -12,6 +12,7 @@ from typing import Optional
 from omegaconf import MISSING
 
 from dynocc.config.checks import require as _require
+from dynocc.config.consistency import SEGMENTER_SIZE_MULTIPLE
 from dynocc.data.sim.lidar import LidarConfig
 from dynocc.data.sim.world import WorldConfig
 from dynocc.errors import ConfigError
@@ -54,6 +55,23 @@ class GridConfig:
                 f"grid.{name}",
                 value,
                 "[min, max] with min < max",
+            )
+        _require(
+            self.size_cells % SEGMENTER_SIZE_MULTIPLE == 0,
+            "grid.size_cells",
+            self.size_cells,
+            f"a multiple of {SEGMENTER_SIZE_MULTIPLE} (the segmenter, SalsaNext, halves the "
+            "grid four times)",
+        )
+        half = self.size_cells * self.resolution_m / 2.0
+        for name in ("ego_footprint_x_m", "ego_footprint_y_m"):
+            low, high = (float(v) for v in getattr(self, name))
+            _require(
+                -half <= low and high <= half,
+                "grid.size_cells",
+                self.size_cells,
+                f"large enough to hold the ego footprint (grid.{name}={[low, high]} m; the "
+                f"grid reaches +-{half:.3g} m at grid.resolution_m={self.resolution_m:.4g})",
             )
 
 

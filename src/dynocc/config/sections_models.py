@@ -374,12 +374,19 @@ class StreamConfig:
     observed_frames: int | None = MISSING
     summary_every: int = MISSING
     viewer: bool = MISSING
+    viewer_address: str = MISSING
     recording: str | None = MISSING
     gif: str | None = MISSING
     summary_path: str | None = MISSING
 
     def validate(self) -> None:
         _require(self.precision in ("32", "bf16"), "stream.precision", self.precision, "32 or bf16")
+        _require(
+            self._is_ip_address(self.viewer_address),
+            "stream.viewer_address",
+            self.viewer_address,
+            "an IP address (127.0.0.1: this machine only; 0.0.0.0: every interface)",
+        )
         _require(
             self.backend in ("torch", "onnxruntime", "openvino"),
             "stream.backend",
@@ -400,6 +407,17 @@ class StreamConfig:
             "when it loads)",
         )
         _require(self.summary_every >= 0, "stream.summary_every", self.summary_every, ">= 0")
+
+    @staticmethod
+    def _is_ip_address(text: str) -> bool:
+        """Whether ``text`` is an IPv4 or IPv6 address (rerun binds to an IP, not a name)."""
+        import ipaddress
+
+        try:
+            ipaddress.ip_address(str(text))
+        except ValueError:
+            return False
+        return True
 
 
 @dataclass

@@ -6,7 +6,6 @@ from pathlib import Path
 from typing import Any
 
 import lightning as L
-import torch
 from lightning.pytorch.loggers import MLFlowLogger
 
 
@@ -22,18 +21,21 @@ class StageMLFlowLogger(MLFlowLogger):
             }
         super().log_hyperparams(params)
 
+    def finalize(self, status: str = "success") -> None:
+        """Leave the run's status alone: the stage's run outlives each fit and its end
+        (FINISHED, FAILED, or KILLED after an interrupt) is set by
+        :func:`dynocc.mlflow_runs.stage_run`."""
+
 
 def update_hyperparameters(checkpoint: Path | str, **values: Any) -> None:
     """Set ``values`` in a Lightning checkpoint's ``hyper_parameters``, atomically (temp file,
     then rename), so that ``load_from_checkpoint`` builds the module with them."""
     checkpoint = Path(checkpoint)
-    from dynocc.lit.checkpoints import read_checkpoint
+    from dynocc.lit.checkpoints import read_checkpoint, write_checkpoint
 
     state = read_checkpoint(checkpoint)
     state["hyper_parameters"].update(values)
-    tmp = checkpoint.with_name(checkpoint.name + ".tmp")
-    torch.save(state, tmp)
-    tmp.replace(checkpoint)
+    write_checkpoint(checkpoint, state)
 
 
 def mlflow_figure_logger(module: L.LightningModule):

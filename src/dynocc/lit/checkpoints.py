@@ -10,16 +10,25 @@ values.
 Any failure (missing, empty, truncated or random bytes, a refused object, a file that is not
 a Lightning checkpoint, weights of another shape) is a :class:`dynocc.errors.CheckpointError`
 with one line naming the file, which the stage entries turn into exit status 3.
+
+Every checkpoint the project writes goes through :class:`PortableCheckpoint`: the file
+appears complete or not at all (temp file, then rename), a write that fails (read-only
+folder, full disk, a path through a file) is one :class:`dynocc.errors.OutputError`, and
+the callback state stored in the file names its checkpoints relative to their folder, so
+the same run in two folders gives byte-identical checkpoints (and the same DVC hashes).
 """
 
 from __future__ import annotations
 
+import os
 import pickle
 from pathlib import Path
 from typing import Any, TypeVar
+from weakref import proxy
 
 import lightning as L
 import torch
+from lightning.pytorch.callbacks import ModelCheckpoint
 
 from dynocc.errors import CheckpointError
 
@@ -102,4 +111,93 @@ def module_from_checkpoint(
     return module.eval()
 
 
-__all__ = ["CheckpointError", "module_from_checkpoint", "read_checkpoint"]
+# The ModelCheckpoint state fields that name files (a path, or a dict keyed by paths).
+PATH_FIELDS = ("best_model_path", "kth_best_model_path", "last_model_path")
+PORTABLE_DIRPATH = "."
+
+
+class PortableCheckpoint(ModelCheckpoint):
+    """Lightning's ``ModelCheckpoint`` that writes atomically and stores no machine path.
+
+    Its state inside every checkpoint names files relative to ``dirpath`` (``best.ckpt``,
+    not ``/home/me/clone/models/.../best.ckpt``) and ``dirpath`` as ``"."``; loading the
+    state joins them to this callback's own folder again, so resuming keeps the best
+    checkpoint so far. A failed write leaves the previous file and raises
+    :class:`dynocc.errors.OutputError` naming the path and the cause."""
+
+    @property
+    def state_key(self) -> str:
+        """Lightning's own key (``ModelCheckpoint{...}``), so checkpoints written by a plain
+        ``ModelCheckpoint`` resume into this one and back."""
+        return super().state_key.replace(type(self).__qualname__, "ModelCheckpoint", 1)
+
+    def _relative(self, path: str) -> str:
+        if not path or not self.dirpath:
+            return path
+        relative = os.path.relpath(path, self.dirpath)
+        return Path(path).name if relative.startswith("..") else relative
+
+    def _absolute(self, path: str) -> str:
+        if not path or not self.dirpath or os.path.isabs(path):
+            return path
+        return os.path.join(self.dirpath, path)
+
+    def state_dict(self) -> dict[str, Any]:
+        state = super().state_dict()
+        for field in PATH_FIELDS:
+            state[field] = self._relative(state.get(field) or "")
+        state["best_k_models"] = {
+            self._relative(path): score for path, score in state["best_k_models"].items()
+        }
+        state["dirpath"] = PORTABLE_DIRPATH
+        return state
+
+    def load_state_dict(self, state_dict: dict[str, Any]) -> None:
+        state = dict(state_dict)
+        if state.get("dirpath") == PORTABLE_DIRPATH:
+            for field in PATH_FIELDS:
+                if field in state:
+                    state[field] = self._absolute(state[field])
+            state["best_k_models"] = {
+                self._absolute(path): score
+                for path, score in state.get("best_k_models", {}).items()
+            }
+            state["dirpath"] = self.dirpath
+        super().load_state_dict(state)
+
+    def _save_checkpoint(self, trainer: L.Trainer, filepath: str) -> None:
+        from dynocc import io
+
+        if trainer.is_global_zero:  # only rank zero writes; every rank joins the barrier
+            with io.atomic_path(filepath) as tmp:
+                trainer.save_checkpoint(tmp, self.save_weights_only)
+        else:
+            trainer.save_checkpoint(filepath, self.save_weights_only)
+        self._last_global_step_saved = trainer.global_step
+        self._last_checkpoint_saved = filepath
+        if trainer.is_global_zero:
+            for logger in trainer.loggers:
+                logger.after_save_checkpoint(proxy(self))
+
+
+def write_checkpoint(path: Path | str, state: dict[str, Any]) -> None:
+    """Write a checkpoint dict with ``torch.save``, atomically; an
+    :class:`dynocc.errors.OutputError` naming ``path`` when it cannot be written. The bytes
+    depend on ``state`` only (the archive's inner name is fixed)."""
+    import io as bytes_io
+
+    from dynocc import io
+
+    buffer = bytes_io.BytesIO()
+    torch.save(state, buffer)
+    with io.atomic_path(path) as tmp:
+        tmp.write_bytes(buffer.getvalue())
+
+
+__all__ = [
+    "CheckpointError",
+    "PortableCheckpoint",
+    "module_from_checkpoint",
+    "read_checkpoint",
+    "write_checkpoint",
+]

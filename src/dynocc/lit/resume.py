@@ -28,10 +28,10 @@ from typing import Any
 import lightning as L
 import numpy as np
 import torch
-from lightning.pytorch.callbacks import Callback, ModelCheckpoint
+from lightning.pytorch.callbacks import Callback
 
 from dynocc.errors import CheckpointError
-from dynocc.lit.checkpoints import read_checkpoint
+from dynocc.lit.checkpoints import PortableCheckpoint, read_checkpoint
 
 STATE_KEY = "dynocc_resume"
 
@@ -92,7 +92,7 @@ class ResumeState(Callback):
 def resume_callbacks(checkpoint_dir: Path | str, name: str, fingerprint: str) -> list[Callback]:
     """The per-epoch resumable checkpoint ``<checkpoint_dir>/<name>.ckpt`` and its state."""
     return [
-        ModelCheckpoint(
+        PortableCheckpoint(
             dirpath=checkpoint_dir,
             filename=name,
             monitor=None,

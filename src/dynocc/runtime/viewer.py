@@ -5,13 +5,18 @@ rerun (``pip install 'dynocc[viewer]'``) gets, per sweep on the ``sweep`` and ``
 timelines: ``lidar/points`` (the returns, vehicle frame, metres; ground grey, the rest by
 height), ``grid/sgm`` and ``grid/dynamic_mask`` (segmentation images with the classes
 named), ``grid/occupancy`` (the eOGM's occupancy probability), ``forecast/500ms``,
-``forecast/1000ms``, ``forecast/1500ms`` (time ahead; predicted occupancy probability in the current
-vehicle frame; the last predicted frame too, for a shorter horizon) and ``latency/<step>`` (milliseconds). Row 0 of every image is ahead of the
-vehicle, column 0 its left (:mod:`dynocc.grids`).
+``forecast/1000ms``, ``forecast/1500ms`` (time ahead; predicted occupancy probability in
+the current vehicle frame; the last predicted frame too, for a shorter horizon) and
+``latency/<step>`` (milliseconds). Row 0 of every image is ahead of the vehicle, column 0
+its left (:mod:`dynocc.grids`).
 """
 
 from __future__ import annotations
 
+import ipaddress
+import os
+import sys
+from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
@@ -23,6 +28,8 @@ from dynocc.grids.ground import finite_rows
 from dynocc.runtime.records import STEPS, ForecastRecord
 
 FORECAST_SECONDS = (0.5, 1.0, 1.5)
+VIEWER_PORT = 9876  # rerun's own default
+LOOPBACK = "127.0.0.1"
 
 
 def _rerun():
@@ -33,6 +40,64 @@ def _rerun():
             "the live viewer needs rerun-sdk: pip install 'dynocc[viewer]' (or rerun-sdk)"
         ) from None
     return rr
+
+
+def display_available(
+    platform: str = sys.platform, environ: Mapping[str, str] = os.environ
+) -> bool:
+    """Whether a window can be shown: on Linux (and other X11/Wayland systems) only with
+    ``DISPLAY`` or ``WAYLAND_DISPLAY`` set; macOS and Windows always have a desktop."""
+    if platform.startswith(("darwin", "win", "cygwin")):
+        return True
+    return bool(environ.get("DISPLAY") or environ.get("WAYLAND_DISPLAY"))
+
+
+def require_viewer(spawn: bool, recording: bool) -> None:
+    """Check, before any sweep, that what ``stream.viewer`` / ``stream.recording`` ask for
+    can run: rerun-sdk importable and, for a live viewer, a display. ConfigError in one
+    line otherwise (a headless machine is told to write a recording instead: serving the
+    stream to a remote viewer would mean listening on the network)."""
+    if not (spawn or recording):
+        return
+    _rerun()
+    if spawn and not display_available():
+        raise ConfigError(
+            "stream.viewer=true needs a display and this machine has none (no DISPLAY or "
+            "WAYLAND_DISPLAY): write a recording instead (stream.viewer=false "
+            "stream.recording=outputs/stream/replay.rrd) and open it with `rerun <file>` "
+            "where there is a display"
+        )
+
+
+def host_in_url(address: str) -> str:
+    """``address`` as the host part of a URL (an IPv6 address in brackets)."""
+    return f"[{address}]" if ipaddress.ip_address(address).version == 6 else address
+
+
+def spawn_viewer(stream, address: str = LOOPBACK, port: int = VIEWER_PORT) -> str:
+    """Start the rerun viewer listening on ``address:port`` only (the CLI's ``--bind``;
+    rerun's own default is every interface) and connect ``stream`` to it; returns
+    ``"<address>:<port>"``. A viewer already listening on ``port`` is reused as it is.
+    ConfigError when the installed rerun-sdk cannot pass the bind address (never a viewer on
+    every interface by default)."""
+    import inspect
+
+    try:
+        from rerun._spawn import _spawn_viewer
+
+        binds = "extra_args" in inspect.signature(_spawn_viewer).parameters
+    except ImportError:
+        binds = False
+    if not binds:
+        raise ConfigError(
+            "this rerun-sdk cannot bind its viewer to stream.viewer_address: "
+            "pip install -U rerun-sdk (or write stream.recording instead)"
+        )
+    _spawn_viewer(port=port, extra_args=["--bind", address])
+    ip = ipaddress.ip_address(address)
+    local = ("::1" if ip.version == 6 else LOOPBACK) if ip.is_unspecified else address
+    stream.connect_grpc(f"rerun+http://{host_in_url(local)}:{port}/proxy")
+    return f"{host_in_url(address)}:{port}"
 
 
 def shown_horizons(steps: int) -> list[int]:
@@ -47,27 +112,40 @@ def _probability(masses: np.ndarray) -> np.ndarray:
 
 
 class RerunViewer:
-    """Logs every record to rerun: a live viewer (``spawn=True``, needs a display) and/or a
-    recording file (``recording``, ``.rrd``: open it later with ``rerun <file>``)."""
+    """Logs every record to rerun: a live viewer (``spawn=True``, needs a display; it
+    listens on ``address:port`` only, logged in one line) and/or a recording file
+    (``recording``, ``.rrd``: open it later with ``rerun <file>``), written to a hidden
+    temp file beside it and renamed on :meth:`close`; :meth:`abort` removes it."""
 
-    def __init__(self, recording: Path | str | None = None, spawn: bool = False) -> None:
+    def __init__(
+        self,
+        recording: Path | str | None = None,
+        spawn: bool = False,
+        address: str = LOOPBACK,
+        port: int = VIEWER_PORT,
+    ) -> None:
         rr = _rerun()
         if recording is None and not spawn:
             raise ConfigError("the rerun viewer needs a recording path or spawn=True")
         self.rr = rr
         self.stream = rr.RecordingStream("dynocc")
         self.recording = Path(recording) if recording is not None else None
-        if spawn:
-            self.stream.spawn()
-        if self.recording is not None:
-            self.recording.parent.mkdir(parents=True, exist_ok=True)
-            self._partial = self.recording.with_name(f".{self.recording.name}.tmp")
-            self.stream.save(self._partial)
-        classes = [(int(c), c.name.lower()) for c in Cell]
-        self.stream.log("grid/sgm", rr.AnnotationContext(classes), static=True)
-        self.stream.log(
-            "grid/dynamic_mask", rr.AnnotationContext([(0, "static"), (1, "dynamic")]), static=True
-        )
+        self._partial: Path | None = None
+        try:
+            if spawn:
+                where = spawn_viewer(self.stream, address, port)
+                print(f"viewer: rerun listens on {where} (stream.viewer_address)")
+            if self.recording is not None:
+                self.recording.parent.mkdir(parents=True, exist_ok=True)
+                self._partial = self.recording.with_name(f".{self.recording.name}.tmp")
+                self.stream.save(self._partial)
+            classes = [(int(c), c.name.lower()) for c in Cell]
+            self.stream.log("grid/sgm", rr.AnnotationContext(classes), static=True)
+            mask_classes = rr.AnnotationContext([(0, "static"), (1, "dynamic")])
+            self.stream.log("grid/dynamic_mask", mask_classes, static=True)
+        except BaseException:
+            self.abort()
+            raise
         self.sweep = 0
         self._first_us: int | None = None
 
@@ -103,10 +181,31 @@ class RerunViewer:
                 )
 
     def close(self) -> None:
+        """Flush; the recording (if any) appears complete under its name."""
         self.stream.flush()
-        if self.recording is not None:
+        if self._partial is not None:
             self.stream.disconnect()
             self._partial.replace(self.recording)
+            self._partial = None
+
+    def abort(self) -> None:
+        """Stop logging and remove the partial recording (an interrupted or failed replay;
+        after :meth:`close`, nothing to remove)."""
+        try:
+            self.stream.disconnect()
+        finally:
+            if self._partial is not None:
+                self._partial.unlink(missing_ok=True)
+                self._partial = None
 
 
-__all__ = ["FORECAST_SECONDS", "RerunViewer", "shown_horizons"]
+__all__ = [
+    "FORECAST_SECONDS",
+    "LOOPBACK",
+    "VIEWER_PORT",
+    "RerunViewer",
+    "display_available",
+    "require_viewer",
+    "shown_horizons",
+    "spawn_viewer",
+]

@@ -158,27 +158,34 @@ def mlflow_logger(tracker, cfg: DictConfig, prefix: str = ""):
 def hydra_entry(run: Callable[..., Any], cfg: DictConfig) -> Any:
     """Run a stage from a Hydra app: bad config exits with status 2, bad input data (missing
     or corrupt files, broken frame records) with status 3, a diverged training run (non-finite
-    loss; the last good checkpoint is kept) with status 4, each with a one-line message.
+    loss; the last good checkpoint is kept) with status 4, an output that cannot be written
+    (read-only folder, full disk, a path through a file) with status 5, an MLflow tracking
+    server that cannot be reached with status 6, each with a one-line message; Ctrl-C exits
+    with status 130 and SIGTERM with 143, the MLflow run (and its parent) marked KILLED.
 
     In a multirun every job writes its outputs (data, models, metrics, plots) under its own
     Hydra job folder (``outputs/multirun/<date>/<time>/<job>/``), so the jobs of a sweep
     never overwrite each other or the pipeline's DVC outputs; inputs are still read from
     the working directory (the checkout).
     """
-    from dynocc.mlflow_runs import hydra_sweep_context
+    from dynocc.mlflow_runs import OPENED_RUNS, hydra_sweep_context
 
+    OPENED_RUNS.clear()  # a multirun's jobs may share this process
     sweep = hydra_sweep_context()
     output_dir = Path(cfg.paths.output_root)
     if sweep is not None:
         from hydra.core.hydra_config import HydraConfig
 
         output_dir = Path(HydraConfig.get().runtime.output_dir)
-    from dynocc.errors import INPUT_ERRORS
+    from dynocc.errors import INPUT_ERRORS, OUTPUT_EXIT_CODE, OutputError, TrackingError
+    from dynocc.io import OUTPUT_ERRNOS, WRITE_ONLY_ERRNOS
 
     try:
+        _check_tracking_server(cfg)
         return run(cfg, sweep=sweep, output_dir=output_dir)
     except BaseException as error:
         _after_failure()
+        _record_failure(run, cfg, error)
         if isinstance(error, ConfigError):
             print(f"dynocc: configuration error: {error}", file=sys.stderr)
             sys.exit(2)
@@ -188,7 +195,52 @@ def hydra_entry(run: Callable[..., Any], cfg: DictConfig) -> Any:
         if isinstance(error, FloatingPointError):
             print(f"dynocc: training diverged: {error}", file=sys.stderr)
             sys.exit(4)
+        if isinstance(error, OutputError):  # nothing half-written: the old file stays
+            print(f"dynocc: output error: {error.strerror}", file=sys.stderr)
+            sys.exit(OUTPUT_EXIT_CODE)
+        if isinstance(error, OSError) and error.errno in WRITE_ONLY_ERRNOS:
+            # a full or read-only disk met by a library's own write (MLflow, Lightning)
+            where = f"{error.filename}: " if error.filename else ""
+            print(f"dynocc: output error: {where}{OUTPUT_ERRNOS[error.errno]}", file=sys.stderr)
+            sys.exit(OUTPUT_EXIT_CODE)
+        if isinstance(error, TrackingError):
+            print(f"dynocc: tracking error: {error}", file=sys.stderr)
+            sys.exit(6)
+        if isinstance(error, KeyboardInterrupt):
+            print("dynocc: interrupted (SIGINT); the MLflow run is marked KILLED", file=sys.stderr)
+            sys.exit(130)
         raise
+
+
+def _check_tracking_server(cfg: DictConfig) -> None:
+    """Fail before the stage does any work when its tracking server cannot be reached."""
+    from omegaconf import OmegaConf
+
+    from dynocc.mlflow_runs import check_reachable
+
+    uri = OmegaConf.select(cfg, "tracking.uri", default=None)
+    if uri and OmegaConf.select(cfg, "tracking.enabled", default=False):
+        check_reachable(str(uri))
+
+
+def _record_failure(run: Callable[..., Any], cfg: DictConfig, error: BaseException) -> None:
+    """A stage that failed before it opened its MLflow run still gets one, FAILED (KILLED
+    for an interrupt): :func:`dynocc.mlflow_runs.record_failed_stage`."""
+    from dynocc.errors import TrackingError
+
+    if isinstance(error, TrackingError) or (
+        isinstance(error, SystemExit) and error.code in (None, 0)
+    ):
+        return
+    try:
+        if not cfg.tracking.enabled:
+            return
+        from dynocc.mlflow_runs import record_failed_stage
+
+        stage = run.__module__.rsplit(".", 1)[-1]
+        record_failed_stage(stage, error, cfg.tracking.experiment, cfg.tracking.uri)
+    except BaseException as failure:  # never hide the stage's own error
+        print(f"dynocc: could not record the failed run in MLflow: {failure}", file=sys.stderr)
 
 
 def _after_failure() -> None:

@@ -14,7 +14,8 @@ and is skipped when it is already there. A segment whose frames break the record
 (wrong point shape, missing or non-rigid pose, timestamps going backwards) or whose files
 cannot be read (a corrupt or missing parquet file or field, a malformed scan or label file)
 is reported by name with the error under ``skipped_segments`` in the metrics and skipped;
-the others continue. If every segment fails the stage fails.
+the others continue. If every segment fails the stage fails. Once the manifest is written,
+segment files it does not list (an earlier configuration's) are deleted.
 """
 
 from __future__ import annotations
@@ -179,6 +180,9 @@ def run(
                 "rgm_offsets": list(params.rgm_offsets),
             },
         )
+        listed = [paths[s.name] for s in good]
+        for stale in io.remove_unlisted(out_dir / "segments", listed):
+            log.info("preprocess: removed %s (not in the manifest)", stale)
         all_stats = [store.read_attrs(paths[s.name])["stats"] for s in good]
         timings = [
             r["timings"] | {"frames": r["stats"]["frames"]} for r in results if "timings" in r

@@ -8,7 +8,8 @@ and ``metrics/simulate.json`` plus ``plots/simulate/sweep.png`` (also MLflow art
 
 Resumable: a segment whose archive already exists and reads back is not simulated again;
 archives are renamed into place only when complete, so an interrupted run leaves none
-half-written.
+half-written. Once the manifest is written, archives it does not list (an earlier
+configuration's segments) are deleted, so the folder holds exactly the manifest's segments.
 """
 
 from __future__ import annotations
@@ -119,6 +120,8 @@ def run(
                 }
             )
         io.write_json(manifest_path, manifest)
+        for stale in io.remove_unlisted(root / "segments", paths):
+            log.info("simulate: removed %s (not in the manifest)", stale)
 
         metrics = _summarise(per_segment, wall_s, simulated_now)
         timings_path = write_metrics(metrics_path, metrics)

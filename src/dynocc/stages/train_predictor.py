@@ -213,7 +213,9 @@ def _train_mode(
     init: Path | None,
 ) -> tuple[Path, dict, float]:
     """Fit one mode; return (best checkpoint, its validation metrics, seconds)."""
-    from lightning.pytorch.callbacks import LearningRateMonitor, ModelCheckpoint
+    from lightning.pytorch.callbacks import LearningRateMonitor
+
+    from dynocc.lit.checkpoints import PortableCheckpoint
 
     pred = cfg.predictor
     settings = pred.mode1 if mode == 1 else pred.mode2
@@ -225,7 +227,7 @@ def _train_mode(
     module = build_module(cfg, mode, datamodule)
     if init is not None and not resuming:
         module.load_model_weights(init)
-    best = ModelCheckpoint(
+    best = PortableCheckpoint(
         dirpath=checkpoint_dir,
         filename=f"mode{mode}",
         monitor="val/mse",

@@ -105,7 +105,7 @@ def run(
     cfg: DictConfig | dict, sweep: SweepContext | None = None, output_dir: Path = Path(".")
 ) -> dict:
     """Train, select on validation dynamic IoU, test; return the metrics written."""
-    from lightning.pytorch.callbacks import ModelCheckpoint
+    from dynocc.lit.checkpoints import PortableCheckpoint
 
     cfg = validate_config(cfg)
     seg = cfg.segmenter
@@ -147,7 +147,7 @@ def run(
     ) as tracker:
         tracker.set_tag("dynocc.variant", seg.variant)
         tracker.log_params({"model.parameters": count_parameters(module)})
-        best = ModelCheckpoint(
+        best = PortableCheckpoint(
             dirpath=checkpoint_dir,
             filename="best",
             monitor=f"val/{seg.select_on}",

@@ -57,9 +57,9 @@ class GifWriter:
     """A sink of :func:`dynocc.runtime.replay.replay`: collects one frame per accepted
     record (``sgm (H, W)``, ``dynamic_mask (H, W)`` or None, ``eogm (2, H, W)``, ``future
     (S, 2, H, W)`` or None, ``flags.accepted``) and writes the GIF on :meth:`close`, at
-    most ``max_frames`` frames. A frame is ``SCALE * (6 W + 5 GAP_PX)`` pixels wide and
-    ``SCALE * H + TITLE_PX + LEGEND_PX`` high (a legend line more where a narrow grid
-    needs it)."""
+    most ``max_frames`` frames (:meth:`abort`: none). A frame is
+    ``SCALE * (6 W + 5 GAP_PX)`` pixels wide and ``SCALE * H + TITLE_PX + LEGEND_PX`` high
+    (a legend line more where a narrow grid needs it)."""
 
     def __init__(self, path: Path | str, max_frames: int = 600) -> None:
         self.path = Path(path)
@@ -71,7 +71,13 @@ class GifWriter:
             return
         self.frames.append(record_image(record))
 
+    def abort(self) -> None:
+        """Drop the frames and write nothing (an interrupted or failed replay)."""
+        self.frames.clear()
+
     def close(self) -> None:
+        """Write the GIF through a hidden temp file beside it, renamed when complete (removed
+        when the write fails or is interrupted)."""
         from PIL import Image
 
         if not self.frames:
