@@ -124,6 +124,8 @@ def test_each_key_a_command_line_interpolates_is_a_param_of_its_stage():
     stages = yaml.safe_load((REPO_ROOT / "dvc.yaml").read_text())["stages"]
     for name, stage in stages.items():
         body = stage.get("do", stage)
+        if {"params.yaml": None} in body.get("params", []):
+            continue  # every parameter (check_config)
         params = set(body.get("params", []))
         for ref in re.findall(r"\$\{([^}]+)\}", body["cmd"]):
             if ref in {"hydra_args", "key"} or ref.startswith("item."):
