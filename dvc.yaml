@@ -222,6 +222,8 @@ stages:
         - src/dynocc/stages/train_predictor.py
         - src/dynocc/ego_motion.py
         - src/dynocc/baselines.py
+        - src/dynocc/object_baselines.py
+        - src/dynocc/object_tracks.py
         - src/dynocc/grids
         - data/grids
         - data/masks
@@ -282,6 +284,8 @@ stages:
       - src/dynocc/stages/evaluate.py
       - src/dynocc/ego_motion.py
       - src/dynocc/baselines.py
+      - src/dynocc/object_baselines.py
+      - src/dynocc/object_tracks.py
       - src/dynocc/grids
       - src/dynocc/metrics
       - src/dynocc/report
@@ -333,10 +337,13 @@ stages:
     plots:
       - plots/eval_by_horizon.png:
           cache: false
+      - plots/eval_by_horizon_motion.png:
+          cache: false
 
-# Per-horizon curves of every model (`dvc plots show`), one per prediction metric: one line
-# per model, from the long table the evaluate stage writes (the `by_model` template colours
-# the lines by its `model` column, so the list of models lives only in params.yaml).
+# Per-horizon curves of every model (`dvc plots show`), one per prediction metric that has
+# one: one line per model, from the long table the evaluate stage writes (the `by_model`
+# template colours the lines by its `model` column, so the list of models lives only in
+# params.yaml).
 # Generated from the metric registry by `make params` (python -m dynocc.metrics.dvc_plots).
 plots:
   - eval_mse_by_horizon:
@@ -363,3 +370,43 @@ plots:
       x: seconds
       y:
         plots/eval_by_horizon.json: image_similarity
+  - eval_moving_soft_iou_by_horizon:
+      template: by_model
+      title: soft-IoU of the moving cells by horizon, one line per model
+      x_label: seconds ahead
+      y_label: moving soft-IoU
+      x: seconds
+      y:
+        plots/eval_by_horizon.json: moving_soft_iou
+  - eval_moving_mse_by_horizon:
+      template: by_model
+      title: MSE on moving cells and ghosts by horizon, one line per model
+      x_label: seconds ahead
+      y_label: moving MSE
+      x: seconds
+      y:
+        plots/eval_by_horizon.json: moving_mse
+  - eval_occupancy_auc_by_horizon:
+      template: by_model
+      title: PR-AUC of the observed occupancy by horizon, one line per model
+      x_label: seconds ahead
+      y_label: occupancy PR-AUC
+      x: seconds
+      y:
+        plots/eval_by_horizon.json: occupancy_auc
+  - eval_occupancy_soft_iou_by_horizon:
+      template: by_model
+      title: soft-IoU of the observed occupancy by horizon, one line per model
+      x_label: seconds ahead
+      y_label: occupancy soft-IoU
+      x: seconds
+      y:
+        plots/eval_by_horizon.json: occupancy_soft_iou
+  - eval_flow_epe_by_horizon:
+      template: by_model
+      title: flow end-point error by horizon, one line per model
+      x_label: seconds ahead
+      y_label: flow EPE (m)
+      x: seconds
+      y:
+        plots/eval_by_horizon.json: flow_epe

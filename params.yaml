@@ -252,6 +252,8 @@ evaluate:
   - ego_compensated_last_frame_border
   - constant_velocity_last_frame_border_vacated
   - ego_compensated_last_frame_border_vacated
+  - constant_velocity_objects
+  - constant_velocity_objects_labelled
   metrics:
     image_similarity:
       missing_rule: reference
@@ -274,6 +276,9 @@ evaluate:
       dp_ego: double_prong_predicted_ego
       cv_border: constant_velocity_last_frame_border
       cv_vacated: constant_velocity_last_frame_border_vacated
+      cv_last: constant_velocity_last_frame
+    msiou_1s:
+      cv_objects_labelled: constant_velocity_objects_labelled
       cv_last: constant_velocity_last_frame
 stream:
   models_dir: models

@@ -12,6 +12,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 from matplotlib.colors import to_rgb  # noqa: E402
+from matplotlib.lines import Line2D  # noqa: E402
 from PIL import Image  # noqa: E402
 
 from dynocc.baselines import BASELINE_KINDS  # noqa: E402
@@ -135,7 +136,7 @@ def test_horizon_panels_group_rows_with_consistent_colours_and_legends_outside()
                 to_rgb(styles[n].colour) for n in rows
             ]
             assert [line.get_linestyle() for line in lines] == [
-                {"-": "-", "--": "--", ":": ":"}[styles[n].linestyle] for n in rows
+                Line2D([], [], linestyle=styles[n].linestyle).get_linestyle() for n in rows
             ]
         legend = axes[r][-1].get_legend()
         assert [t.get_text() for t in legend.get_texts()][: len(rows)] == rows

@@ -24,7 +24,18 @@ from dynocc.metrics import (
 )
 
 ROOT = Path(__file__).resolve().parents[1]
-BUILT_IN = ("mse", "dynamic_mse", "image_similarity")
+OCCUPANCY = ("mse", "dynamic_mse", "image_similarity")
+MOTION = (
+    "moving_soft_iou",
+    "moving_soft_iou_1s",
+    "moving_mse",
+    "occupancy_auc",
+    "occupancy_soft_iou",
+    "flow_epe",
+)
+BUILT_IN = (*OCCUPANCY, *MOTION)
+#: The metrics with a per-horizon curve (the 1.0 s value has none).
+CURVES = tuple(m for m in BUILT_IN if m != "moving_soft_iou_1s")
 
 
 def random_masses(rng, shape) -> np.ndarray:
@@ -56,12 +67,31 @@ def batch(rng, size=2, steps=3, cells=12, dtype=torch.float32):
 def test_the_built_ins_are_found_in_table_order_with_their_presentation():
     metrics = prediction_metrics()
     assert tuple(m.name for m in metrics) == BUILT_IN
-    assert [m.table_label for m in metrics] == ["MSE ×1e-2", "dynamic MSE ×1e-3", "IS (cells)"]
-    assert [(m.scale, m.digits) for m in metrics] == [(1e2, 3), (1e3, 3), (1.0, 2)]
-    assert [m.log_scale for m in metrics] == [False, False, True]
-    assert not any(m.higher_is_better for m in metrics)
-    assert [m.short_name for m in metrics] == ["mse", "dyn_mse", "is"]
-    assert [m.logged_per_batch for m in metrics] == [True, True, False]
+    occupancy, motion = metrics[:3], metrics[3:]
+    assert [m.table_label for m in occupancy] == [
+        "MSE ×1e-2",
+        "dynamic MSE ×1e-3",
+        "IS (cells)",
+    ]
+    assert [(m.scale, m.digits) for m in occupancy] == [(1e2, 3), (1e3, 3), (1.0, 2)]
+    assert [m.log_scale for m in occupancy] == [False, False, True]
+    assert not any(m.higher_is_better or m.needs_context for m in occupancy)
+    assert [m.short_name for m in metrics] == [
+        "mse",
+        "dyn_mse",
+        "is",
+        "msiou",
+        "msiou_1s",
+        "mmse",
+        "occ_auc",
+        "occ_siou",
+        "epe",
+    ]
+    assert [m.logged_per_batch for m in metrics] == [True, True, False] + [False] * 6
+    assert [m.group for m in metrics] == ["occupancy"] * 3 + ["motion"] * 6
+    assert all(m.needs_context for m in motion)
+    assert [m.higher_is_better for m in motion] == [True, True, False, True, True, False]
+    assert tuple(m.name for m in metrics if m.per_horizon) == CURVES
     assert set(registry.available("metric")) == set(BUILT_IN)
 
 
@@ -193,7 +223,8 @@ def test_the_manual_metric_reaches_the_row_the_table_and_the_headline_names(manu
         "latency_ms",
         "test_windows",
     ]
-    table = prediction_table({"last_frame": row})
+    occupancy = [m for m in prediction_metrics() if m.group == "occupancy"]  # the models' table
+    table = prediction_table({"last_frame": row}, occupancy)
     assert table.splitlines()[0] == (
         "| model | params (M) | MSE ×1e-2 | dynamic MSE ×1e-3 | IS (cells) | MAE ×1e-2 "
         "| latency (ms) |"
@@ -231,19 +262,12 @@ def test_evaluate_writes_the_manual_metric_everywhere(manual_metric, baselines_c
     )
     saved = json.loads((root / "metrics/eval.json").read_text())
     assert saved == results and list(saved) == ["last_frame"]
-    assert list(saved["last_frame"])[1:9] == [
-        "mse",
-        "mse_se",
-        "dynamic_mse",
-        "dynamic_mse_se",
-        "image_similarity",
-        "image_similarity_se",
-        "mae",
-        "mae_se",
+    assert list(saved["last_frame"])[1 : 3 + 2 * len(BUILT_IN)] == [
+        f"{m}{suffix}" for m in (*BUILT_IN, "mae") for suffix in ("", "_se")
     ]
     assert 0 < saved["last_frame"]["mae"] < 1
     curves = json.loads((root / "plots/eval_by_horizon.json").read_text())
-    assert all(set(r) == {"model", "step", "seconds", *BUILT_IN, "mae"} for r in curves)
+    assert all(set(r) == {"model", "step", "seconds", *CURVES, "mae"} for r in curves)
     wide = json.loads((root / "plots/eval_by_horizon/mae.json").read_text())
     assert [r["last_frame"] for r in wide] == [r["mae"] for r in curves]
     assert "MAE ×1e-2" in (root / "reports/results.md").read_text()
@@ -268,7 +292,7 @@ def test_dvc_yaml_declares_one_curve_per_registered_metric():
     assert main(["--check", "--dvc-yaml", str(ROOT / "dvc.yaml")]) == 0
     plots = [next(iter(p.items())) for p in yaml.safe_load(text)["plots"]]
     assert [(key, spec["y"]) for key, spec in plots] == [
-        (f"eval_{m}_by_horizon", {"plots/eval_by_horizon.json": m}) for m in BUILT_IN
+        (f"eval_{m}_by_horizon", {"plots/eval_by_horizon.json": m}) for m in CURVES
     ]
 
 

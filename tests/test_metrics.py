@@ -328,7 +328,7 @@ def test_accumulator_equals_pure_functions():
     with pytest.raises(RuntimeError):
         metric.per_sequence()
     fast = OccupancyPredictionMetrics(
-        [m for m in prediction_metrics() if m.name != "image_similarity"]
+        [m for m in prediction_metrics() if m.name in ("mse", "dynamic_mse")]
     )
     fast.update(*(torch.from_numpy(x).float() for x in batches[0]))
     assert fast.names == ("mse", "dynamic_mse") and "image_similarity" not in fast.compute()

@@ -351,6 +351,7 @@ def test_preprocess_on_a_scan_folder_uses_predicted_masks(workdir):
     manifest = store.read_manifest(workdir / "data/grids/manifest.json")
     assert manifest["source"] == "scan_folder" and metrics["frames"] == 4
     assert [(s["name"], s["dynamic_labels"]) for s in manifest["segments"]] == [("drive", False)]
+    assert not store.store_has_motion_labels(manifest)
 
 
 # --------------------------------------------------------------------------------------

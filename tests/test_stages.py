@@ -189,13 +189,14 @@ def test_preprocess_writes_store_manifest_metrics_and_figures(preprocessed, chec
         "ground",
         "sgm",
         "dynamic",
+        "motion",
         "rgm",
         "eogm",
     }
     saved = json.loads((checkout / "metrics/preprocess.json").read_text())
     assert "timings" not in saved and "wall_seconds" not in saved, "timings are not metrics"
     timings = json.loads((checkout / "metrics/timings/preprocess.json").read_text())
-    assert set(timings["ms_per_frame"]) == {"ground", "sgm", "dynamic", "rgm", "eogm"}
+    assert set(timings["ms_per_frame"]) == {"ground", "sgm", "dynamic", "motion", "rgm", "eogm"}
     assert any((checkout / "plots/preprocess").glob("*.png"))
 
     # The free-space options on one segment: every return frees more than obstacles alone,
@@ -369,6 +370,16 @@ EVAL_FIELDS = {
     "image_similarity_se",
     "latency_ms",
 }
+# The motion metrics, null where they do not apply (NaN -> null).
+MOTION_METRICS = (
+    "moving_soft_iou",
+    "moving_mse",
+    "occupancy_auc",
+    "occupancy_soft_iou",
+    "flow_epe",
+)  # with a value per step ahead; moving_soft_iou_1s has one at 1.0 s only
+MOTION_FIELDS = {f"{m}{se}" for m in (*MOTION_METRICS, "moving_soft_iou_1s") for se in ("", "_se")}
+OBJECT_BASELINES = ("constant_velocity_objects", "constant_velocity_objects_labelled")
 
 
 def test_evaluate_writes_table_curves_report_and_figures(evaluated, checkout):
@@ -385,13 +396,19 @@ def test_evaluate_writes_table_curves_report_and_figures(evaluated, checkout):
         "ego_compensated_last_frame_border",
         "constant_velocity_last_frame_border_vacated",
         "ego_compensated_last_frame_border_vacated",
+        *OBJECT_BASELINES,  # the tiny store is simulated: it has motion labels
     ]
     for name, row in saved.items():
-        assert EVAL_FIELDS <= set(row), (name, row)
+        assert EVAL_FIELDS | MOTION_FIELDS <= set(row), (name, row)
         assert row["latency_ms"] > 0
-    assert {name: row["mse"] for name, row in saved.items()} == pytest.approx(
+        if name not in OBJECT_BASELINES:  # no motion of other road users forecast
+            assert row["flow_epe"] is None, name
+        assert row["moving_soft_iou_1s"] is None  # the windows predict 0.2 s
+    assert {name: saved[name]["mse"] for name in PINNED_EVAL_MSE} == pytest.approx(
         PINNED_EVAL_MSE, abs=1e-6
     )
+    for name in OBJECT_BASELINES:
+        assert saved[name]["params_m"] == 0 and 0 < saved[name]["mse"] < 1, name
     assert saved["last_frame"]["params_m"] == 0 and saved["prednet"]["params_m"] == 0.0029
     assert evaluated == saved
     # The vacated baselines fill the footprint with what the compensated model starts from,
@@ -410,7 +427,8 @@ def test_evaluate_writes_table_curves_report_and_figures(evaluated, checkout):
             < saved[f"{move}_last_frame_border"]["mse"]
         )
     # The headline: the configured columns of the rows this run has (no compensated double
-    # prong in the tiny table), and the segmenter's dynamic IoU.
+    # prong in the tiny table) with a value (no moving soft-IoU at 1 s: null), and the
+    # segmenter's dynamic IoU.
     headline = json.loads((checkout / "metrics/headline.json").read_text())
     segmenter = json.loads((checkout / "metrics/segmenter.json").read_text())
     assert headline == {
@@ -437,7 +455,19 @@ def test_evaluate_writes_table_curves_report_and_figures(evaluated, checkout):
     steps = 2  # window 4, observed 2
     assert len(curves) == len(saved) * steps
     assert {tuple(sorted(r)) for r in curves} == {
-        ("dynamic_mse", "image_similarity", "model", "mse", "seconds", "step")
+        tuple(
+            sorted(
+                (
+                    "dynamic_mse",
+                    "image_similarity",
+                    "model",
+                    "mse",
+                    "seconds",
+                    "step",
+                    *MOTION_METRICS,
+                )
+            )
+        )
     }
     assert [r["seconds"] for r in curves[:steps]] == [0.1, 0.2]
     wide = json.loads((checkout / "plots/eval_by_horizon/mse.json").read_text())
@@ -455,6 +485,11 @@ def test_evaluate_writes_table_curves_report_and_figures(evaluated, checkout):
         "figures/mse_vs_is.png",
         "figures/window.gif",
         "Static / dynamic segmentation",
+        "## Motion",
+        "| model | moving soft-IoU 0.5 s | moving soft-IoU 1.0 s | moving soft-IoU 1.5 s |",
+        "The moving soft-IoU at 0.5, 1.0, 1.5 s is n/a: the windows predict 2 steps (0.2 s).",
+        "Flow EPE is n/a for the rows that forecast no motion of other road users",
+        "eval_by_horizon_motion.png",
     ):
         assert text in report, text
     assert "| model | baseline | result |" not in report  # the scatter plot says it
@@ -469,6 +504,7 @@ def test_evaluate_writes_table_curves_report_and_figures(evaluated, checkout):
     with Image.open(checkout / "reports/figures/window.gif") as animation:
         assert 2 <= animation.n_frames <= 7 and animation.size[0] > 2 * animation.size[1]
     assert (checkout / "plots/eval_by_horizon.png").stat().st_size > 1000
+    assert (checkout / "plots/eval_by_horizon_motion.png").stat().st_size > 1000
 
 
 # ----------------------------------------------------------------------------- a plug-in

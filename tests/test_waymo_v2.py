@@ -444,6 +444,10 @@ def test_preprocess_stage_on_waymo_layout_skips_and_reports_a_corrupt_segment(wo
     assert all(s["frames"] == 4 and s["dynamic_labels"] for s in manifest["segments"])
     grids = store.read_segment_grids(workdir / "data/grids" / manifest["segments"][0]["file"])
     assert grids.sgm.shape == (4, 128, 128) and grids.timestamps_us[0] == BASE_TIMESTAMP_US
+    # Tracked boxes: ground-truth motion on the cells they cover, none elsewhere.
+    assert store.store_has_motion_labels(manifest) and grids.motion_labels
+    off_objects = grids.flow.transpose(1, 0, 2, 3)[:, grids.object_id < 0]
+    assert (grids.object_id >= 0).any() and (off_objects == 0).all()
     assert metrics["segments"] == 2 and metrics["frames"] == 8
     (skipped,) = metrics["skipped_segments"]
     assert skipped["name"] == "seg_2" and "lidar_box/seg_2.parquet" in skipped["error"]

@@ -26,6 +26,9 @@ with ``vacated`` masses, the training windows' mean there
 (:meth:`dynocc.lit.predictor_data.SequenceDataset.vacated_footprint_masses`), instead of
 leaving them vacuous: the constant a compensated predictor with ``predictor.footprint:
 learned`` starts from, as a rule that learns nothing else.
+
+The kinds of :data:`OBJECT_BASELINES` also move the other road users at constant velocity
+(:mod:`dynocc.object_baselines`).
 """
 
 from __future__ import annotations
@@ -44,7 +47,17 @@ BASELINE_KINDS = (
     "ego_compensated_last_frame_border",
     "constant_velocity_last_frame_border_vacated",
     "ego_compensated_last_frame_border_vacated",
+    "constant_velocity_objects",
+    "constant_velocity_objects_labelled",
 )
+#: The kinds that also move other road users (:mod:`dynocc.object_baselines`), and where
+#: their objects come from: ``"predicted"``, the predicted dynamic masks
+#: (``constant_velocity_objects``); ``"labels"``, the labelled objects and their
+#: ground-truth flow (``constant_velocity_objects_labelled``).
+OBJECT_BASELINES = {
+    "constant_velocity_objects": "predicted",
+    "constant_velocity_objects_labelled": "labels",
+}
 #: Suffix of the baseline kinds that extend the last grid's border (``outside="border"``).
 BORDER_SUFFIX = "_border"
 #: Suffix of the kinds that also fill the vacated ego footprint with estimated masses.
@@ -53,11 +66,14 @@ VACATED_SUFFIX = "_vacated"
 
 def baseline_settings(kind: str) -> tuple[str, str, bool]:
     """``(motion, outside, vacated)`` of a baseline kind of :data:`BASELINE_KINDS`: the
-    function name (``"last_frame"``, ``"constant_velocity_last_frame"`` or
-    ``"ego_compensated_last_frame"``), the fill of unseen cells (``"vacuous"`` /
+    function name (``"last_frame"``, ``"constant_velocity_last_frame"``,
+    ``"ego_compensated_last_frame"`` or, for both kinds of :data:`OBJECT_BASELINES`,
+    ``"constant_velocity_objects"``), the fill of unseen cells (``"vacuous"`` /
     ``"border"``) and whether the vacated footprint takes estimated masses."""
     if kind not in BASELINE_KINDS:
         raise ValueError(f"kind must be one of {BASELINE_KINDS}, got {kind!r}")
+    if kind in OBJECT_BASELINES:
+        return "constant_velocity_objects", "border", True
     vacated = kind.endswith(VACATED_SUFFIX)
     kind = kind.removesuffix(VACATED_SUFFIX)
     outside = "border" if kind.endswith(BORDER_SUFFIX) else "vacuous"
@@ -120,6 +136,7 @@ def ego_compensated_last_frame(
     ego_mask: np.ndarray | None = None,
     outside: str = "vacuous",
     vacated: tuple[float, float] | None = None,
+    sources=None,
 ):
     """The last observed eOGM moved by the future ego motion into every future vehicle frame.
 
@@ -149,6 +166,11 @@ def ego_compensated_last_frame(
         vacated: ``(m_O, m_F)`` the last frame's ego cells take before the warp instead of
             vacuous ones (needs ``ego_mask``): what the cells the ego leaves become, e.g.
             the training windows' mean there. None (default): vacuous.
+        sources: optional ``(..., T - observed, 2, H, W)`` masses in the vehicle frame of
+            the last observed frame, one per future frame, warped instead of the last frame
+            (e.g. with other road users moved, :mod:`dynocc.object_baselines`); the ego
+            footprint's vacated masses and paste still come from the last frame's rule.
+            None (default): the last observed frame for every future frame.
 
     Returns ``(..., T - observed, 2, H, W)`` of the input's type and floating dtype (torch:
     the warp runs on CPU numpy, the result goes back to the input's device).
@@ -162,7 +184,15 @@ def ego_compensated_last_frame(
         if not array.is_floating_point() or array.element_size() < 4:
             array = array.float()
         out = ego_compensated_last_frame(
-            array.numpy(), _numpy(poses), observed, resolution_m, method, ego_mask, outside, vacated
+            array.numpy(),
+            _numpy(poses),
+            observed,
+            resolution_m,
+            method,
+            ego_mask,
+            outside,
+            vacated,
+            None if sources is None else _numpy(sources).astype(array.numpy().dtype),
         )
         return torch.from_numpy(out).to(device=masses.device, dtype=dtype)
     masses = np.asarray(masses)
@@ -170,12 +200,13 @@ def ego_compensated_last_frame(
     if masses.ndim == 5:
         if poses.shape[0] != masses.shape[0]:
             raise ValueError(f"poses {poses.shape} do not match a batch of {masses.shape[0]}")
+        per_window = [None] * len(masses) if sources is None else np.asarray(sources)
         return np.stack(
             [
                 ego_compensated_last_frame(
-                    m, p, observed, resolution_m, method, ego_mask, outside, vacated
+                    m, p, observed, resolution_m, method, ego_mask, outside, vacated, src
                 )
-                for m, p in zip(masses, poses)
+                for m, p, src in zip(masses, poses, per_window)
             ]
         )
     length, _, height, width = masses.shape
@@ -194,17 +225,34 @@ def ego_compensated_last_frame(
         ego_mask = np.asarray(ego_mask, dtype=bool)
         if ego_mask.shape != (height, width):
             raise ValueError(f"ego_mask must be ({height}, {width}), got {ego_mask.shape}")
-        source = last.astype(dtype, copy=True)
+
+    def prepared(grid: np.ndarray) -> np.ndarray:
+        if ego_mask is None:
+            return grid
+        grid = grid.astype(dtype, copy=True)
         if vacated is None:
-            source[:, ego_mask] = 0.0
+            grid[:, ego_mask] = 0.0
         else:
-            source[0, ego_mask], source[1, ego_mask] = m_o, m_f
+            grid[0, ego_mask], grid[1, ego_mask] = m_o, m_f
+        return grid
+
+    if sources is None:
+        source = prepared(last)
     else:
-        source = last
+        sources = np.asarray(sources)
+        if sources.shape != (length - observed, *last.shape):
+            raise ValueError(
+                f"sources must be ({length - observed}, {', '.join(map(str, last.shape))}), "
+                f"got {sources.shape}"
+            )
     out = np.empty((length - observed, *last.shape), dtype=dtype)
     for k, t in enumerate(range(observed, length)):
         warped = warp_masses(
-            source, relative_se2(poses[observed - 1], poses[t]), spec, method, outside
+            source if sources is None else prepared(sources[k]),
+            relative_se2(poses[observed - 1], poses[t]),
+            spec,
+            method,
+            outside,
         )
         if ego_mask is not None:
             warped[:, ego_mask] = last[:, ego_mask]
@@ -270,6 +318,7 @@ def _numpy(x):
 __all__ = [
     "BASELINE_KINDS",
     "BORDER_SUFFIX",
+    "OBJECT_BASELINES",
     "VACATED_SUFFIX",
     "baseline_settings",
     "check_vacated_masses",

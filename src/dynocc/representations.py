@@ -2,8 +2,9 @@
 
 Per frame: drop non-finite returns, remove the ground, drop returns above the height limit,
 ray-trace the sensor grid map (SGM; which returns free space is ``free_space``, see
-:func:`dynocc.grids.raytrace.sensor_grid_map_from_returns`), and mark the ground-truth
-dynamic cells. Per segment:
+:func:`dynocc.grids.raytrace.sensor_grid_map_from_returns`), mark the ground-truth
+dynamic cells and, for sources with labelled boxes, the ground-truth motion (backward flow
+and object ids, :mod:`dynocc.grids.motion`). Per segment:
 residual grid maps (RGM) for every configured offset and the evidential OGMs (recursive
 Dempster-Shafer filter from the segment's first frame, with ego-motion compensation).
 All grids follow the convention of :mod:`dynocc.grids`.
@@ -24,13 +25,14 @@ from dynocc.grids import FREE_SPACE_OPTIONS, Cell, GridSpec
 from dynocc.grids.evidential import evidential_ogms
 from dynocc.grids.ground import finite_rows, height_filter, remove_ground
 from dynocc.grids.labels import dynamic_cell_mask, frame_point_is_dynamic
+from dynocc.grids.motion import DEFAULT_FRAME_PERIOD_S, frame_motion_labels, no_motion_labels
 from dynocc.grids.raytrace import ego_footprint_mask, sensor_grid_map_from_returns
 from dynocc.grids.rgm import residual_grid_maps
 from dynocc.store.grids import SegmentGrids, masses_to_float16
 
 log = logging.getLogger(__name__)
 
-STEPS = ("ground", "sgm", "dynamic", "rgm", "eogm")
+STEPS = ("ground", "sgm", "dynamic", "motion", "rgm", "eogm")
 
 
 @dataclass
@@ -200,19 +202,28 @@ def free_space_comparison(
 
 
 def segment_representations(
-    segment: Segment, params: RepresentationParams
+    segment: Segment, params: RepresentationParams, motion_labels: bool | None = None
 ) -> tuple[SegmentGrids, SegmentStats]:
     """Every grid of ``segment`` (see :class:`SegmentGrids`) and its statistics.
+
+    ``motion_labels``: compute the ground-truth flow and object ids from the frames' boxes
+    (enlarged by ``box_enlarge_m``, as the dynamic mask); False stores them as unknown
+    (flow NaN, ids -1); None decides from the segment
+    (:func:`dynocc.data.sources.has_motion_labels`).
 
     Raises:
         FrameError: a frame with the wrong point shape, a missing or non-rigid pose, or a
             timestamp that does not increase; the message names segment and frame.
     """
+    if motion_labels is None:
+        from dynocc.data.sources import has_motion_labels
+
+        motion_labels = has_motion_labels(segment)
     spec = params.spec
     ego_mask = representation_ego_mask(params)
     half = spec.half_extent_m
     stats = SegmentStats()
-    sgms, masks, poses, timestamps = [], [], [], []
+    sgms, masks, poses, timestamps, flows, object_ids = [], [], [], [], [], []
     last_timestamp = None
     for index, previous, frame, following in _frames_with_neighbours(segment):
         _check_frame(frame, segment.name, index, last_timestamp)
@@ -251,6 +262,23 @@ def segment_representations(
         mask = dynamic_cell_mask(points, point_dynamic & keep, sgm, spec)
         stats.seconds["dynamic"] += time.perf_counter() - started
 
+        if motion_labels:
+            started = time.perf_counter()
+            # The first frame's boxes fall back to their velocity over the next frame period.
+            dt_s = None
+            if previous is None:
+                dt_s = (
+                    (following.timestamp_us - frame.timestamp_us) * 1e-6
+                    if following is not None
+                    else DEFAULT_FRAME_PERIOD_S
+                )
+            flow, object_id = frame_motion_labels(
+                frame, previous, spec, params.box_enlarge_m, dt_s=dt_s
+            )
+            flows.append(flow.astype(np.float16))
+            object_ids.append(object_id)
+            stats.seconds["motion"] += time.perf_counter() - started
+
         sgms.append(sgm)
         masks.append(mask)
         poses.append(frame.pose)
@@ -288,6 +316,10 @@ def segment_representations(
     stats.cells = {c.name.lower(): int(counts[c]) for c in Cell}
     mask_stack = np.stack(masks)
     stats.dynamic_cells = int(mask_stack.sum())
+    if motion_labels:
+        flow_stack, object_id_stack = np.stack(flows), np.stack(object_ids)
+    else:
+        flow_stack, object_id_stack = no_motion_labels(len(sgms), spec)
     grids = SegmentGrids(
         name=segment.name,
         timestamps_us=np.asarray(timestamps, np.int64),
@@ -299,5 +331,8 @@ def segment_representations(
         rgm_offsets=np.asarray(params.rgm_offsets, np.int64),
         rgm_valid=rgm_valid,
         resolution_m=float(spec.resolution_m),
+        flow=flow_stack,
+        object_id=object_id_stack,
+        motion_labels=bool(motion_labels),
     )
     return grids, stats

@@ -19,6 +19,12 @@ Items (one item = one window of ``T`` consecutive frames of one segment)
       (:func:`dynocc.lit.ego_frame.reference_footprints`), and ``fixed_valid (T, 1, H, W)``
       bool, the cells of that frame each frame's grid covers, less its footprint
       (:func:`dynocc.lit.ego_frame.reference_coverage`).
+    * With ``motion=True`` (evaluation), the stored ground truth of motion, cropped like the
+      rest: ``sgm (T, H, W)`` uint8 (``dynocc.grids.Cell``), ``flow (T, 2, H, W)`` float32
+      backward flow (dx, dy) in metres along each frame's vehicle x and y (0 off objects,
+      NaN where unknown), ``object_id (T, H, W)`` int32 (-1 for none), and
+      ``motion_labels``, a bool tensor of shape ``()``: whether the segment has them (see
+      :class:`dynocc.store.grids.SegmentGrids`).
 
 Windows start every ``stride`` frames (default 1 for ``train``, ``window`` for ``val`` /
 ``test``: non-overlapping evaluation windows, as the paper's metrics).
@@ -65,6 +71,7 @@ class SequenceDataset(Dataset):
             the window (``observed - 1``); None: do not.
         resolution_m: grid resolution of those warps, metres per cell.
         ego_x_m, ego_y_m: the ego footprint (vehicle frame, metres) of ``fixed_footprint``.
+        motion: add ``sgm``, ``flow``, ``object_id`` and ``motion_labels`` to every item.
     """
 
     def __init__(
@@ -84,6 +91,7 @@ class SequenceDataset(Dataset):
         resolution_m: float = 1.0 / 3.0,
         ego_x_m: tuple[float, float] = EGO_FOOTPRINT_X_M,
         ego_y_m: tuple[float, float] = EGO_FOOTPRINT_Y_M,
+        motion: bool = False,
     ):
         mask_source = mask_source or "none"  # None: the model reads no mask
         if mask_source not in MASK_SOURCES:
@@ -110,6 +118,7 @@ class SequenceDataset(Dataset):
         self.reference_frame = reference_frame
         self.resolution_m = float(resolution_m)
         self.ego_x_m, self.ego_y_m = tuple(ego_x_m), tuple(ego_y_m)
+        self.motion = bool(motion)
         self._vacated: dict[int, tuple[float, float]] = {}
         entries, self.files, self.names = split_segments(self.store_dir, split)
         index: list[tuple[int, int]] = []
@@ -126,9 +135,10 @@ class SequenceDataset(Dataset):
     def __len__(self) -> int:
         return len(self.index)
 
-    def _load_segment(self, segment: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """``(eogm (T, 2, H, W) float16, true mask (T, H, W) bool, input mask (T, H, W),
-        poses (T, 4, 4))``."""
+    def _load_segment(self, segment: int) -> dict[str, Any]:
+        """The arrays of one segment: ``eogm (T, 2, H, W)`` float16, ``true_mask (T, H, W)``
+        bool, the input ``mask (T, H, W)``, ``poses (T, 4, 4)``; with ``motion`` also
+        ``sgm``, ``flow`` (float16), ``object_id`` and ``motion_labels``."""
         grids = read_segment_grids(self.files[segment])
         true_mask = grids.dynamic_mask
         if self.mask_source == "gt":
@@ -137,7 +147,15 @@ class SequenceDataset(Dataset):
             mask = np.zeros_like(true_mask)
         else:
             mask = read_segment_masks(self.masks_dir, self.names[segment], true_mask.shape)
-        return grids.eogm, true_mask, mask, grids.poses
+        arrays = {"eogm": grids.eogm, "true_mask": true_mask, "mask": mask, "poses": grids.poses}
+        if self.motion:
+            arrays.update(
+                sgm=grids.sgm,
+                flow=grids.flow,
+                object_id=grids.object_id,
+                motion_labels=grids.motion_labels,
+            )
+        return arrays
 
     def _ego_mask(self, size: int) -> torch.Tensor:
         spec = GridSpec(size=size, resolution_m=self.resolution_m)
@@ -180,7 +198,10 @@ class SequenceDataset(Dataset):
         """Window ``index`` (see the class doc); ``crop=False``: the whole grid even with
         ``crop_cells`` set."""
         segment, start = self.index[index]
-        eogm, true_mask, mask, poses = self._segments[segment]
+        arrays = self._segments[segment]
+        eogm, true_mask, mask, poses = (
+            arrays[key] for key in ("eogm", "true_mask", "mask", "poses")
+        )
         frames = slice(start, start + self.window)
         rows = cols = slice(None)
         if self.crop_cells is not None and crop:
@@ -208,11 +229,20 @@ class SequenceDataset(Dataset):
                 self._ego_mask(eogm.shape[-1]),
             )
             window.update({f"fixed_{key}": value[0] for key, value in fixed.items()})
+        extra: dict[str, Any] = {}
+        if self.motion:
+            window["sgm"] = torch.from_numpy(np.ascontiguousarray(arrays["sgm"][frames]))
+            window["flow"] = torch.from_numpy(arrays["flow"][frames].astype(np.float32))
+            window["object_id"] = torch.from_numpy(
+                np.ascontiguousarray(arrays["object_id"][frames], dtype=np.int32)
+            )
+            extra["motion_labels"] = torch.tensor(bool(arrays["motion_labels"]))
         return {
             **{key: value[..., rows, cols].contiguous() for key, value in window.items()},
             "poses": window_poses,
             "segment": self.names[segment],
             "start": start,
+            **extra,
         }
 
 
@@ -223,6 +253,7 @@ class PredictorDataModule(SplitDataModule):
     only (evaluation uses whole grids of every non-overlapping window, or a seeded subset of
     ``max_eval_windows``); ``train_stride`` None gives 1 for train. ``reference_frame``:
     the ``fixed_*`` tensors of a compensated model (see :class:`SequenceDataset`).
+    ``motion``: every split's items also carry the motion ground truth (evaluation).
     """
 
     def __init__(
@@ -243,8 +274,10 @@ class PredictorDataModule(SplitDataModule):
         resolution_m: float = 1.0 / 3.0,
         ego_x_m: tuple[float, float] = EGO_FOOTPRINT_X_M,
         ego_y_m: tuple[float, float] = EGO_FOOTPRINT_Y_M,
+        motion: bool = False,
     ):
         super().__init__()
+        self.motion = bool(motion)
         self.ego_x_m, self.ego_y_m = tuple(ego_x_m), tuple(ego_y_m)
         self.train_crop_cells = train_crop_cells
         self.reference_frame = reference_frame
@@ -280,6 +313,7 @@ class PredictorDataModule(SplitDataModule):
                 resolution_m=self.resolution_m,
                 ego_x_m=self.ego_x_m,
                 ego_y_m=self.ego_y_m,
+                motion=self.motion,
             )
         return self.datasets[split]
 

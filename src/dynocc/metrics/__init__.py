@@ -1,8 +1,11 @@
 """Metrics of segmentation and occupancy prediction.
 
     prediction/       the occupancy prediction metrics as plug-ins, one file each (MSE,
-                      dynamic MSE, Image Similarity), found by the registry (kind
-                      ``"metric"``); :func:`prediction_metrics` lists them in table order
+                      dynamic MSE, Image Similarity and the motion metrics), found by the
+                      registry (kind ``"metric"``); :func:`prediction_metrics` lists them in
+                      table order
+    context.py        what the motion metrics read: true movers, a copy's ghost, observed
+                      cells, flows (:class:`MetricContext`, :func:`motion_context`)
     occupancy.py      their shared parts: occupancy probability, Image Similarity, standard
                       errors and summaries; see ``docs/method.md``, "Metrics"
     accumulator.py    the torchmetrics accumulator of every prediction metric over test windows
@@ -21,12 +24,15 @@ from typing import Any
 _HOMES = {
     "OccupancyPredictionMetrics": "accumulator",
     "MISSING_RULES": "similarity",
+    "MetricContext": "context",
+    "motion_context": "context",
     "mse_per_step": "prediction.mse",
     "dynamic_mse_per_step": "prediction.dynamic_mse",
     **{
         name: "prediction"
         for name in (
             "CellMeanMetric",
+            "ContextMetric",
             "PredictionMetric",
             "headline_fields",
             "metric_names",

@@ -16,6 +16,7 @@ import torch
 from torchmetrics import Metric
 from torchmetrics.utilities import dim_zero_cat
 
+from dynocc.metrics.context import MetricContext
 from dynocc.metrics.occupancy import occupancy_probability, summarize
 from dynocc.metrics.prediction import PredictionMetric, prediction_metrics
 
@@ -29,12 +30,15 @@ class OccupancyPredictionMetrics(Metric):
             configuration's ``evaluate.metrics``); None: every registered metric with its
             defaults.
 
-    ``update(pred_masses, target_masses, true_mask)``:
+    ``update(pred_masses, target_masses, true_mask, context=None)``:
         * ``pred_masses``, ``target_masses``: ``(B, S, 2, H, W)`` eOGM masses (m_O, m_F) of the
           S predicted frames of B sequences (any float dtype, any device);
-        * ``true_mask``: ``(B, S, H, W)`` (or ``(B, S, 1, H, W)``) ground-truth dynamic mask.
+        * ``true_mask``: ``(B, S, H, W)`` (or ``(B, S, 1, H, W)``) ground-truth dynamic mask;
+        * ``context``: the :class:`dynocc.metrics.context.MetricContext` of the same
+          windows and steps (:func:`dynocc.metrics.context.motion_context`), moved to the
+          inputs' device; None: the metrics that need it are NaN (not applicable).
         The occupancy probabilities and the mask are cast to float64 on the inputs' device,
-        then each metric's ``per_step`` gives its ``(B, S)`` values; each sequence of the
+        then each metric's ``evaluate`` gives its ``(B, S)`` values; each sequence of the
         batch is one sequence of the summary.
 
     ``compute()`` returns float64 tensors, for each metric ``name`` in :attr:`names`:
@@ -42,7 +46,9 @@ class OccupancyPredictionMetrics(Metric):
         * ``name + "_se"``: standard error over sequences of the per-sequence step means;
         * ``name + "_per_step"``: ``(S,)`` means over sequences, step 1 .. S;
         * ``name + "_se_per_step"``: ``(S,)`` standard errors over sequences;
-    plus ``"num_sequences"``. Standard errors are NaN with a single sequence (see
+    plus ``"num_sequences"``. NaN values (a metric not defined for a window and step) are
+    left out of the means and standard errors (:func:`dynocc.metrics.occupancy.summarize`);
+    a mean of no value is NaN. Standard errors are NaN with fewer than two sequences (see
     :func:`dynocc.metrics.occupancy.standard_error`). :meth:`per_sequence` gives the raw
     ``(N, S)`` values.
     """
@@ -72,7 +78,11 @@ class OccupancyPredictionMetrics(Metric):
         return tuple(m.name for m in self.prediction_metrics)
 
     def update(
-        self, pred_masses: torch.Tensor, target_masses: torch.Tensor, true_mask: torch.Tensor
+        self,
+        pred_masses: torch.Tensor,
+        target_masses: torch.Tensor,
+        true_mask: torch.Tensor,
+        context: MetricContext | None = None,
     ) -> None:
         if pred_masses.ndim != 5 or pred_masses.shape[2] != 2:
             raise ValueError(f"pred_masses must be (B, S, 2, H, W), got {tuple(pred_masses.shape)}")
@@ -88,8 +98,15 @@ class OccupancyPredictionMetrics(Metric):
         pred_p = occupancy_probability(pred_masses.detach().to(torch.float64))
         target_p = occupancy_probability(target_masses.detach().to(torch.float64))
         mask = true_mask.detach().to(device=pred_p.device, dtype=torch.float64)
+        if context is not None:
+            context = context.to(pred_p.device)
+            if tuple(context.moving.shape) != (batch, steps, height, width):
+                raise ValueError(
+                    f"context is {tuple(context.moving.shape)}, expected (B, S, H, W) = "
+                    f"{(batch, steps, height, width)}"
+                )
         for metric in self.prediction_metrics:
-            values = metric.per_step(pred_p, target_p, mask)
+            values = metric.evaluate(pred_p, target_p, mask, context)
             values = torch.as_tensor(values, dtype=torch.float64)
             if tuple(values.shape) != (batch, steps):
                 raise ValueError(

@@ -1,6 +1,7 @@
 """The top-level ``plots`` of ``dvc.yaml`` (what ``dvc plots show`` draws): one per-horizon
-curve per prediction metric, generated from the registry (:func:`prediction_metrics`), since
-DVC expands ``foreach`` in stages only and a plot must be written out one by one.
+curve per prediction metric that has one (``per_horizon``), generated from the registry
+(:func:`prediction_metrics`), since DVC expands ``foreach`` in stages only and a plot must be
+written out one by one.
 
     python -m dynocc.metrics.dvc_plots --write   rewrite the block in dvc.yaml (make params)
     python -m dynocc.metrics.dvc_plots --check   exit 1 when the block is not the generated one
@@ -21,19 +22,20 @@ from dynocc.metrics.prediction import prediction_metrics
 
 CURVES = "plots/eval_by_horizon.json"
 COMMENT = """\
-# Per-horizon curves of every model (`dvc plots show`), one per prediction metric: one line
-# per model, from the long table the evaluate stage writes (the `by_model` template colours
-# the lines by its `model` column, so the list of models lives only in params.yaml).
+# Per-horizon curves of every model (`dvc plots show`), one per prediction metric that has
+# one: one line per model, from the long table the evaluate stage writes (the `by_model`
+# template colours the lines by its `model` column, so the list of models lives only in
+# params.yaml).
 # Generated from the metric registry by `make params` (python -m dynocc.metrics.dvc_plots).
 """
 
 
 def plots_block(metrics=None) -> str:
-    """The YAML text of the top-level ``plots`` key (with its comment) for ``metrics``
-    (default: every registered one, in table order)."""
+    """The YAML text of the top-level ``plots`` key (with its comment) for the ``metrics``
+    with a per-horizon curve (default: every registered one, in table order)."""
     metrics = prediction_metrics() if metrics is None else metrics
     lines = [COMMENT.rstrip("\n"), "plots:"]
-    for metric in metrics:
+    for metric in (m for m in metrics if m.per_horizon):
         lines += [
             f"  - eval_{metric.name}_by_horizon:",
             "      template: by_model",

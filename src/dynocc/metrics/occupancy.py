@@ -147,17 +147,37 @@ def image_similarity_per_step(
 def standard_error(values, axis: int = 0) -> np.ndarray | float:
     """Standard error of the mean along ``axis``: ``std(ddof=1) / sqrt(n)``.
 
-    With ``n = 1`` (or 0) sample the standard error is undefined and NaN is returned (not 0,
-    which would claim a certain estimate); writers of JSON should map NaN to null. Returns a
-    float for 1-D input, else an array without ``axis``.
+    NaN values (not applicable) are left out: ``n`` counts the others, per position of the
+    remaining axes. With ``n = 1`` (or 0) sample the standard error is undefined and NaN is
+    returned (not 0, which would claim a certain estimate); writers of JSON should map NaN
+    to null. Returns a float for 1-D input, else an array without ``axis``.
     """
     values = np.asarray(to_numpy(values), np.float64)
-    n = values.shape[axis]
-    if n < 2:
+    if np.isnan(values).any():
+        result = _nan_standard_error(values, axis)
+    elif values.shape[axis] < 2:
         result = np.full(np.delete(values.shape, axis), np.nan) if values.ndim > 1 else np.nan
     else:
-        result = np.std(values, axis=axis, ddof=1) / np.sqrt(n)
+        result = np.std(values, axis=axis, ddof=1) / np.sqrt(values.shape[axis])
     return float(result) if np.ndim(result) == 0 else result
+
+
+def _nan_standard_error(values: np.ndarray, axis: int) -> np.ndarray:
+    """:func:`standard_error` over the finite (non-NaN) values only."""
+    present = ~np.isnan(values)
+    n = present.sum(axis=axis)
+    mean = _nan_mean(values, axis)
+    deviations = np.where(present, values - np.expand_dims(mean, axis), 0.0)
+    variance = (deviations**2).sum(axis=axis) / np.maximum(n - 1, 1)
+    return np.where(n >= 2, np.sqrt(variance) / np.sqrt(np.maximum(n, 1)), np.nan)
+
+
+def _nan_mean(values: np.ndarray, axis: int) -> np.ndarray:
+    """Mean over the non-NaN values along ``axis``; NaN where there is none (no warning)."""
+    present = ~np.isnan(values)
+    n = present.sum(axis=axis)
+    total = np.where(present, values, 0.0).sum(axis=axis)
+    return np.where(n > 0, total / np.maximum(n, 1), np.nan)
 
 
 def summarize(per_sequence) -> dict[str, Any]:
@@ -165,20 +185,32 @@ def summarize(per_sequence) -> dict[str, Any]:
 
     Args:
         per_sequence: ``(N, S)`` values of one metric, one row per sequence (window), one
-            column per prediction step.
+            column per prediction step; NaN where the metric does not apply.
 
     Returns a dict of:
-        ``mean``: float, the mean over sequences and steps (equal to the mean over
-            sequences of each sequence's mean over steps);
+        ``mean``: float, the mean over sequences of each sequence's mean over steps (equal
+            to the mean over sequences and steps when no value is NaN);
         ``se``: float, the standard error over sequences of the per-sequence step means;
         ``mean_per_step``, ``se_per_step``: ``(S,)`` float64 arrays, over sequences;
         ``n``: the number of sequences N.
-    Empty input (N = 0) gives NaN means; N = 1 gives NaN standard errors.
+    NaN values are left out: a sequence's mean is over its other steps, ``mean`` and ``se``
+    are over the sequences with a mean, each step's over the sequences with a value there,
+    and a mean of no value is NaN. Empty input (N = 0) gives NaN means; fewer than two
+    values give NaN standard errors. Without NaN the numbers are those of plain means.
     """
     values = np.asarray(to_numpy(per_sequence), np.float64)
     if values.ndim != 2:
         raise ValueError(f"per_sequence must be (N, S), got {values.shape}")
     n, steps = values.shape
+    if np.isnan(values).any():
+        sequence_means = _nan_mean(values, axis=1)
+        return {
+            "mean": float(_nan_mean(sequence_means, axis=0)),
+            "se": standard_error(sequence_means),
+            "mean_per_step": _nan_mean(values, axis=0),
+            "se_per_step": standard_error(values, axis=0),
+            "n": int(n),
+        }
     sequence_means = values.mean(axis=1) if steps else np.full(n, np.nan)
     return {
         "mean": float(sequence_means.mean()) if n else float("nan"),

@@ -1,9 +1,10 @@
 """What ``reports/results.md`` and the README's headline table show, from the results of
 the ``evaluate`` stage (:mod:`dynocc.stages.evaluate`, which runs the evaluation).
 
-    tables.py    the Markdown tables: the models' (``LABELS``), the paper's (``PAPER``), segmentation
-    figures.py   the per-horizon curves, the MSE-against-IS scatter plot, the qualitative
-                 figure and the window animation
+    tables.py    the Markdown tables: the models' (``LABELS``), the motion table, the paper's
+                 (``PAPER``), segmentation
+    figures.py   the per-horizon curves (occupancy and motion metrics), the MSE-against-IS
+                 scatter plot, the qualitative figure and the window animation
     results.py   ``render_report``: the whole ``reports/results.md`` page
     readme.py    the README's headline table (from ``metrics/headline.json``) and its CLI
 
@@ -22,9 +23,11 @@ _EXPORTS = {
     "PAPER": "tables",
     "paper_table": "tables",
     "prediction_table": "tables",
+    "motion_table": "tables",
     "segmentation_section": "tables",
     "FIGURE_NAME": "figures",
     "PLOT_NAME": "figures",
+    "MOTION_PLOT_NAME": "figures",
     "draw_figures": "figures",
     "render_report": "results",
     "README_BEGIN": "readme",

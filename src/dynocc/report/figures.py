@@ -4,13 +4,16 @@
 plots/eval_by_horizon.png            MSE, dynamic MSE and Image Similarity per step ahead,
                                      one row of panels per group (the paper's method, the
                                      other families, the baselines)
+plots/eval_by_horizon_motion.png     the motion metrics per step ahead (moving soft-IoU,
+                                     moving MSE, occupancy PR-AUC, flow EPE), grouped alike
 reports/figures/mse_vs_is.png        MSE against Image Similarity with standard errors, one
                                      panel per pose setting with its baselines
 reports/figures/qualitative.png      the test window with the most dynamic cells: observed
                                      frames, ground truth, the paper's method, the best other
                                      family and the best baseline, with their error maps
 reports/figures/window.gif           the same window over time: ground truth, the paper's
-                                     method and the best baseline side by side
+                                     method and the best baseline side by side, the true
+                                     moving cells outlined on every panel
 """
 
 from __future__ import annotations
@@ -21,6 +24,9 @@ from pathlib import Path
 from dynocc import io
 
 PLOT_NAME = "eval_by_horizon.png"
+MOTION_PLOT_NAME = "eval_by_horizon_motion.png"
+#: The motion metrics of the motion plot, in its column order (those in the curves).
+MOTION_PLOT_METRICS = ("moving_soft_iou", "moving_mse", "occupancy_auc", "flow_epe")
 SCATTER_NAME = "mse_vs_is.png"
 FIGURE_NAME = "qualitative.png"
 ANIMATION_NAME = "window.gif"
@@ -45,18 +51,23 @@ def draw_figures(
     families: dict[str, str] | None = None,
 ) -> dict[str, Path]:
     """Draw the figures of the module doc and return their paths ``{"curves", "scatter",
-    "qualitative", "animation"}``.
+    "qualitative", "animation"}``, and ``"motion_curves"`` when the curves hold a metric
+    of :data:`MOTION_PLOT_METRICS`.
 
     ``results``: row -> the ``metrics/eval.json`` entry; ``curves``: the rows of
     ``plots/eval_by_horizon.json``; ``examples``: row or ``"ground truth"`` -> masses of one
     test window (``(T, 2, H, W)`` for the truth, the ``observed`` frames first; ``(T -
-    observed, 2, H, W)`` for a row's prediction); ``families``: learned row -> its predictor
-    family (a row missing from it counts as another family)."""
+    observed, 2, H, W)`` for a row's prediction), and optionally ``"true moving"`` -> the
+    window's true moving cells ``(T, H, W)`` bool, outlined in the animation; ``families``:
+    learned row -> its predictor family (a row missing from it counts as another family).
+    The occupancy curves show the metrics of the ``occupancy`` group, the motion curves
+    those of :data:`MOTION_PLOT_METRICS`."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from dynocc.metrics import prediction_metrics
     from dynocc.report.results import pose_panels
     from dynocc.viz.curves import horizon_panels, mse_vs_is
     from dynocc.viz.rows import chosen_rows
@@ -68,10 +79,18 @@ def draw_figures(
         "qualitative": figure_dir / FIGURE_NAME,
         "animation": figure_dir / ANIMATION_NAME,
     }
-    metrics = [k for k in (curves[0] if curves else {}) if k not in CURVE_KEYS]
-    figure = horizon_panels(curves, list(results), families, metrics)
+    in_curves = [k for k in (curves[0] if curves else {}) if k not in CURVE_KEYS]
+    groups = {m.name: m.group for m in prediction_metrics()}
+    occupancy = [k for k in in_curves if groups.get(k, "occupancy") == "occupancy"]
+    figure = horizon_panels(curves, list(results), families, occupancy)
     io.save_figure(paths["curves"], figure)
     plt.close(figure)
+    motion = [k for k in MOTION_PLOT_METRICS if k in in_curves]
+    if motion:
+        paths["motion_curves"] = plots_dir / MOTION_PLOT_NAME
+        figure = horizon_panels(curves, list(results), families, motion, panel_width_in=3.0)
+        io.save_figure(paths["motion_curves"], figure)
+        plt.close(figure)
     figure = mse_vs_is(results, families, pose_panels(list(results)))
     io.save_figure(paths["scatter"], figure)
     plt.close(figure)
@@ -86,6 +105,7 @@ def draw_figures(
         examples,
         {r: shown[r] for r in ("paper", "learned", "baseline") if r in shown},
         observed,
+        moving=examples.get("true moving"),
     )
     return paths
 
@@ -210,16 +230,24 @@ def _row_label(axis, text: str) -> None:
 
 
 def write_window_animation(
-    path: Path, examples: dict, shown: dict[str, str], observed: int
+    path: Path, examples: dict, shown: dict[str, str], observed: int, moving=None
 ) -> None:
     """An animated GIF of one test window in the eOGM colours (red occupied, blue free,
     green unknown, with a legend): the ground truth and each row of ``shown`` (role of
-    :data:`ROLE_TITLES` -> row name) side by side. The ``observed`` frames are shown in every panel (the inputs), then each panel's
-    own frames of the predicted steps, titled with their time."""
+    :data:`ROLE_TITLES` -> row name) side by side. The ``observed`` frames are shown in
+    every panel (the inputs), then each panel's own frames of the predicted steps, titled
+    with their time. ``moving``: the window's true moving cells ``(T, H, W)`` bool; their
+    outline (:func:`dynocc.viz.grids.outline_rgb`) is drawn on every panel of each frame,
+    so a prediction is seen against where the movers truly are."""
     import matplotlib.pyplot as plt
     from matplotlib.animation import FuncAnimation, PillowWriter
+    from matplotlib.patches import Patch
 
-    from dynocc.viz.grids import eogm_legend_handles, eogm_rgb
+    from dynocc.viz.grids import OUTLINE_COLOUR, eogm_legend_handles, eogm_rgb, outline_rgb
+
+    def frame_rgb(grid, frame: int):
+        rgb = eogm_rgb(grid)
+        return rgb if moving is None else outline_rgb(rgb, moving[frame])
 
     truth = examples["ground truth"]
     panels = [("ground truth", None)] + [
@@ -231,11 +259,14 @@ def write_window_animation(
         axis.set_xticks([])
         axis.set_yticks([])
         axis.set_title(label, fontsize=8)
-        images.append(axis.imshow(eogm_rgb(truth[0]), interpolation="nearest"))
+        images.append(axis.imshow(frame_rgb(truth[0], 0), interpolation="nearest"))
     title = figure.suptitle("", fontsize=10)
-    figure.legend(
-        handles=eogm_legend_handles(), loc="lower center", ncol=3, fontsize=8, frameon=False
-    )
+    handles = eogm_legend_handles()
+    if moving is not None:
+        handles.append(
+            Patch(facecolor="0.3", edgecolor=OUTLINE_COLOUR, label="truly moving (outline)")
+        )
+    figure.legend(handles=handles, loc="lower center", ncol=len(handles), fontsize=8, frameon=False)
     figure.tight_layout(rect=(0, 0.08, 1, 0.9))
 
     def draw(frame: int) -> list:
@@ -245,7 +276,7 @@ def write_window_animation(
                 grid = truth[frame]
             else:
                 grid = examples[name][frame - observed]
-            image.set_data(eogm_rgb(grid))
+            image.set_data(frame_rgb(grid, frame))
         title.set_text(
             f"observed, t{0.1 * ahead:+.1f} s"
             if frame < observed

@@ -36,6 +36,14 @@ def metric_columns() -> dict[str, tuple[str, float, int]]:
     }
 
 
+def higher_is_better_metrics() -> set[str]:
+    """The short names of the registered metrics for which higher is better (the soft-IoUs,
+    the PR-AUC), so the block says which of its columns read the other way."""
+    from dynocc.metrics.prediction import prediction_metrics
+
+    return {(m.short_name or m.name) for m in prediction_metrics() if m.higher_is_better}
+
+
 def _format(value: float, scale: float, digits: int) -> str:
     return f"{value * scale:.{digits}f}"
 
@@ -101,8 +109,10 @@ def headline_block(
     body = "\n".join(lines)
     if scalars:
         body += "\n\n" + " ".join(scalars)
+    higher = [columns.get(m, (m, 1.0, 4))[0] for m in metrics if m in higher_is_better_metrics()]
+    better = "lower is better" + (f"; higher for {', '.join(higher)}" if higher else "")
     body += (
-        "\n\nMeans over the test windows of the demo (lower is better). Every row with its"
+        f"\n\nMeans over the test windows of the demo ({better}). Every row with its"
         f" standard error, the other models and the segmentation tables: [{report}]({report})."
     )
     return body

@@ -11,7 +11,14 @@ from omegaconf import DictConfig
 
 from dynocc.baselines import BASELINE_KINDS
 from dynocc.metrics import prediction_metrics
-from dynocc.report.tables import _read_json, paper_table, prediction_table, segmentation_section
+from dynocc.report.tables import (
+    MOTION_FORECASTS,
+    _read_json,
+    motion_table,
+    paper_table,
+    prediction_table,
+    segmentation_section,
+)
 
 # Which baselines a learned row is compared with: those that use the same pose information
 # (a compensated row: with unseen cells vacuous, with the border extended as its own output
@@ -37,6 +44,14 @@ def fair_baselines(name: str) -> tuple[str, ...]:
     return next(b for suffix, b in FAIR_BASELINES.items() if name.endswith(suffix))
 
 
+#: The baselines of each scatter panel: :data:`FAIR_BASELINES`, and beside the
+#: constant-velocity ones the baselines that also move other road users (with the same
+#: extrapolated ego poses; not in the comparison sentence, which is about ego motion).
+PANEL_BASELINES = {
+    **FAIR_BASELINES,
+    "_ego": FAIR_BASELINES["_ego"] + MOTION_FORECASTS,
+}
+
 #: The scatter plot's panels: one per pose setting (a suffix of :data:`FAIR_BASELINES`).
 POSE_PANEL_TITLES = {
     "": "implicit (no pose)",
@@ -48,8 +63,9 @@ POSE_PANEL_TITLES = {
 def pose_panels(names: list[str]) -> dict[str, list[str]]:
     """The rows of ``names`` by pose information, one panel of the MSE-against-IS plot
     each (:data:`POSE_PANEL_TITLES`): the learned rows of a setting with the baselines they
-    are compared with (:func:`fair_baselines`); the baselines of no setting go last, under
-    ``"other baselines"``. Every row is in exactly one panel; empty panels are left out."""
+    are compared with (:func:`fair_baselines`, and the object baselines of
+    :data:`PANEL_BASELINES`); the baselines of no setting go last, under ``"other
+    baselines"``. Every row is in exactly one panel; empty panels are left out."""
     panels: dict[str, list[str]] = {title: [] for title in POSE_PANEL_TITLES.values()}
     placed = set()
     for suffix, title in POSE_PANEL_TITLES.items():
@@ -59,7 +75,7 @@ def pose_panels(names: list[str]) -> dict[str, list[str]]:
             if n not in BASELINE_KINDS
             and next(s for s in FAIR_BASELINES if n.endswith(s)) == suffix
         ]
-        panels[title] = learned + [n for n in FAIR_BASELINES[suffix] if n in names]
+        panels[title] = learned + [n for n in PANEL_BASELINES[suffix] if n in names]
         placed.update(panels[title])
     panels["other baselines"] = [n for n in names if n not in placed]
     return {title: rows for title, rows in panels.items() if rows}
@@ -106,6 +122,35 @@ def comparison_lines(results: dict) -> list[str]:
     return lines
 
 
+def motion_lines(results: dict) -> list[str]:
+    """Where every row stands by its mean moving soft-IoU (higher is better; rows without
+    one are left out): the rows best first with their means, the learned rows marked, and
+    the labelled object baseline against the constant-velocity ego copy."""
+    scored = [n for n, r in results.items() if r.get("moving_soft_iou") is not None]
+    if not scored:
+        return []
+    order = sorted(scored, key=lambda n: -results[n]["moving_soft_iou"])
+    cells = ", ".join(
+        f"{'**' + n + '**' if n not in BASELINE_KINDS else n} {results[n]['moving_soft_iou']:.3f}"
+        for n in order
+    )
+    lines = [
+        f"Rows by mean moving soft-IoU (best first; learned rows in bold): {cells}.",
+        "",
+    ]
+    labelled, copy = MOTION_FORECASTS[1], "constant_velocity_last_frame"
+    if all(results.get(n, {}).get("moving_soft_iou_1s") is not None for n in (labelled, copy)):
+        a, b = results[labelled]["moving_soft_iou_1s"], results[copy]["moving_soft_iou_1s"]
+        lines += [
+            f"At 1.0 s the labelled objects moved at their velocity reach a moving soft-IoU of "
+            f"{a:.3f}, the last frame moved by the ego motion alone {b:.3f} "
+            f"({'higher' if a > b else 'not higher'}: "
+            + ("the metric sees the motion)." if a > b else "the metric does not see it here)."),
+            "",
+        ]
+    return lines
+
+
 def _count(chosen: list[str], of: list[str]) -> str:
     """``chosen`` of ``of`` in words: "all 3 have", "none has", "2 (a, b) have" or, when
     more than half are chosen, "5 (all but c) have"."""
@@ -120,10 +165,21 @@ def _count(chosen: list[str], of: list[str]) -> str:
 
 
 def render_report(
-    cfg: DictConfig, results: dict, figures: dict[str, Path], report_dir: Path, inputs: Path
+    cfg: DictConfig,
+    results: dict,
+    figures: dict[str, Path],
+    report_dir: Path,
+    inputs: Path,
+    curves: list[dict] | None = None,
+    motion_labels: bool = True,
+    skipped: tuple[str, ...] | list[str] = (),
 ) -> str:
     """``reports/results.md``: the tables and figures of one evaluation run; the other
-    stages' metrics (training times, segmentation) are read under ``inputs``."""
+    stages' metrics (training times, segmentation) are read under ``inputs``.
+
+    ``curves``: the rows of ``plots/eval_by_horizon.json`` (the motion table's per-step
+    columns); ``motion_labels``: whether the store has motion labels (else the motion
+    section says why flow EPE is n/a); ``skipped``: the baselines not run for want of them."""
     import os
 
     def rel(path: Path) -> str:
@@ -149,7 +205,9 @@ def render_report(
         "",
         "## Occupancy prediction",
         "",
-        prediction_table(results),
+        prediction_table(
+            results, [m for m in prediction_metrics(cfg.evaluate.metrics) if m.group == "occupancy"]
+        ),
         "",
     ]
     if seconds:
@@ -197,10 +255,29 @@ def render_report(
         f"![qualitative]({rel(figures['qualitative'])})",
         "",
         "One test window over time (left to right: the ground truth, the paper's method and "
-        "the baseline with the lowest MSE; the observed frames first):",
+        "the baseline with the lowest MSE; the observed frames first; the truly moving cells "
+        "outlined in yellow on every panel):",
         "",
         f"![test window]({rel(figures['animation'])})",
         "",
+        "## Motion",
+        "",
+        "How the forecasts move other road users, per predicted frame k: the soft-IoU "
+        "Σ p·y / (Σ p + Σ y − Σ p·y) of the occupancy probability p with the truly moving "
+        "cells, over those cells and the last observed frame's moving cells carried into "
+        "frame k by the ego motion alone (where a copy leaves its ghost); the MSE over the "
+        "same cells; the PR-AUC of p against the occupied cells the target frame observed; "
+        "the end-point error of the forecast flow on the truly moving cells (metres). "
+        "Higher is better for the soft-IoU and the AUC, lower for the others; definitions "
+        "in the manual's method page, Metrics.",
+        "",
+        motion_table(results, curves, motion_labels, cfg.data.source, skipped),
+        "",
+        *motion_lines(results),
+    ]
+    if "motion_curves" in figures:
+        lines += [f"![per-horizon motion curves]({rel(figures['motion_curves'])})", ""]
+    lines += [
         "## Static / dynamic segmentation",
         "",
         segmentation_section(inputs / cfg.paths.metrics),

@@ -8,6 +8,12 @@ it was trained with (recorded in its checkpoint); a model that reads no mask, an
 baseline, gets none. A model trained with ``ego_motion: compensated`` is evaluated twice
 without retraining: with constant-velocity future poses as ``<name>`` and with the recorded
 ones as ``<name>_planned``. ``evaluate.models`` defaults to every entry of ``predictors``.
+The windows carry the store's motion labels (``sgm``, ``flow``, ``object_id``,
+``motion_labels``; :class:`dynocc.lit.predictor_data.SequenceDataset` with ``motion=True``),
+from which the motion metrics are computed. ``constant_velocity_objects`` moves the objects
+of the predicted masks, so it reads the ``predicted`` masks; ``constant_velocity_objects_labelled``
+moves the labelled objects and is skipped (logged, and said in the report) when the store
+has no motion labels (:func:`dynocc.store.grids.store_has_motion_labels`).
 Every registered prediction metric is computed (:func:`dynocc.metrics.prediction_metrics`,
 in its order: ``mse``, ``dynamic_mse``, ``image_similarity``, then any plug-in), with the
 options of ``evaluate.metrics`` (e.g. the Image Similarity's ``missing_rule``, default
@@ -15,16 +21,21 @@ options of ``evaluate.metrics`` (e.g. the Image Similarity's ``missing_rule``, d
 
     metrics/eval.json              model -> params_m, then <metric>, <metric>_se for each
                                    metric (mse, mse_se, dynamic_mse, dynamic_mse_se,
-                                   image_similarity, image_similarity_se), latency_ms,
-                                   test_windows
+                                   image_similarity, image_similarity_se, then the motion
+                                   metrics moving_soft_iou, moving_soft_iou_1s, moving_mse,
+                                   occupancy_auc, occupancy_soft_iou, flow_epe; null where a
+                                   metric does not apply), latency_ms, test_windows
     metrics/headline.json          the few numbers of ``evaluate.headline`` ({metric:
                                    {column: value}}) and the segmenter's test dynamic IoU
                                    (``seg_iou_dyn``): what ``dvc exp show`` keeps
-    plots/eval_by_horizon.json     rows: model, step, seconds and each metric
+    plots/eval_by_horizon.json     rows: model, step, seconds and each metric with a value
+                                   per step (``per_horizon``; not moving_soft_iou_1s)
     plots/eval_by_horizon/<metric>.json   the same per metric, one column per model (DVC plots)
-    plots/eval_by_horizon.png      the curves
-    reports/results.md             the paper-style table beside the paper's, segmentation
-                                   IoU, the RGM ablation, curves and qualitative figures
+    plots/eval_by_horizon.png      the curves of the occupancy metrics
+    plots/eval_by_horizon_motion.png   the curves of the motion metrics
+    reports/results.md             the paper-style table beside the paper's, the motion
+                                   table, segmentation IoU, the RGM ablation, curves and
+                                   qualitative figures
     reports/figures/*.png          the figures the report shows
 
 ``latency_ms``: mean wall time of one 15-step prediction of one window (batch 1,
@@ -50,7 +61,7 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 
 from dynocc import io
-from dynocc.baselines import BASELINE_KINDS, baseline_settings
+from dynocc.baselines import BASELINE_KINDS, OBJECT_BASELINES, baseline_settings
 from dynocc.config import validate_config
 from dynocc.config.sections_models import headline_metrics
 from dynocc.ego_motion import PLANNED_SUFFIX
@@ -66,6 +77,7 @@ from dynocc.mlflow_runs import SweepContext
 from dynocc.report import draw_figures, render_report
 from dynocc.stages import make_trainer, tracked_run
 from dynocc.stages.train_predictor import check_inputs, predictor_datamodule
+from dynocc.store.grids import read_manifest, store_has_motion_labels
 
 log = logging.getLogger(__name__)
 
@@ -84,6 +96,7 @@ def _datamodule(
         require_dynamic=False,
         max_eval_windows=ev.max_test_windows,
         seed=cfg.seed,
+        motion=True,
     )
 
 
@@ -187,7 +200,9 @@ def check_headline(spec: dict, rows: set[str]) -> None:
 
 def headline(spec: dict, results: dict, segmenter_metrics: Path) -> dict:
     """``metrics/headline.json`` from ``evaluate.headline`` ({metric short name: {column:
-    row of results}}) and the results rows; a row this run did not evaluate is left out.
+    row of results}}) and the results rows; a row this run did not evaluate, or whose value
+    is null (a metric that does not apply, e.g. the moving soft-IoU at 1 s of windows that
+    predict less than 1 s), is left out.
     ``seg_iou_dyn`` is the segmenter's test dynamic IoU (occupied cells) when its metrics
     file exists."""
     out: dict = {}
@@ -195,7 +210,9 @@ def headline(spec: dict, results: dict, segmenter_metrics: Path) -> dict:
     for short, columns in spec.items():
         field_name = fields[short]
         values = {
-            column: results[row][field_name] for column, row in columns.items() if row in results
+            column: results[row][field_name]
+            for column, row in columns.items()
+            if row in results and results[row].get(field_name) is not None
         }
         if values:
             out[short] = values
@@ -204,6 +221,18 @@ def headline(spec: dict, results: dict, segmenter_metrics: Path) -> dict:
     except (OSError, ValueError, KeyError, TypeError):
         pass
     return out
+
+
+#: The baseline that needs the store's motion labels (labelled boxes and their flow).
+LABELLED_BASELINE = "constant_velocity_objects_labelled"
+
+
+def runnable_baselines(baselines, motion_labels: bool) -> tuple[list[str], list[str]]:
+    """``(run, skipped)``: the baselines of ``baselines`` in their order, without the
+    labelled object baseline when the store has no motion labels (``motion_labels``
+    False), which goes to ``skipped``."""
+    skipped = [b for b in baselines if b == LABELLED_BASELINE and not motion_labels]
+    return [b for b in baselines if b not in skipped], skipped
 
 
 def _most_dynamic_window(datamodule: PredictorDataModule, observed: int) -> int:
@@ -220,7 +249,8 @@ def run(
     ev, pred = cfg.evaluate, cfg.predictor
     check_headline(ev.headline, headline_rows(cfg))
     metric_options = OmegaConf.to_container(ev.metrics, resolve=True)
-    metric_names = [m.name for m in prediction_metrics(metric_options)]
+    # the metrics with a value per step ahead (the curves; not moving_soft_iou_1s)
+    metric_names = [m.name for m in prediction_metrics(metric_options) if m.per_horizon]
     torch.manual_seed(cfg.seed)
     observed = pred.observed
     steps = pred.window - observed
@@ -246,6 +276,15 @@ def run(
     example_index = _most_dynamic_window(reference, observed)
     example = _first_item(reference, example_index)
     examples["ground truth"] = example["masses"][0].numpy()
+    examples["true moving"] = example["true_mask"][0][:, 0].numpy() > 0.5  # (T, H, W)
+    motion_labels = store_has_motion_labels(read_manifest(Path(ev.store_dir) / "manifest.json"))
+    baselines, skipped = runnable_baselines(ev.baselines, motion_labels)
+    for name in skipped:
+        log.info(
+            "evaluate: %s skipped: the store %s has no motion labels (labelled boxes)",
+            name,
+            ev.store_dir,
+        )
 
     # (name, module, mask source, parameters, future pose source of a compensated model)
     entries: list[tuple[str, ForecastModule, str | None, int, str | None]] = []
@@ -261,7 +300,7 @@ def run(
         else:
             entries.append((name, module, mask_source, module.parameter_count, None))
     vacated = None
-    for name in ev.baselines:
+    for name in baselines:
         if baseline_settings(name)[2] and vacated is None:
             vacated = vacated_baseline_masses(cfg)
         module = BaselineModule(
@@ -271,8 +310,12 @@ def run(
             ego_x_m=tuple(cfg.grid.ego_footprint_x_m),
             ego_y_m=tuple(cfg.grid.ego_footprint_y_m),
             vacated_masses=vacated if baseline_settings(name)[2] else None,
+            # the cells a moving object leaves: a free cell's masses
+            free_masses=(0.0, float(cfg.preprocess.free_mass))
+            if name in OBJECT_BASELINES
+            else None,
         )
-        entries.append((name, module, None, 0, None))
+        entries.append((name, module, module.mask_source, 0, None))
     if vacated is not None:
         for name, module, *_ in entries:
             if isinstance(module, PredictorModule):
@@ -334,7 +377,10 @@ def run(
             plots_dir, report.parent / "figures", results, curves, examples, observed, families
         )
         # The other stages' metrics are inputs: read from the checkout.
-        io.write_text(report, render_report(cfg, results, figures, report.parent, Path(".")))
+        page = render_report(
+            cfg, results, figures, report.parent, Path("."), curves, motion_labels, skipped
+        )
+        io.write_text(report, page)
         for path in (metrics_path, plots_dir / "eval_by_horizon.json", report):
             tracker.log_artifact(path)
         for path in figures.values():

@@ -32,7 +32,12 @@ from omegaconf import DictConfig, OmegaConf
 from dynocc import io
 from dynocc.config import validate_config
 from dynocc.data.frame import Segment
-from dynocc.data.sources import has_dynamic_labels, open_segments, source_fingerprint
+from dynocc.data.sources import (
+    has_dynamic_labels,
+    has_motion_labels,
+    open_segments,
+    source_fingerprint,
+)
 from dynocc.errors import FrameError, SourceError
 from dynocc.grids import GridSpec
 from dynocc.mlflow_runs import SweepContext
@@ -72,9 +77,14 @@ def representation_params(cfg: DictConfig) -> RepresentationParams:
 
 def store_identity(cfg: DictConfig) -> dict:
     """What makes a grid store, as JSON values: the source, its reader's options (real
-    data) and the representation parameters. ``preprocess`` records it in the manifest and
+    data), the representation parameters and the store's layout
+    (:data:`dynocc.store.grids.STORE_FORMAT`). ``preprocess`` records it in the manifest and
     every stage that reads the store checks it (:func:`dynocc.store.grids.check_store`)."""
-    identity: dict = {"source": cfg.data.source, "params": asdict(representation_params(cfg))}
+    identity: dict = {
+        "source": cfg.data.source,
+        "params": asdict(representation_params(cfg)),
+        "format": store.STORE_FORMAT,
+    }
     # real data: the reader's options (lidars, returns, ...) shape the frames; the
     # simulator's segments carry their own fingerprint instead
     options = cfg.data.get(cfg.data.source) if cfg.data.source != "sim" else None
@@ -98,7 +108,9 @@ def _process_one(
     numba.set_num_threads(1)
     started = time.perf_counter()
     try:
-        grids, stats = segment_representations(segment, params)
+        grids, stats = segment_representations(
+            segment, params, motion_labels=has_motion_labels(segment)
+        )
     except (FrameError, SourceError) as error:
         return {"name": segment.name, "error": str(error)}
     stats_dict = asdict(stats)
@@ -166,6 +178,7 @@ def run(
                 "frames": s.num_frames,
                 "split": splits[s.name],
                 "dynamic_labels": has_dynamic_labels(s),
+                "motion_labels": has_motion_labels(s),
             }
             for s in good
         ]

@@ -1,7 +1,9 @@
 """Preprocessed segments: one compressed ``.npz`` of grids per segment, plus a manifest.
 
 Per segment (T frames, H x W grid, K residual offsets), see :class:`SegmentGrids`.
-The manifest (``manifest.json``) lists every segment with its file, frame count and split.
+The manifest (``manifest.json``) lists every segment with its file, frame count, split and
+whether it has dynamic and motion labels. :data:`STORE_FORMAT` is part of the store's
+identity: a store of another format is refused (re-run preprocess).
 Writes are atomic (temp file, then rename): a segment file that exists is complete.
 """
 
@@ -18,6 +20,9 @@ from dynocc import io
 from dynocc.errors import StoreError
 
 SPLITS = ("train", "val", "test")
+# The layout of a segment file; preprocess records it in the manifest's ``made_with``.
+# 2: ``flow``, ``object_id`` and ``motion_labels``.
+STORE_FORMAT = 2
 
 
 @dataclass
@@ -35,6 +40,16 @@ class SegmentGrids:
         rgm_offsets: ``(K,)`` int64 offsets in frames.
         rgm_valid: ``(T, K)`` bool, False where frame t has fewer than k predecessors.
         resolution_m: grid resolution, metres.
+        flow: ``(T, 2, H, W)`` float16 backward flow (dx, dy) of labelled objects, metres,
+            along frame t's vehicle x and y: from where a cell's point of its object is at t
+            to where it was at t - 1, ego motion removed (:mod:`dynocc.grids.motion`); 0 on
+            cells of no object, NaN where unknown (all NaN without ``motion_labels``).
+        object_id: ``(T, H, W)`` int32 id of the labelled object owning each cell (its
+            track id, :func:`dynocc.grids.motion.object_ids`), -1 for none.
+        motion_labels: whether ``flow`` and ``object_id`` come from labelled boxes (False
+            for sources without them: flow all NaN, ids all -1).
+
+    ``flow`` / ``object_id`` left None are filled as for a source without boxes.
     """
 
     name: str
@@ -47,6 +62,17 @@ class SegmentGrids:
     rgm_offsets: np.ndarray
     rgm_valid: np.ndarray
     resolution_m: float
+    flow: np.ndarray | None = None
+    object_id: np.ndarray | None = None
+    motion_labels: bool = False
+
+    def __post_init__(self) -> None:
+        frames, height, width = np.shape(self.sgm)
+        if self.flow is None:
+            self.flow = np.full((frames, 2, height, width), np.nan, np.float16)
+        if self.object_id is None:
+            self.object_id = np.full((frames, height, width), -1, np.int32)
+        self.motion_labels = bool(self.motion_labels)
 
     @property
     def num_frames(self) -> int:
@@ -90,6 +116,7 @@ def read_segment_grids(path: Path | str) -> SegmentGrids:
     )
     values["name"] = str(values["name"])
     values["resolution_m"] = float(values["resolution_m"])
+    values["motion_labels"] = bool(values["motion_labels"])
     return SegmentGrids(**values)
 
 
@@ -152,6 +179,13 @@ def write_manifest(path: Path | str, entries: list[dict], extra: dict | None = N
     manifest = {**(extra or {}), "segments": entries}
     manifest["splits"] = {s: [e["name"] for e in entries if e["split"] == s] for s in SPLITS}
     io.write_json(path, manifest)
+
+
+def store_has_motion_labels(manifest: dict) -> bool:
+    """True when every segment of the store's ``manifest`` has motion labels (ground-truth
+    flow and object ids from labelled boxes); False for an empty store or an older one."""
+    segments = manifest.get("segments") or []
+    return bool(segments) and all(bool(e.get("motion_labels", False)) for e in segments)
 
 
 def _flatten(value: Any, prefix: str = "") -> dict[str, Any]:

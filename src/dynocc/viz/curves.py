@@ -24,14 +24,22 @@ def metric_title(metric) -> str:
     return f"{metric.label} (log scale)"
 
 
-def horizon_panels(curves: list[dict], names: list[str], families: dict[str, str], metrics):
+def horizon_panels(
+    curves: list[dict],
+    names: list[str],
+    families: dict[str, str],
+    metrics,
+    panel_width_in: float = 3.5,
+):
     """Per-horizon curves as small panels: one row per group of :func:`row_groups` (the
     paper's method, the other families, the baselines), one column per metric of
     ``metrics`` (y shared down a column), and one legend per row outside the axes. The
-    best baseline by mean MSE is a wide light grey reference line in the learned rows.
+    best baseline by mean MSE is a wide light grey reference line in the learned rows. A
+    panel whose rows have no value of its metric (all null: it does not apply) says n/a.
 
     ``curves``: rows of ``model``, ``seconds`` (ahead of the last observed frame) and each
-    metric, as ``plots/eval_by_horizon.json``; ``names``: the rows to draw, in order."""
+    metric, as ``plots/eval_by_horizon.json``; ``names``: the rows to draw, in order;
+    ``panel_width_in``: the width of one panel, inches (narrower for more metrics)."""
     groups = row_groups(names, families)
     styles = row_styles(names, families)
     by_name = {n: [r for r in curves if r["model"] == n] for n in names}
@@ -44,7 +52,7 @@ def horizon_panels(curves: list[dict], names: list[str], families: dict[str, str
     figure, axes = plt.subplots(
         len(groups),
         len(metrics),
-        figsize=(3.5 * len(metrics) + 2.9, 2.5 * len(groups) + 0.5),
+        figsize=(panel_width_in * len(metrics) + 2.9, 2.5 * len(groups) + 0.5),
         sharex=True,
         sharey="col",
         squeeze=False,
@@ -55,9 +63,10 @@ def horizon_panels(curves: list[dict], names: list[str], families: dict[str, str
             axis = axes[r][c]
             if reference is not None and group != "baselines":
                 _plot(axis, by_name[reference], metric, color="0.8", linewidth=4, zorder=1)
+            drawn = False
             for name in rows:
                 style = styles[name]
-                _plot(
+                drawn |= _plot(
                     axis,
                     by_name[name],
                     metric,
@@ -65,6 +74,17 @@ def horizon_panels(curves: list[dict], names: list[str], families: dict[str, str
                     linestyle=style.linestyle,
                     linewidth=1.6,
                     zorder=2,
+                )
+            if not drawn:  # every value of the group is null: the metric does not apply
+                axis.text(
+                    0.5,
+                    0.5,
+                    "n/a for these rows",
+                    transform=axis.transAxes,
+                    ha="center",
+                    va="center",
+                    fontsize=9,
+                    color="0.4",
                 )
             spec = specs.get(metric)
             if spec is not None and spec.log_scale:  # e.g. IS: missing-class penalties (H + W)
@@ -96,7 +116,8 @@ def horizon_panels(curves: list[dict], names: list[str], families: dict[str, str
         "Means over the test windows per step ahead. Colour: the model; line: solid implicit, "
         "dashed ego compensated with constant-velocity poses, dotted with recorded poses\n"
         "(baselines: grey by motion; solid unseen cells unknown, dashed border extended, "
-        "dotted vacated footprint filled)",
+        "dotted vacated footprint filled; dash-dot other road users moved, from the predicted "
+        "masks or, dash-dot-dot, the labels)",
         fontsize=8.5,
     )
     return figure
@@ -215,10 +236,12 @@ def _mean(values) -> float | None:
     return sum(finite) / len(finite) if finite else None
 
 
-def _plot(axis, rows: list[dict], metric: str, **kwargs) -> None:
+def _plot(axis, rows: list[dict], metric: str, **kwargs) -> bool:
+    """Draw the non-null points of ``metric``; whether there was one."""
     points = [(r["seconds"], r[metric]) for r in rows if r.get(metric) is not None]
     if points:
         axis.plot(*zip(*points), **kwargs)
+    return bool(points)
 
 
 def _handle(style, label: str) -> Line2D:

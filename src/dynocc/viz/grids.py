@@ -70,6 +70,33 @@ def occupancy_error(predicted: np.ndarray, truth: np.ndarray) -> np.ndarray:
     return np.abs(p - p_truth)
 
 
+#: The outline colour of :func:`outline_rgb` (yellow: apart from the eOGM's red, green, blue).
+OUTLINE_COLOUR = (1.0, 1.0, 0.0)
+
+
+def mask_boundary(mask: np.ndarray) -> np.ndarray:
+    """The boundary cells ``(H, W)`` bool of a ``(H, W)`` mask: the cells of ``mask`` with
+    a 4-neighbour outside it (off the grid counts as outside), i.e. ``mask & ~erosion(mask)``
+    with the 4-connected cross."""
+    mask = np.asarray(mask, bool)
+    inner = np.pad(mask, 1, constant_values=False)
+    eroded = (
+        inner[1:-1, 1:-1] & inner[:-2, 1:-1] & inner[2:, 1:-1] & inner[1:-1, :-2] & inner[1:-1, 2:]
+    )
+    return mask & ~eroded
+
+
+def outline_rgb(
+    rgb: np.ndarray, mask: np.ndarray, colour: tuple[float, float, float] = OUTLINE_COLOUR
+) -> np.ndarray:
+    """``(H, W, 3)`` RGB with the boundary cells of ``mask`` (``(H, W)`` bool,
+    :func:`mask_boundary`) painted ``colour``; the cells inside and outside keep their
+    colour. A new array; ``rgb`` is unchanged."""
+    out = np.array(rgb, dtype=np.float64 if rgb.dtype.kind != "f" else rgb.dtype, copy=True)
+    out[mask_boundary(mask)] = colour
+    return out
+
+
 def mask_rgb(mask: np.ndarray) -> np.ndarray:
     return np.where(mask[..., None], np.array(MASK_DYNAMIC), np.array(MASK_STATIC))
 

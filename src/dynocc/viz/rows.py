@@ -9,7 +9,9 @@ Every figure draws a row the same way (:func:`row_styles`): a learned row's colo
 of its entry (the row without its ego-motion suffix, so ``prednet``, ``prednet_ego`` and
 ``prednet_ego_planned`` share one colour), its line style and marker tell the ego-motion
 setting; a baseline is grey, its shade telling the motion (none, constant velocity,
-recorded poses) and its line style and marker the fill of unseen cells.
+recorded poses, other road users moved) and its line style and marker the fill of unseen
+cells, or, for the baselines that move other road users, where their objects come from
+(:data:`BASELINE_OBJECT_STYLES`).
 """
 
 from __future__ import annotations
@@ -39,6 +41,13 @@ BASELINE_GREYS = {
     "last_frame": "0.05",
     "constant_velocity_last_frame": "0.4",
     "ego_compensated_last_frame": "0.65",
+    "constant_velocity_objects": "0.25",
+}
+# The baselines that move other road users share one motion and fill: line style and marker
+# by where their objects come from (dash-dot the predicted masks, dash-dot-dot the labels).
+BASELINE_OBJECT_STYLES = {
+    "constant_velocity_objects": ("-.", "v"),
+    "constant_velocity_objects_labelled": ((0, (4, 1.5, 1, 1.5, 1, 1.5)), "P"),
 }
 BASELINE_FILLS = {  # (outside, vacated) -> line style, marker
     ("vacuous", False): ("-", "o"),
@@ -66,7 +75,7 @@ class RowStyle:
 
     group: str
     colour: str
-    linestyle: str
+    linestyle: str | tuple  # a matplotlib line style: a name or (offset, dash pattern)
     marker: str
 
 
@@ -107,7 +116,7 @@ def row_styles(names: list[str], families: dict[str, str]) -> dict[str, RowStyle
         group = group_of(name, families)
         if group == "baselines":
             motion, outside, vacated = baseline_settings(name)
-            linestyle, marker = BASELINE_FILLS[(outside, vacated)]
+            linestyle, marker = BASELINE_OBJECT_STYLES.get(name, BASELINE_FILLS[(outside, vacated)])
             styles[name] = RowStyle(group, BASELINE_GREYS[motion], linestyle, marker)
             continue
         entry = entry_of(name)

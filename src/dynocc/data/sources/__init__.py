@@ -95,11 +95,27 @@ def has_dynamic_labels(segment: Segment) -> bool:
     return bool(getattr(segment.frames, "has_dynamic_labels", True))
 
 
+# Sources whose segments carry tracked, labelled boxes: the ground-truth motion (flow and
+# object ids, :mod:`dynocc.grids.motion`) comes from them.
+MOTION_LABEL_SOURCES = ("sim", "waymo_v2")
+
+
+def has_motion_labels(segment: Segment) -> bool:
+    """Whether the segment's frames carry labelled boxes with track ids that the ground-truth
+    motion needs: the frames' ``has_motion_labels`` where they say, else whether the segment
+    comes from one of :data:`MOTION_LABEL_SOURCES`."""
+    return bool(
+        getattr(segment.frames, "has_motion_labels", segment.source in MOTION_LABEL_SOURCES)
+    )
+
+
 __all__ = [
+    "MOTION_LABEL_SOURCES",
     "ConfigError",
     "DataSource",
     "SourceError",
     "has_dynamic_labels",
+    "has_motion_labels",
     "open_segments",
     "source_class",
     "source_fingerprint",

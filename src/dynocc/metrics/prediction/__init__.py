@@ -5,6 +5,16 @@
     dynamic_mse.py        the same on the truly dynamic cells (``dynamic_mse``)
     image_similarity.py   Birk & Carpin's Image Similarity, in cells (``image_similarity``)
 
+and the motion group (:class:`ContextMetric`, reading a
+:class:`dynocc.metrics.context.MetricContext`; NaN where they do not apply):
+
+    moving_soft_iou.py      soft-IoU of the true movers over movers and ghost (``moving_soft_iou``)
+    moving_soft_iou_1s.py   the same 1.0 s ahead (``moving_soft_iou_1s``)
+    moving_mse.py           MSE over movers and ghost (``moving_mse``)
+    occupancy_auc.py        PR-AUC of the observed occupancy (``occupancy_auc``)
+    occupancy_soft_iou.py   soft-IoU of the observed occupancy (``occupancy_soft_iou``)
+    flow_epe.py             end-point error of the forecast flow on movers (``flow_epe``)
+
 Adding a metric is one new file here: a :class:`PredictionMetric` subclass (or a
 :class:`CellMeanMetric`, for a mean over cells) with ``@register("metric", "<name>")``, plus,
 if its constructor takes options, their values under ``evaluate.metrics.<name>`` in
@@ -21,7 +31,7 @@ from typing import Any
 import numpy as np
 
 from dynocc.metrics.occupancy import is_torch, occupancy_probability, to_numpy
-from dynocc.metrics.prediction._base import CellMeanMetric, PredictionMetric
+from dynocc.metrics.prediction._base import CellMeanMetric, ContextMetric, PredictionMetric
 from dynocc.registry import available, build
 
 
@@ -35,7 +45,8 @@ def prediction_metrics(
             ``evaluate.metrics``); a metric not named gets its defaults.
 
     Returns a tuple of :class:`PredictionMetric` instances sorted by ``order``, then name
-    (``mse``, ``dynamic_mse``, ``image_similarity``, then any others); each instance's
+    (``mse``, ``dynamic_mse``, ``image_similarity``, the motion metrics, then any others); each
+    instance's
     ``name`` is its registered name (and the default of ``label`` and ``short_name``).
     ValueError names an unknown metric or option.
     """
@@ -73,7 +84,7 @@ def headline_fields() -> dict[str, str]:
     return {m.short_name: m.name for m in prediction_metrics()}
 
 
-def sequence_metrics(pred_masses, target_masses, dynamic_mask, metrics=None) -> dict:
+def sequence_metrics(pred_masses, target_masses, dynamic_mask, metrics=None, context=None) -> dict:
     """Every metric per step of predicted against true eOGM masses, without accumulating.
 
     Args:
@@ -83,6 +94,8 @@ def sequence_metrics(pred_masses, target_masses, dynamic_mask, metrics=None) -> 
             ``(..., S, 1, H, W)`` mask is accepted and squeezed).
         metrics: :class:`PredictionMetric` instances, or options for
             :func:`prediction_metrics`; None: every registered metric with its defaults.
+        context: the :class:`dynocc.metrics.context.MetricContext` of the same frames, for
+            the metrics that need one (None: those are NaN).
 
     The masses are cast to float64 first, as :class:`dynocc.metrics.OccupancyPredictionMetrics`
     does. Returns ``{metric name: (..., S) float64 numpy}``.
@@ -96,7 +109,7 @@ def sequence_metrics(pred_masses, target_masses, dynamic_mask, metrics=None) -> 
         mask = mask[..., 0, :, :]
     mask = _float64(mask)
     return {
-        m.name: np.asarray(to_numpy(m.per_step(pred_p, target_p, mask)), np.float64)
+        m.name: np.asarray(to_numpy(m.evaluate(pred_p, target_p, mask, context)), np.float64)
         for m in metrics
     }
 
@@ -111,6 +124,7 @@ def _float64(x):
 
 __all__ = [
     "CellMeanMetric",
+    "ContextMetric",
     "PredictionMetric",
     "headline_fields",
     "metric_names",
