@@ -240,7 +240,9 @@ def test_a_shorter_observed_window_forecasts_as_evaluate_on_its_last_frames(segm
     )
     for (item, record), (_, whole_window) in pairs:
         window = {  # frames 1 .. 4: the last 2 observed (frame 2, the reference, among them)
-            key: value[None, 1:] if torch.is_tensor(value) else [value]
+            key: (value[None, 1:] if value.ndim else value[None])
+            if torch.is_tensor(value)
+            else [value]
             for key, value in item.items()
         }
         with torch.inference_mode():
