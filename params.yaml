@@ -24,9 +24,15 @@ data:
       lane_width_m: 3.5
       parking_width_m: 2.3
       sidewalk_width_m: 3.0
-      curb_height_m: 0.15
+      curb_height_min_m: 0.08
+      curb_height_max_m: 0.25
+      sidewalk_cross_slope_min: 0.01
+      sidewalk_cross_slope_max: 0.03
+      driveway_spacing_m: 30.0
+      road_fall_m: 0.12
+      max_sidewalk_rise_m: 0.3
       curve_radius_m: 25.0
-      num_dead_ends: 2
+      num_dead_ends: 1
       dead_end_length_m: 45.0
       signal_probability: 0.65
       speed_limit_mps: 13.9
@@ -34,10 +40,10 @@ data:
       terrain_slope: 0.02
       terrain_bump_amplitude_m: 0.3
       terrain_bump_wavelength_m: 45.0
-      num_moving_vehicles: 30
-      num_parked_vehicles: 40
-      num_pedestrians: 50
-      num_cyclists: 6
+      num_moving_vehicles: 90
+      num_parked_vehicles: 400
+      num_pedestrians: 200
+      num_cyclists: 14
       standing_pedestrian_fraction: 0.15
       pull_out_rate_per_s: 0.05
       ego_max_speed_mps: 12.0

@@ -216,7 +216,8 @@ def test_terrain_curbs_and_memory():
             h = hf.height_at(np.array([road_pt[0], walk_pt[0]]), np.array([road_pt[1], walk_pt[1]]))
             steps.append(h[1] - h[0])
     steps = np.array(steps)
-    assert np.all(np.abs(steps - 0.15) < 0.04), steps
+    # Curbs of 8-25 cm (lower at driveway ramps), up to 0.3 m where the road falls away.
+    assert np.all((steps > 0.02) & (steps < 0.32)), steps
     # Not flat: over 40 m the ground rises or falls more than 0.2 m, yet gently (< 8 %).
     centre = np.array(
         [(town.bounds[0] + town.bounds[2]) / 2, (town.bounds[1] + town.bounds[3]) / 2]

@@ -19,11 +19,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from dynocc import world_statistics
 from dynocc.data.frame import Frame, Segment
 from dynocc.errors import FrameError
 from dynocc.grids import FREE_SPACE_OPTIONS, Cell, GridSpec
 from dynocc.grids.evidential import evidential_ogms
 from dynocc.grids.ground import finite_rows, height_filter, remove_ground
+from dynocc.grids.ground.scoring import surface_confusion
 from dynocc.grids.labels import dynamic_cell_mask, frame_point_is_dynamic
 from dynocc.grids.motion import DEFAULT_FRAME_PERIOD_S, frame_motion_labels, no_motion_labels
 from dynocc.grids.raytrace import ego_footprint_mask, sensor_grid_map_from_returns
@@ -80,6 +82,10 @@ class SegmentStats:
     cells: dict = field(default_factory=lambda: {c.name.lower(): 0 for c in Cell})
     dynamic_cells: int = 0
     seconds: dict = field(default_factory=lambda: {s: 0.0 for s in STEPS})
+    # (len(Surface), 3) true positives, false positives, false negatives by surface
+    # (dynocc.grids.ground.scoring.surface_confusion); None without surface labels
+    ground_by_surface: list | None = None
+    world: dict = field(default_factory=world_statistics.empty_counts)
 
 
 def _frames_with_neighbours(
@@ -113,7 +119,7 @@ def _drop_nonfinite(frame: Frame) -> tuple[Frame, int]:
         return frame, 0
     per_point = {
         name: getattr(frame, name)[finite]
-        for name in ("intensity", "ground", "track_id", "moving")
+        for name in ("intensity", "ground", "track_id", "moving", "surface")
         if getattr(frame, name) is not None
     }
     return (
@@ -243,6 +249,11 @@ def segment_representations(
             stats.ground_tp += int((truth & guess).sum())
             stats.ground_fp += int((~truth & guess).sum())
             stats.ground_fn += int((truth & ~guess).sum())
+        if frame.surface is not None:
+            confusion = surface_confusion(points, is_ground, frame.surface, half)
+            if stats.ground_by_surface is not None:
+                confusion += np.asarray(stats.ground_by_surface)
+            stats.ground_by_surface = confusion.tolist()
 
         started = time.perf_counter()
         sgm = frame_sgm(points, is_ground, keep, frame.sensor_origin, params, ego_mask)
@@ -261,6 +272,7 @@ def segment_representations(
         # Only the returns the SGM occupied with count (the same cells as points[keep]).
         mask = dynamic_cell_mask(points, point_dynamic & keep, sgm, spec)
         stats.seconds["dynamic"] += time.perf_counter() - started
+        world_statistics.add_frame(stats.world, frame.num_points, sgm, mask, frame.boxes)
 
         if motion_labels:
             started = time.perf_counter()

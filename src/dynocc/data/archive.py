@@ -13,7 +13,7 @@ Layout (P points, B boxes over all T frames of the segment):
     sensor_origins          (T, 3) float64, vehicle frame
     point_offsets           (T + 1,) int64, frame t owns points[point_offsets[t]:point_offsets[t+1]]
     points_q | points       (P, 3) int16 (x POINT_QUANTUM_M) | float32, vehicle frame, metres
-    intensity, ground, track_id, moving   (P,) optional per-point fields
+    intensity, ground, track_id, moving, surface   (P,) optional per-point fields
     box_offsets             (T + 1,) int64
     box_center, box_size, box_heading, box_class, box_track, box_velocity
 """
@@ -32,7 +32,7 @@ from dynocc.errors import ArchiveError
 
 POINT_QUANTUM_M = 0.005
 _INT16_LIMIT_M = POINT_QUANTUM_M * 32767
-_OPTIONAL_POINT_FIELDS = ("intensity", "ground", "track_id", "moving")
+_OPTIONAL_POINT_FIELDS = ("intensity", "ground", "track_id", "moving", "surface")
 _BOX_FIELDS = {
     "box_center": "center",
     "box_size": "size",

@@ -31,6 +31,19 @@ class ObjectClass(IntEnum):
     CYCLIST = 4
 
 
+class Surface(IntEnum):
+    """Ground surface a return lies on (``Frame.surface``); ``NONE`` for non-ground returns.
+
+    ``SIDEWALK`` covers sidewalks and curbs: curb faces and tops, raised medians and traffic
+    islands, driveway ramps and curb cuts. ``TERRAIN`` is the ground beyond the sidewalk.
+    """
+
+    NONE = 0
+    ROAD = 1
+    SIDEWALK = 2
+    TERRAIN = 3
+
+
 @dataclass
 class Boxes:
     """3D boxes of one frame, in that frame's vehicle frame.
@@ -96,6 +109,8 @@ class Frame:
         ground: optional ``(N,)`` bool, True for returns on the ground surface.
         track_id: optional ``(N,)`` int64, track of the object hit, -1 for none.
         moving: optional ``(N,)`` bool, True for returns on a moving object.
+        surface: optional ``(N,)`` int8, the :class:`Surface` of each return (``NONE`` where
+            it is not ground; where both exist, ``ground == (surface != Surface.NONE)``).
     """
 
     timestamp_us: int
@@ -107,6 +122,7 @@ class Frame:
     ground: np.ndarray | None = None
     track_id: np.ndarray | None = None
     moving: np.ndarray | None = None
+    surface: np.ndarray | None = None
 
     @property
     def num_points(self) -> int:
@@ -117,7 +133,7 @@ class Frame:
         if self.points.ndim != 2 or self.points.shape[1] != 3:
             raise FrameError(f"{where}points have shape {self.points.shape}, expected (N, 3)")
         n = self.num_points
-        for name in ("intensity", "ground", "track_id", "moving"):
+        for name in ("intensity", "ground", "track_id", "moving", "surface"):
             value = getattr(self, name)
             if value is not None and value.shape != (n,):
                 raise FrameError(f"{where}{name} has shape {value.shape}, expected ({n},)")

@@ -6,7 +6,10 @@ Outputs (under ``preprocess.out_dir``, default ``data/grids``):
 and ``metrics/preprocess.json`` and one figure per split, ``plots/preprocess/<split>.png``
 (SGM, RGM, eOGM and dynamic mask in the paper's colours), also logged to MLflow. The metrics
 and ``plots/preprocess/free_space.png`` also compare the three ``preprocess.free_space``
-options (cell fractions over the test split's figure segment, and one frame of it).
+options (cell fractions over the test split's figure segment, and one frame of it). The
+metrics hold the ground-removal precision and recall, by surface where the source labels
+it, and the world statistics (:mod:`dynocc.world_statistics`), which
+``plots/preprocess/world_statistics.png`` shows beside a real downtown log's.
 
 Parallel over segments (``preprocess.num_workers`` processes) and resumable: a segment
 file is written atomically, carries the fingerprint of the configuration that made it,
@@ -29,7 +32,7 @@ from pathlib import Path
 import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
-from dynocc import io
+from dynocc import io, world_statistics
 from dynocc.config import validate_config
 from dynocc.data.frame import Segment
 from dynocc.data.sources import (
@@ -40,6 +43,7 @@ from dynocc.data.sources import (
 )
 from dynocc.errors import FrameError, SourceError
 from dynocc.grids import GridSpec
+from dynocc.grids.ground.scoring import precision_recall_by_surface
 from dynocc.mlflow_runs import SweepContext
 from dynocc.representations import (
     STEPS,
@@ -227,6 +231,14 @@ def run(
             sgms, fractions, shown.name, cfg.preprocess.figure_frame, figure_path, params
         )
         tracker.log_artifact(figure_path, "figures")
+        figure_path = figure_dir / "world_statistics.png"
+        world_statistics.write_figure(
+            metrics["world_statistics"],
+            [s["world"] for s in all_stats],
+            figure_path,
+            cfg.data.source,
+        )
+        tracker.log_artifact(figure_path, "figures")
     return metrics
 
 
@@ -302,12 +314,21 @@ def summarise(
         "ground_recall": round(tp / (tp + fn), 5) if tp + fn else None,
         "cell_fraction": {name: round(count / total_cells, 5) for name, count in cells.items()},
         "dynamic_cell_fraction": round(sum(s["dynamic_cells"] for s in all_stats) / total_cells, 6),
+        "ground_by_surface": _ground_by_surface(all_stats),
+        "world_statistics": world_statistics.summarise([s["world"] for s in all_stats], cells),
         "failed_segments": failed,
         "skipped_segments": [
             {"name": name, "error": error} for name, error in sorted(failed.items())
         ],
     }
     return metrics
+
+
+def _ground_by_surface(all_stats: list[dict]) -> dict | None:
+    """Ground precision and recall by surface over the segments that label surfaces
+    (:func:`dynocc.grids.ground.scoring.precision_recall_by_surface`); None when none does."""
+    counts = [np.asarray(s["ground_by_surface"]) for s in all_stats if s.get("ground_by_surface")]
+    return precision_recall_by_surface(np.sum(counts, axis=0)) if counts else None
 
 
 def _flat_numbers(metrics: dict, prefix: str = "") -> dict[str, float]:

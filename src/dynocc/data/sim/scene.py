@@ -28,13 +28,36 @@ class Heightfield:
         origin_xy: ``(2,)`` float64, world (x, y) of sample ``heights[0, 0]``.
         resolution_m: spacing of the samples in x and y.
         heights: ``(NX, NY)`` float32, ``heights[i, j] = h(origin_x + i * res, origin_y + j * res)``.
+        surface: optional ``(NX, NY)`` int8 :class:`~dynocc.data.frame.Surface` of each
+            sample (road, sidewalk and curb, terrain).
     Outside the sampled area the height is the nearest edge sample (clamped).
-    Curbs are steps in this field (a sidewalk is 0.15 m higher than the road next to it).
+    Curbs are steps in this field (a sidewalk is 8 to 25 cm higher than the road next to it).
     """
 
     origin_xy: np.ndarray
     resolution_m: float
     heights: np.ndarray
+    surface: np.ndarray | None = None
+
+    def surface_at(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """``Surface`` value of the ground at world points ``(x, y)``, int8.
+
+        The four samples around a point vote by the largest value, so a curb face (whose
+        cell has road and sidewalk corners) counts as sidewalk and curb. Without a surface
+        map every point is ``Surface.ROAD``.
+        """
+        x = np.asarray(x)
+        if self.surface is None:
+            return np.ones(x.shape, np.int8)
+        nx, ny = self.surface.shape
+        fx = np.clip((x - self.origin_xy[0]) / self.resolution_m, 0.0, nx - 1.000001)
+        fy = np.clip((np.asarray(y) - self.origin_xy[1]) / self.resolution_m, 0.0, ny - 1.000001)
+        i = np.floor(fx).astype(np.int64)
+        j = np.floor(fy).astype(np.int64)
+        s = self.surface
+        return np.maximum(
+            np.maximum(s[i, j], s[i + 1, j]), np.maximum(s[i, j + 1], s[i + 1, j + 1])
+        )
 
     def height_at(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """Bilinear terrain height at world points ``(x, y)`` (any equal shapes), metres."""

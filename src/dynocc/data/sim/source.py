@@ -3,7 +3,9 @@
 Each segment is an independent world (its own town and traffic) drawn from
 ``SeedSequence([seed, segment_index])``, warmed up so traffic flows, then swept at the
 LiDAR rate. Labels the simulator knows exactly are attached per point: ``ground`` (terrain
-returns, road, curbs and sidewalks included), ``track_id`` (the actor hit, -1 otherwise)
+returns, road, curbs and sidewalks included), ``surface`` (the
+:class:`~dynocc.data.frame.Surface` under each ground return: road, sidewalk and curb,
+terrain; ``NONE`` elsewhere), ``track_id`` (the actor hit, -1 otherwise)
 and ``moving`` (the actor's speed over ground exceeds its class threshold).
 """
 
@@ -93,6 +95,13 @@ def sweep_frame(
     table_speed = np.array([np.linalg.norm(o.velocity[:2]) for o in scene.objects] or [0.0])
     table_moving = object_is_moving(table_class, table_speed, sim_cfg)
 
+    # Surface of each ground return, looked up where it landed (world frame).
+    on_ground = object_index == TERRAIN_HIT
+    surface = np.zeros(points.shape[0], np.int8)
+    if on_ground.any():
+        world_xy = points[on_ground].astype(np.float64) @ pose[:2, :3].T + pose[:2, 3]
+        surface[on_ground] = scene.terrain.surface_at(world_xy[:, 0], world_xy[:, 1])
+
     hit_object = object_index >= 0
     safe_index = np.where(hit_object, object_index, 0)
     track_id = np.where(hit_object, table_track[safe_index], -1)
@@ -104,9 +113,10 @@ def sweep_frame(
         pose=pose,
         sensor_origin=np.asarray(lidar.mount_xyz_m, np.float64),
         boxes=boxes_in_vehicle_frame(scene, pose, lidar.max_range_m),
-        ground=object_index == TERRAIN_HIT,
+        ground=on_ground,
         track_id=track_id.astype(np.int64),
         moving=moving,
+        surface=surface,
     )
 
 

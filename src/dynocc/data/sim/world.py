@@ -41,8 +41,11 @@ class WorldConfig:
 
     Town: ``blocks_x x blocks_y`` blocks of ``block_size_m`` (centreline to centreline),
     ``lanes_per_direction`` (1 or 2) lanes of ``lane_width_m``, a parking strip of
-    ``parking_width_m`` at each curb, sidewalks of ``sidewalk_width_m`` behind a curb of
-    ``curb_height_m``; grid corners are curves of ``curve_radius_m``; ``num_dead_ends``
+    ``parking_width_m`` at each curb, sidewalks of ``sidewalk_width_m`` behind curbs of
+    ``curb_height_min_m`` to ``curb_height_max_m`` (per road side), sidewalk cross-slopes of
+    ``sidewalk_cross_slope_min`` to ``..._max``, driveway ramps every ``driveway_spacing_m``
+    on average, the carriageway up to ``road_fall_m`` lower where the road falls away (the
+    sidewalk at most ``max_sidewalk_rise_m`` above it); grid corners are curves of ``curve_radius_m``; ``num_dead_ends``
     cul-de-sac stubs of ``dead_end_length_m``; a share ``signal_probability`` of the
     4-way junctions has traffic lights (the others are all-way stops; T junctions give way
     to the through road). Terrain: a plane of slope ``terrain_slope`` (random direction,
@@ -50,10 +53,11 @@ class WorldConfig:
 
     Traffic: ``num_moving_vehicles`` vehicles (cars, vans, trucks, buses) and
     ``num_cyclists`` cyclists on the lanes, ``num_parked_vehicles`` in the parking strips
-    (``pull_out_rate_per_s`` is the town-wide rate at which one of them pulls out into
+    (at most one per parking spot: a larger number fills every spot;
+    ``pull_out_rate_per_s`` is the town-wide rate at which one of them pulls out into
     traffic), ``num_pedestrians`` people of whom ``standing_pedestrian_fraction`` stand
     still. ``warmup_s`` seconds are simulated at construction (time then restarts at 0) so
-    traffic is already flowing.
+    traffic is already flowing (in steps of 0.2 s).
     """
 
     blocks_x: int = 3
@@ -61,7 +65,13 @@ class WorldConfig:
     block_size_m: float = 75.0
     lane_width_m: float = 3.5
     sidewalk_width_m: float = 3.0
-    curb_height_m: float = 0.15
+    curb_height_min_m: float = 0.08
+    curb_height_max_m: float = 0.25
+    sidewalk_cross_slope_min: float = 0.01
+    sidewalk_cross_slope_max: float = 0.03
+    driveway_spacing_m: float = 30.0
+    road_fall_m: float = 0.12
+    max_sidewalk_rise_m: float = 0.3
     heightfield_resolution_m: float = 0.15
     terrain_slope: float = 0.02
     terrain_bump_amplitude_m: float = 0.3
@@ -212,7 +222,7 @@ class World:
         self.pedestrians.step(dt_s, self._clock_s, self.traffic, centers, yaws, halves)
         self._clock_s += dt_s
 
-    def warmup(self, seconds: float, dt_s: float = 0.1) -> None:
+    def warmup(self, seconds: float, dt_s: float = 0.2) -> None:
         """Simulate ``seconds`` so traffic is flowing, then restart ``time_s`` at 0."""
         for _ in range(int(round(seconds / dt_s))):
             self.step(dt_s)

@@ -146,10 +146,11 @@ def _segment_mrf(
     points, inner_cell, inner_n, factor, outer_n,
     max_slope, seed_height, flat_spread, outlier_depth, radii_m, fit_min_cells,
     tau, tau_tall, sigma, pair_weight, pair_sigma, icm_sweeps, iterations,
-    tol_flat, tol_tall, tol_other,
+    tol_flat, tol_tall, tol_other, max_lift, step_max, step_margin, sub, clearance, reach,
 ):  # fmt: skip
     index, inner_stats, outer_stats = _bin_points(points, inner_cell, inner_n, factor, outer_n)
     planes = np.empty((inner_n * inner_n + outer_n * outer_n, 4))
+    tall = np.zeros(inner_n * inner_n, np.bool_)
     for level in range(2):
         cell_m, n = (inner_cell, inner_n) if level == 0 else (inner_cell * factor, outer_n)
         low, zmax, count = inner_stats if level == 0 else outer_stats
@@ -161,9 +162,13 @@ def _segment_mrf(
             fit_min_cells, 0.5, tau, tau_tall, sigma, pair_weight, pair_sigma, icm_sweeps, iterations,
         )  # fmt: skip
         first = 0 if level == 0 else inner_n * inner_n
+        if level == 0:
+            tall[:] = (label == 1) & ~flat
         _cell_planes(
             label,
             flat,
+            low,
+            zmax,
             g,
             a,
             b,
@@ -172,9 +177,12 @@ def _segment_mrf(
             tol_flat,
             tol_tall,
             tol_other,
+            max_lift,
+            step_max,
+            step_margin,
             planes[first : first + n * n],
         )
-    return _label_points(points, index, planes)
+    return _label_points(points, index, planes, tall, inner_cell, inner_n, sub, clearance, reach)
 
 
 def segment_ground_mrf(
@@ -198,8 +206,14 @@ def segment_ground_mrf(
     icm_sweeps: int = 4,
     iterations: int = 1,
     ground_tolerance_m: float = 0.2,
-    tall_cell_tolerance_m: float = 0.06,
+    tall_cell_tolerance_m: float = 0.04,
     nonground_tolerance_m: float = 0.1,
+    tall_cell_lift_m: float = 0.4,
+    curb_step_max_m: float = 0.4,
+    curb_step_margin_m: float = 0.02,
+    object_base_squares: int = 8,
+    object_base_clearance_m: float = 0.05,
+    object_base_reach_m: float = 0.4,
 ) -> np.ndarray:
     """Ground flag of every return by the MRF segmentation (``docs/method.md``, section
     "Ground segmentation").
@@ -225,6 +239,17 @@ def segment_ground_mrf(
         ground_tolerance_m, tall_cell_tolerance_m, nonground_tolerance_m: a return is ground
             below this height above the surface in a flat ground cell, a tall ground cell, a
             non-ground cell, metres.
+        tall_cell_lift_m: the most a tall ground cell's plane is lifted to its own low
+            height, metres.
+        curb_step_max_m, curb_step_margin_m: a tall ground cell next to a flat ground cell
+            whose low height lies ``tall_cell_tolerance_m`` to ``curb_step_max_m`` above its
+            own (a curb step) is ground up to that cell's highest return plus
+            ``curb_step_margin_m``, metres.
+        object_base_squares, object_base_clearance_m, object_base_reach_m: a return of a
+            tall ground cell of the inner grid is no ground when its square (the cell cut
+            into ``object_base_squares`` x ``object_base_squares``) holds a return
+            ``object_base_clearance_m`` to ``object_base_reach_m`` above the cell's
+            tolerance, metres.
 
     Returns:
         ``(N,)`` bool, True for ground returns.
@@ -245,4 +270,6 @@ def segment_ground_mrf(
         float(unary_tau_m), float(unary_tau_tall_m), float(unary_sigma_m),
         float(pairwise_weight), float(pairwise_sigma_m), int(icm_sweeps), int(iterations),
         float(ground_tolerance_m), float(tall_cell_tolerance_m), float(nonground_tolerance_m),
+        float(tall_cell_lift_m), float(curb_step_max_m), float(curb_step_margin_m),
+        max(1, int(object_base_squares)), float(object_base_clearance_m), float(object_base_reach_m),
     )  # fmt: skip

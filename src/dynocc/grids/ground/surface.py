@@ -37,9 +37,14 @@ def _bin_points(points, inner_cell, inner_n, factor, outer_n):
     in_half = 0.5 * inner_n * inner_cell
     out_inv = 1.0 / (inner_cell * factor)
     out_half = 0.5 * outer_n * inner_cell * factor
+    zmin = np.full(num_inner + num_outer, np.inf, np.float32)
+    zmin2 = np.full(num_inner + num_outer, np.inf, np.float32)  # second lowest
+    zmax = np.full(num_inner + num_outer, -np.inf, np.float32)
+    count = np.zeros(num_inner + num_outer, np.int32)
     for k in range(num):
         x = points[k, 0]
         y = points[k, 1]
+        z = points[k, 2]
         c = -1
         fi = (in_half - x) * in_inv
         fj = (in_half - y) * in_inv
@@ -51,17 +56,10 @@ def _bin_points(points, inner_cell, inner_n, factor, outer_n):
             fj = (out_half - y) * out_inv
             if fi >= 0.0 and fi < outer_n and fj >= 0.0 and fj < outer_n:
                 c = num_inner + int(fi) * outer_n + int(fj)
-        if not abs(points[k, 2]) < 1e6:
+        if not abs(z) < 1e6:
             c = -1
         index[k] = c
-    zmin = np.full(num_inner + num_outer, np.inf, np.float32)
-    zmin2 = np.full(num_inner + num_outer, np.inf, np.float32)  # second lowest
-    zmax = np.full(num_inner + num_outer, -np.inf, np.float32)
-    count = np.zeros(num_inner + num_outer, np.int32)
-    for k in range(num):
-        c = index[k]
         if c >= 0:
-            z = points[k, 2]
             count[c] += 1
             zmin2[c] = min(zmin2[c], max(zmin[c], z))
             zmin[c] = min(zmin[c], z)
@@ -246,33 +244,90 @@ def _second_lowest_around(low, count, n, cells):
 
 
 @njit(cache=True)
-def _cell_planes(label, flat, g, a, b, n, cell_m, tol_flat, tol_tall, tol_other, out):
+def _cell_planes(
+    label, flat, low, zmax, g, a, b, n, cell_m, tol_flat, tol_tall, tol_other, max_lift,
+    step_max, step_margin, out,
+):  # fmt: skip
     """Write per-cell rows ``(A, B, C, tolerance)`` of the plane ``z = A + B x + C y`` in
-    vehicle-frame metres (from the cell-offset form of :func:`_fit_planes`) into ``out``."""
+    vehicle-frame metres (from the cell-offset form of :func:`_fit_planes`) into ``out``.
+
+    A tall ground cell's plane is lifted to pass through its own low height at its centre
+    when that lies above the fitted plane (by at most ``max_lift``): its low return is a
+    ground sample, and the fit, which spans several cells, runs below a raised sidewalk or
+    a curb top next to the road. A tall ground cell with a flat ground 8-neighbour whose low
+    height lies ``tol_tall`` to ``step_max`` above its own (a curb between road and
+    sidewalk) is ground up to that neighbour's highest return plus ``step_margin``."""
     centre = 0.5 * n - 0.5  # half / cell - 0.5
     inv = 1.0 / cell_m
     for c in range(n * n):
         i = c // n
         j = c - i * n
-        out[c, 0] = g[c] + a[c] * (centre - i) + b[c] * (centre - j)
+        offset = g[c]
+        tall_ground = label[c] == 1 and not flat[c]
+        if tall_ground:
+            offset = min(max(offset, low[c]), offset + max_lift)
+        out[c, 0] = offset + a[c] * (centre - i) + b[c] * (centre - j)
         out[c, 1] = -a[c] * inv
         out[c, 2] = -b[c] * inv
         if label[c] == 1:
             out[c, 3] = tol_flat if flat[c] else tol_tall
         else:
             out[c, 3] = tol_other
+        if tall_ground:
+            # A curb step: ground up to the top of a higher flat ground neighbour.
+            top = -np.inf
+            for ii in range(max(i - 1, 0), min(i + 2, n)):
+                for jj in range(max(j - 1, 0), min(j + 2, n)):
+                    q = ii * n + jj
+                    if label[q] == 1 and flat[q] and low[c] + tol_tall < low[q] < low[c] + step_max:
+                        top = max(top, zmax[q])
+            if top > -np.inf:
+                # The plane's reach at the cell's corners: half a diagonal of slope.
+                reach = 0.5 * (abs(a[c]) + abs(b[c]))
+                out[c, 3] = max(out[c, 3], top + step_margin - offset + reach)
 
 
 @njit(cache=True)
-def _label_points(points, index, planes):
+def _label_points(points, index, planes, tall, inner_cell, inner_n, sub, clearance, reach):
     """Ground flag of each binned point: its height above its cell's plane is below the
-    cell's tolerance."""
-    out = np.zeros(points.shape[0], np.bool_)
-    for k in range(points.shape[0]):
+    cell's tolerance.
+
+    In the tall ground cells of the inner grid (``tall``, flat inner cells) a return below
+    the tolerance is no ground when its square of ``sub`` x ``sub`` squares of the cell also
+    holds a return between ``clearance`` and ``reach`` above the tolerance: it is the base of
+    something standing there (a wall, a pole, a wheel, a leg).
+    """
+    num = points.shape[0]
+    side = inner_n * sub
+    half = 0.5 * inner_n * inner_cell
+    inv = sub / inner_cell
+    num_inner = inner_n * inner_n
+    standing = np.zeros(side * side, np.bool_)
+    # Ground returns of tall ground cells and their squares, checked once every square is known.
+    candidate = np.empty(num, np.int32)
+    candidate_square = np.empty(num, np.int32)
+    m = 0
+    out = np.zeros(num, np.bool_)
+    for k in range(num):
         c = index[k]
-        if c >= 0:
-            plane = points[k, 2] - (
-                planes[c, 0] + planes[c, 1] * points[k, 0] + planes[c, 2] * points[k, 1]
-            )
-            out[k] = plane < planes[c, 3]
+        if c < 0:
+            continue
+        x = points[k, 0]
+        y = points[k, 1]
+        height = points[k, 2] - (planes[c, 0] + planes[c, 1] * x + planes[c, 2] * y)
+        tolerance = planes[c, 3]
+        if c >= num_inner or not tall[c]:
+            out[k] = height < tolerance
+            continue
+        square = min(int((half - x) * inv), side - 1) * side + min(int((half - y) * inv), side - 1)
+        if height < tolerance:
+            out[k] = True
+            candidate[m] = k
+            candidate_square[m] = square
+            m += 1
+        elif height < tolerance + reach and height > tolerance + clearance:
+            standing[square] = True
+    for t in range(m):
+        if standing[candidate_square[t]]:
+            out[candidate[t]] = False
     return out

@@ -58,6 +58,7 @@ class Pedestrians:
         self.town = town
         self.rng = rng
         self.people: list[Pedestrian] = []
+        self._step_xy: np.ndarray | None = None  # (P, 2) positions at the start of a step
         self._next_track_id = next_track_id
         n = config.num_pedestrians
         n_standing = min(
@@ -135,9 +136,15 @@ class Pedestrians:
         """Whether moving ``me`` to ``(x, y, heading)`` would make any overlap (with a small
         margin) with another pedestrian or a vehicle appear or get deeper (``strict``: any
         overlap at all)."""
-        others = [
-            q for q in self.people if q is not me and abs(q.x - x) < 1.5 and abs(q.y - y) < 1.5
-        ]
+        # Candidates from the positions at the start of the step (nobody walks 1 m in one
+        # step), then the exact test on the current positions, in the same order as before.
+        xy = self._step_xy
+        if xy is None or len(xy) != len(self.people):
+            pool = self.people
+        else:
+            near = np.flatnonzero((np.abs(xy[:, 0] - x) < 2.5) & (np.abs(xy[:, 1] - y) < 2.5))
+            pool = [self.people[i] for i in near]
+        others = [q for q in pool if q is not me and abs(q.x - x) < 1.5 and abs(q.y - y) < 1.5]
         centers = [(q.x, q.y) for q in others]
         yaws = [q.heading for q in others]
         halves = [(q.length / 2, q.width / 2) for q in others]
@@ -152,6 +159,10 @@ class Pedestrians:
         centers = np.array(centers)
         yaws = np.array(yaws)
         halves = np.array(halves)
+        # Boxes whose bounding circles are apart cannot overlap: skip the exact test then.
+        reach = math.hypot(half[0], half[1]) + np.hypot(halves[:, 0], halves[:, 1])
+        if not np.any((centers[:, 0] - x) ** 2 + (centers[:, 1] - y) ** 2 < reach**2):
+            return False
         depth = box_penetration(np.array([x, y]), heading, half, centers, yaws, halves)
         if not np.any(depth > 0.0):
             return False
@@ -186,6 +197,7 @@ class Pedestrians:
         """Advance every pedestrian by ``dt``; ``v_*``: boxes of the lane agents (to avoid)."""
         rng = self.rng
         edges = self.town.ped_edges
+        self._step_xy = np.array([(q.x, q.y) for q in self.people], np.float64).reshape(-1, 2)
         for p in self.people:
             x0, y0 = p.x, p.y
             if p.state == PED_STANDING:

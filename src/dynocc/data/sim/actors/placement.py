@@ -50,11 +50,8 @@ class PlacementMixin:
                     if pos + dims[0] > b:
                         break
                     spots.append((seg.index, pos + dims[0] / 2, kind, dims))
-                    pos += dims[0] + float(rng.uniform(1.2, 6.0))
-        if count > len(spots):
-            raise ValueError(
-                f"WorldConfig.num_parked_vehicles={count} exceeds the {len(spots)} parking spots"
-            )
+                    pos += dims[0] + float(rng.uniform(0.6, 2.2))
+        count = min(count, len(spots))  # a town with fewer spots fills every one
         chosen = sorted(rng.choice(len(spots), size=count, replace=False).tolist())
         offset = self.town.params.parking_offset_m
         for k in chosen:

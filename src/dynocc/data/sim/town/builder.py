@@ -12,6 +12,7 @@ from functools import lru_cache
 
 import numpy as np
 
+from dynocc.data.sim.town.curbs import CurbMixin
 from dynocc.data.sim.town.junctions import JunctionMixin
 from dynocc.data.sim.town.lane_graph import LaneGraphMixin
 from dynocc.data.sim.town.params import TownParams
@@ -49,6 +50,7 @@ class _TownBuilder(
     JunctionMixin,
     PedestrianNetworkMixin,
     TerrainMixin,
+    CurbMixin,
     StaticLayoutMixin,
     StaticPropsMixin,
 ):

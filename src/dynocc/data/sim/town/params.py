@@ -2,8 +2,11 @@
 
 Road cross-section, from the centreline outwards on each side: ``lanes_per_direction``
 travel lanes of ``lane_width_m``, a parking strip of ``parking_width_m`` (parked cars stand
-there, against the curb), the curb (a step of ``curb_height_m`` in the heightfield), the
-sidewalk of ``sidewalk_width_m`` and then the building line. Traffic drives on the right.
+there, against the curb), the curb (a step of ``curb_height_min_m`` to ``curb_height_max_m``
+in the heightfield, drawn per road side), the sidewalk of ``sidewalk_width_m`` (cross-slope
+``sidewalk_cross_slope_min`` to ``..._max``, driveway ramps every ``driveway_spacing_m`` on
+average) and then the building line. Where the road falls away it sits up to ``road_fall_m``
+lower, the sidewalk at most ``max_sidewalk_rise_m`` above it. Traffic drives on the right.
 """
 
 from __future__ import annotations
@@ -25,7 +28,13 @@ class TownParams:
     lanes_per_direction: int = 1
     parking_width_m: float = 2.3
     sidewalk_width_m: float = 3.0
-    curb_height_m: float = 0.15
+    curb_height_min_m: float = 0.08
+    curb_height_max_m: float = 0.25
+    sidewalk_cross_slope_min: float = 0.01
+    sidewalk_cross_slope_max: float = 0.03
+    driveway_spacing_m: float = 30.0
+    road_fall_m: float = 0.12
+    max_sidewalk_rise_m: float = 0.3
     heightfield_resolution_m: float = 0.15
     terrain_slope: float = 0.02
     terrain_bump_amplitude_m: float = 0.3
@@ -81,7 +90,33 @@ class TownParams:
             ("lane_width_m", self.lane_width_m, 2.8 <= self.lane_width_m <= 4.5),
             ("parking_width_m", self.parking_width_m, 2.0 <= self.parking_width_m <= 3.0),
             ("sidewalk_width_m", self.sidewalk_width_m, 2.5 <= self.sidewalk_width_m <= 6.0),
-            ("curb_height_m", self.curb_height_m, 0.0 <= self.curb_height_m <= 0.3),
+            ("curb_height_min_m", self.curb_height_min_m, 0.0 <= self.curb_height_min_m <= 0.3),
+            (
+                "curb_height_max_m",
+                self.curb_height_max_m,
+                self.curb_height_min_m <= self.curb_height_max_m <= 0.3,
+            ),
+            (
+                "sidewalk_cross_slope_min",
+                self.sidewalk_cross_slope_min,
+                0.0 <= self.sidewalk_cross_slope_min <= 0.05,
+            ),
+            (
+                "sidewalk_cross_slope_max",
+                self.sidewalk_cross_slope_max,
+                self.sidewalk_cross_slope_min <= self.sidewalk_cross_slope_max <= 0.05,
+            ),
+            (
+                "driveway_spacing_m",
+                self.driveway_spacing_m,
+                5.0 <= self.driveway_spacing_m <= 500.0,
+            ),
+            ("road_fall_m", self.road_fall_m, 0.0 <= self.road_fall_m <= 0.3),
+            (
+                "max_sidewalk_rise_m",
+                self.max_sidewalk_rise_m,
+                self.curb_height_max_m <= self.max_sidewalk_rise_m <= 0.5,
+            ),
             (
                 "heightfield_resolution_m",
                 self.heightfield_resolution_m,

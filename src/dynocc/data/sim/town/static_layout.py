@@ -1,9 +1,11 @@
 """Town-builder step: where the static structures go.
 
-Building lines are filled with lots (buildings, walls, hedges, trees, standing spots for
-idle pedestrians) on a coarse occupancy grid so nothing overlaps; street lights and trees
-line the curb side of the sidewalks; signs and traffic lights stand at the junction
-approaches. World frame, metres.
+A building on every right-angled junction corner; building lines filled with lots
+(buildings with a mix of setbacks, front-yard fences and hedges, walls, trees, standing
+spots for idle pedestrians) on a coarse occupancy grid so nothing overlaps; a ring of
+buildings round each turning circle; street trees, street lights and street furniture
+(:mod:`~dynocc.data.sim.town.furniture`) on the curb side of the sidewalks; signs and
+traffic lights at the junction approaches. World frame, metres.
 """
 
 from __future__ import annotations
@@ -13,11 +15,27 @@ import math
 import numpy as np
 
 from dynocc.data.sim.scene import SceneObject
+from dynocc.data.sim.town.furniture import FurnitureMixin
 from dynocc.data.sim.town.polyline import _rot90
 from dynocc.data.sim.town.records import CONTROL_SIGNAL
 
 
-class StaticLayoutMixin:
+def straight_runs(directions: np.ndarray) -> list[tuple[int, int]]:
+    """``(first, last)`` piece indices of the runs of equal direction of a polyline
+    (``directions``: ``(P, 2)`` unit vectors of its pieces)."""
+    runs = []
+    first = 0
+    for k in range(1, len(directions) + 1):
+        if k == len(directions) or float(directions[k] @ directions[first]) < 0.9999:
+            runs.append((first, k - 1))
+            first = k
+    return runs
+
+
+LOT_SPACING_M = 0.55  # between neighbouring lots (just over one 0.5 m occupancy cell)
+
+
+class StaticLayoutMixin(FurnitureMixin):
     """Places every static structure (see the module docstring); sets
     ``static_primitives``, ``static_objects``, ``standing`` and ``furniture``."""
 
@@ -75,15 +93,15 @@ class StaticLayoutMixin:
         """Fill one road side's building line (from ``origin`` along ``along``) with lots."""
         rng = self.rng
         yaw = math.atan2(along[1], along[0])
-        pos = float(rng.uniform(0.0, 3.0))
+        pos = float(rng.uniform(0.0, 1.5))
         while pos < length - 4.0:
             r = rng.random()
-            width = float(rng.uniform(7.0, 20.0))
+            width = float(rng.uniform(6.0, 22.0))
             width = min(width, length - pos)
             if width < 4.0:
                 break
             front = origin + (pos + width / 2) * along
-            if r < 0.7:
+            if r < 0.86:
                 depth = float(rng.uniform(8.0, 18.0))
                 h = rng.random()
                 height = float(
@@ -93,31 +111,48 @@ class StaticLayoutMixin:
                     if h < 0.85
                     else rng.uniform(16.0, 30.0)
                 )
-                setback = 0.0 if rng.random() < 0.8 else float(rng.uniform(2.5, 5.0))
-                placed = False
-                for d in (depth, depth * 0.6):
-                    centre = front + (setback + d / 2) * outward
-                    if self._try_occupy(centre, yaw, width, d):
-                        self._box("building", centre, yaw, width, d, height)
-                        placed = True
+                u = rng.random()
+                setback = (
+                    0.0
+                    if u < 0.7
+                    else float(rng.uniform(0.4, 2.0))
+                    if u < 0.88
+                    else float(rng.uniform(2.5, 6.0))
+                )
+                placed_width = None
+                for w, d in ((width, depth), (width, 0.6 * depth), (0.5 * width, depth)):
+                    if w < 4.0:
+                        continue
+                    centre = origin + (pos + w / 2) * along + (setback + d / 2) * outward
+                    if self._try_occupy(centre, yaw, w, d):
+                        self._box("building", centre, yaw, w, d, height)
+                        placed_width = w
                         break
-                if not placed:
-                    pos += 3.0  # blocked (usually by a corner building): slide along and retry
+                if placed_width is None:
+                    pos += 1.5  # blocked (a corner building, a driveway): slide along and retry
                     continue
-                if setback > 0:
+                width = placed_width
+                front = origin + (pos + width / 2) * along
+                if setback >= 1.0 and rng.random() < 0.5:
+                    fence_c = front + 0.2 * outward
+                    if self._try_occupy(fence_c, yaw, width * 0.95, 0.1):
+                        self._box(
+                            "fence", fence_c, yaw, width * 0.95, 0.08, float(rng.uniform(1.0, 1.8))
+                        )
+                elif setback >= 1.5:
                     hedge_c = front + 0.6 * outward
                     if self._try_occupy(hedge_c, yaw, width * 0.9, 0.9):
                         self._box(
                             "hedge", hedge_c, yaw, width * 0.9, 0.9, float(rng.uniform(0.8, 1.4))
                         )
-            elif r < 0.8:
+            elif r < 0.91:
                 centre = front + 0.2 * outward
                 if self._try_occupy(centre, yaw, width, 0.3):
                     self._box("wall", centre, yaw, width, 0.3, float(rng.uniform(1.4, 2.6)))
                     tree_xy = front + float(rng.uniform(3.0, 6.0)) * outward
                     if rng.random() < 0.6 and self._try_occupy(tree_xy, 0.0, 0.8, 0.8):
                         self._tree(tree_xy)
-            elif r < 0.91:
+            elif r < 0.97:
                 hedge_w = float(rng.uniform(0.7, 1.2))
                 centre = front + (0.2 + hedge_w / 2) * outward
                 if self._try_occupy(centre, yaw, width, hedge_w):
@@ -126,15 +161,59 @@ class StaticLayoutMixin:
                 tree_xy = front + float(rng.uniform(2.0, 5.0)) * outward
                 if self._try_occupy(tree_xy, 0.0, 0.8, 0.8):
                     self._tree(tree_xy)
-            pos += width
-            if rng.random() < 0.55:
-                gap = float(rng.uniform(2.5, 8.0))
+            pos += width + LOT_SPACING_M
+            if rng.random() < 0.2:
+                gap = float(rng.uniform(1.0, 7.0))
                 spot = origin + (pos + gap / 2) * along + 1.2 * outward
                 if gap >= 3.0 and self._try_occupy(spot, yaw, 1.0, 1.0):
                     self.standing.append(
                         (spot[0], spot[1], yaw + math.pi / 2 * (1 if rng.random() < 0.5 else -1))
                     )
                 pos += gap
+
+    def _corner_buildings(self, junction, building_line: float) -> None:
+        """A building on each right-angled corner of a junction, against both building lines."""
+        rng = self.rng
+        dirs = [np.asarray(arm.direction, float) for arm in junction.arms]
+        angles = [math.atan2(d[1], d[0]) for d in dirs]
+        order = np.argsort(angles)
+        for k in range(len(order)):
+            a, b = dirs[order[k]], dirs[order[(k + 1) % len(order)]]
+            turn = (angles[order[(k + 1) % len(order)]] - angles[order[k]]) % (2 * math.pi)
+            if not 0.4 * math.pi < turn < 0.6 * math.pi or rng.random() < 0.15:
+                continue
+            corner = junction.position + building_line * (a + b)
+            yaw = math.atan2(a[1], a[0])
+            height = float(rng.uniform(6.0, 22.0))
+            for scale in (1.0, 0.7, 0.5):
+                w = scale * float(rng.uniform(10.0, 18.0))
+                d = scale * float(rng.uniform(10.0, 18.0))
+                centre = corner + 0.5 * w * a + 0.5 * d * b
+                if self._try_occupy(centre, yaw, w, d):
+                    self._box("building", centre, yaw, w, d, height)
+                    break
+
+    def _dead_end_ring(self, road):
+        """Buildings around a dead end's turning circle, all round but the entrance."""
+        rng = self.rng
+        centre = road.dead_end_centre
+        entrance = road.centreline.points[-2] - centre
+        entrance_angle = math.atan2(entrance[1], entrance[0])
+        radius = self.p.dead_end_disc_radius_m + self.p.sidewalk_width_m
+        angle = entrance_angle + 0.9
+        while angle < entrance_angle + 2 * math.pi - 0.9:
+            width = float(rng.uniform(7.0, 13.0))
+            depth = float(rng.uniform(8.0, 14.0))
+            step = width / radius
+            mid = angle + 0.5 * step
+            if mid + 0.5 * step > entrance_angle + 2 * math.pi - 0.9:
+                break
+            out = np.array([math.cos(mid), math.sin(mid)])
+            box_centre = centre + (radius + 0.5 * depth + 0.3) * out
+            yaw = mid + 0.5 * math.pi
+            if self._try_occupy(box_centre, yaw, width, depth):
+                self._box("building", box_centre, yaw, width, depth, float(rng.uniform(5.0, 14.0)))
+            angle += step + float(rng.uniform(0.0, 0.08))
 
     def _build_static(self):
         p = self.p
@@ -150,6 +229,9 @@ class StaticLayoutMixin:
         building_line = hw + p.sidewalk_width_m
         corner_clear = hw + p.sidewalk_width_m + 2.0
 
+        for junction in self.junctions:
+            self._corner_buildings(junction, building_line)
+
         for road in self.roads:
             line = road.centreline
             ends_at_junction = road.end_junction >= 0
@@ -157,16 +239,16 @@ class StaticLayoutMixin:
                 # Straight pieces of this side, away from junction corners.
                 q = line.points
                 s = line.s
-                for i in range(len(q) - 1):
-                    piece_len = s[i + 1] - s[i]
+                for i, k in straight_runs(line.directions):
+                    piece_len = s[k + 1] - s[i]
                     if piece_len < 10.0:
                         continue
                     a0 = s[i] + (building_line if i == 0 else 0.0)
-                    a1 = s[i + 1] - (
-                        building_line if (i == len(q) - 2 and ends_at_junction) else 0.0
+                    a1 = s[k + 1] - (
+                        building_line if (k == len(q) - 2 and ends_at_junction) else 0.0
                     )
-                    if i == len(q) - 2 and not ends_at_junction:
-                        a1 = s[i + 1] - p.dead_end_disc_radius_m - p.sidewalk_width_m
+                    if k == len(q) - 2 and not ends_at_junction:
+                        a1 = s[k + 1] - p.dead_end_disc_radius_m - p.sidewalk_width_m
                     if a1 - a0 < 6.0:
                         continue
                     d = line.directions[i]
@@ -180,10 +262,8 @@ class StaticLayoutMixin:
                         self._frontage(end, -d, normal, a1 - a0)
 
                 # Street furniture on the curb side of the sidewalk.
-                lights = rng.random() < 0.7 and (side > 0) == (road.index % 2 == 0)
-                trees = rng.random() < 0.55
-                if not (lights or trees):
-                    continue
+                lights = rng.random() < 0.8 and (side > 0) == (road.index % 2 == 0)
+                trees = rng.random() < 0.9
                 far_clear = corner_clear if ends_at_junction else p.dead_end_disc_radius_m + 2.0
                 usable = line.length - corner_clear - far_clear
                 if usable < 5.0:
@@ -202,10 +282,17 @@ class StaticLayoutMixin:
                     a = corner_clear + float(rng.uniform(2, 8))
                     while a < line.length - far_clear:
                         xy = side_line.points_at(np.array([a * scale]))[0]
-                        if all(np.linalg.norm(xy - f) > 2.5 for f in self.furniture[-40:]):
+                        if all(np.linalg.norm(xy - f) > 2.5 for f in self.furniture[-60:]):
                             self._tree(xy)
                             self.furniture.append(xy)
-                        a += float(rng.uniform(9, 15))
+                        a += float(rng.uniform(6, 10))
+                self._street_furniture(
+                    side_line, side, corner_clear, line.length - far_clear, scale
+                )
+
+        for road in self.roads:
+            if road.dead_end_centre is not None:
+                self._dead_end_ring(road)
 
         # Signs and traffic lights at the junction approaches (right side of incoming traffic).
         for junction in self.junctions:

@@ -11,6 +11,7 @@ import math
 import numpy as np
 
 from dynocc.data.sim.scene import Heightfield
+from dynocc.data.sim.town.curbs import BLEND_M
 
 
 class TerrainShape:
@@ -80,8 +81,8 @@ class TerrainShape:
 class TerrainMixin:
     """Town-builder step: samples the terrain over the road network's extent.
 
-    Sets ``heightfield`` (curbs included: sidewalks and lots are raised by
-    ``curb_height_m``), ``terrain_shape``, ``bounds``, ``road_dist`` (distance of every
+    Sets ``heightfield`` (curbs, sidewalks, ramps and islands shaped by
+    :class:`~dynocc.data.sim.town.curbs.CurbMixin`, with its surface map), ``terrain_shape``, ``bounds``, ``road_dist`` (distance of every
     sample to the nearest road centreline, used to place structures) and ``grid_axes``.
     """
 
@@ -89,7 +90,7 @@ class TerrainMixin:
         p = self.p
         res = p.heightfield_resolution_m
         hw = p.half_road_width_m
-        cut = hw + p.sidewalk_width_m + 1.0
+        cut = hw + p.sidewalk_width_m + 1.0 + BLEND_M  # curb blending reaches this far
         all_pts = [r.centreline.points for r in self.roads]
         pts = np.concatenate(all_pts)
         margin = hw + p.sidewalk_width_m + 26.0
@@ -104,15 +105,16 @@ class TerrainMixin:
 
         # Distance from every sample to the nearest road centreline (capped), and discs.
         road_dist = np.full((nx, ny), np.inf, dtype=np.float32)
+        road_side = np.zeros((nx, ny), dtype=np.int32)  # 2 * road + (1 left of travel, 0 right)
         pieces = []
         for road in self.roads:
             q = road.centreline.points
             for a, b in zip(q[:-1], q[1:]):
-                pieces.append((a, b, 0.0))
+                pieces.append((a, b, 0.0, road.index))
             if road.dead_end_centre is not None:
                 c = road.dead_end_centre
-                pieces.append((c, c, p.dead_end_disc_radius_m - hw))
-        for a, b, extra in pieces:
+                pieces.append((c, c, p.dead_end_disc_radius_m - hw, road.index))
+        for a, b, extra, road_index in pieces:
             lo = np.minimum(a, b) - cut - extra
             hi = np.maximum(a, b) + cut + extra
             i0 = max(0, int((lo[0] - xmin) / res))
@@ -129,8 +131,11 @@ class TerrainMixin:
                 t = np.clip((gx * ab[0] + gy * ab[1]) / denom, 0.0, 1.0)
             else:
                 t = 0.0
-            d = np.sqrt((gx - t * ab[0]) ** 2 + (gy - t * ab[1]) ** 2) - extra
-            np.minimum(road_dist[i0:i1, j0:j1], d.astype(np.float32), out=road_dist[i0:i1, j0:j1])
+            d = (np.sqrt((gx - t * ab[0]) ** 2 + (gy - t * ab[1]) ** 2) - extra).astype(np.float32)
+            left = (ab[0] * gy - ab[1] * gx) > 0
+            closer = d < road_dist[i0:i1, j0:j1]
+            road_dist[i0:i1, j0:j1][closer] = d[closer]
+            road_side[i0:i1, j0:j1][closer] = (2 * road_index + left.astype(np.int32))[closer]
 
         # Smooth ground: a plane of random direction plus a few long cosine bumps.
         slope_dir = self.rng.uniform(0, 2 * math.pi)
@@ -148,8 +153,8 @@ class TerrainMixin:
         shape = TerrainShape(gradient, wave_vectors, phases, amplitudes, 0.0)
         shape.z_offset = -float(shape.height(centre[0], centre[1]))
         heights = shape.grid(xs, ys)
-        heights[road_dist > hw] += np.float32(p.curb_height_m)  # sidewalks and lots are raised
-        self.heightfield = Heightfield(np.array([xmin, ymin]), res, heights)
+        heights, surface = self._shape_ground(xs, ys, heights, road_dist, road_side)
+        self.heightfield = Heightfield(np.array([xmin, ymin]), res, heights, surface)
         self.terrain_shape = shape
         self.bounds = (float(xmin), float(ymin), float(xs[-1]), float(ys[-1]))
         self.road_dist = road_dist

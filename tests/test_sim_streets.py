@@ -1,0 +1,158 @@
+"""The simulated town's streets: curbs and sidewalks of real variety, surface labels, a
+clear carriageway, city-street density, and byte-identical archives from one seed."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from omegaconf import OmegaConf
+
+from dynocc.config import validate_config
+from dynocc.config.compose import compose_conf
+from dynocc.data import archive
+from dynocc.data.frame import Surface
+from dynocc.data.sim.source import simulate_segment
+from dynocc.data.sim.town import build_town
+from dynocc.data.sim.town.curbs import ISLAND_RADIUS_M
+from dynocc.data.sim.world import World, WorldConfig
+
+TOWN = WorldConfig().town_params()
+
+
+@pytest.fixture(scope="module")
+def town():
+    return build_town(TOWN, 7)
+
+
+def _mid_block_profiles(town, offsets_m):
+    """Heights minus the smooth terrain at ``offsets_m`` (metres from the road centreline)
+    across the middle of every road, both sides: ``(2 * roads, len(offsets_m))``."""
+    rows = []
+    for road in town.roads:
+        line = road.centreline
+        p = line.points_at(np.array([line.length / 2]))[0]
+        t = line.tangents_at(np.array([line.length / 2]))[0]
+        n = np.array([-t[1], t[0]])
+        for side in (1, -1):
+            xy = p[None, :] + side * np.asarray(offsets_m)[:, None] * n[None, :]
+            h = town.heightfield.height_at(xy[:, 0], xy[:, 1])
+            rows.append(h - town.terrain_shape.height(xy[:, 0], xy[:, 1]))
+    return np.array(rows)
+
+
+def test_curb_heights_cross_slopes_and_falls_are_in_range(town):
+    hw, sw = TOWN.half_road_width_m, TOWN.sidewalk_width_m
+    # Past the 1.2 m ramp zone a sidewalk is the curb plus its cross-slope; the road is
+    # its own fall below the smooth terrain.
+    prof = _mid_block_profiles(town, [hw - 1.0, hw + 1.4, hw + 2.9])
+    road, near, far = prof[:, 0], prof[:, 1], prof[:, 2]
+    slope = (far - near) / 1.5
+    curb = near - 1.4 * slope
+    assert np.all((slope > 0.01 - 2e-3) & (slope < 0.03 + 2e-3)), slope
+    assert np.all((curb > 0.08 - 5e-3) & (curb < 0.25 + 5e-3)), curb
+    assert np.ptp(curb) > 0.06  # real variety, not one curb height everywhere
+    assert np.all((road <= 1e-4) & (road > -TOWN.road_fall_m - 1e-3)), road
+    assert np.all(curb - road < TOWN.max_sidewalk_rise_m + 5e-3)
+    assert sw > 2.0
+
+
+def test_driveway_ramps_lower_the_curb(town):
+    hw = TOWN.half_road_width_m
+    surface = town.heightfield.surface
+    assert surface is not None and set(np.unique(surface)) == {1, 2, 3}
+    # Walk every road's curb: the step from road to sidewalk drops to a lip at ramps.
+    steps = []
+    for road in town.roads:
+        line = road.centreline
+        s = np.linspace(25.0, line.length - 25.0, max(2, int(line.length - 50.0)))
+        p = line.points_at(s)
+        t = line.tangents_at(s)
+        n = np.stack([-t[:, 1], t[:, 0]], axis=1)
+        for side in (1, -1):
+            a = p + side * (hw - 0.2) * n
+            b = p + side * (hw + 0.2) * n
+            hf = town.heightfield
+            steps.append(hf.height_at(b[:, 0], b[:, 1]) - hf.height_at(a[:, 0], a[:, 1]))
+    steps = np.concatenate(steps)
+    assert np.mean(steps < 0.06) > 0.02  # ramps and curb cuts exist ...
+    assert np.mean(steps > 0.08) > 0.6  # ... but most of the curb is a real step
+
+
+def test_surface_labels_and_turning_circle_island(town):
+    hf = town.heightfield
+    hw = TOWN.half_road_width_m
+    road = town.roads[0]
+    p = road.centreline.points_at(np.array([road.centreline.length / 2]))[0]
+    t = road.centreline.tangents_at(np.array([road.centreline.length / 2]))[0]
+    n = np.array([-t[1], t[0]])
+    xy = p + np.array([0.0, hw - 0.5, hw + 1.5, hw + TOWN.sidewalk_width_m + 3.0])[:, None] * n
+    labels = hf.surface_at(xy[:, 0], xy[:, 1]).tolist()
+    assert labels == [Surface.ROAD, Surface.ROAD, Surface.SIDEWALK, Surface.TERRAIN]
+    dead_ends = [r for r in town.roads if r.dead_end_centre is not None]
+    assert dead_ends
+    c = dead_ends[0].dead_end_centre
+    inside = hf.surface_at(np.array([c[0]]), np.array([c[1]]))[0]
+    ring = c + (ISLAND_RADIUS_M + 1.5) * np.array([1.0, 0.0])
+    assert inside == Surface.SIDEWALK
+    assert hf.surface_at(np.array([ring[0]]), np.array([ring[1]]))[0] == Surface.ROAD
+
+
+def test_nothing_stands_on_the_carriageway(town):
+    hf = town.heightfield
+    prims = town.static_primitives
+    ground = hf.height_at(prims.box_center[:, 0], prims.box_center[:, 1])
+    low = prims.box_center[:, 2] - 0.5 * prims.box_size[:, 2] < ground + 4.0  # not mast arms
+    c, s = np.cos(prims.box_yaw), np.sin(prims.box_yaw)
+    for du, dv in ((1, 1), (1, -1), (-1, 1), (-1, -1)):
+        u = du * 0.5 * prims.box_size[:, 0]
+        v = dv * 0.5 * prims.box_size[:, 1]
+        x = prims.box_center[:, 0] + c * u - s * v
+        y = prims.box_center[:, 1] + s * u + c * v
+        assert not np.any(low & (hf.surface_at(x, y) == Surface.ROAD))
+    cyl = prims.cyl_center_xy
+    assert not np.any(hf.surface_at(cyl[:, 0], cyl[:, 1]) == Surface.ROAD)
+
+
+def test_the_ego_drives_on_the_road():
+    world = World(WorldConfig(warmup_s=0.0, num_pedestrians=10), seed=7)
+    for _ in range(150):
+        world.step(0.2)
+        pose = world.ego_pose()
+        corners = np.array([[-0.8, -1.0], [-0.8, 1.0], [4.37, -1.0], [4.37, 1.0]])
+        xy = corners @ pose[:2, :2].T + pose[:2, 3]
+        labels = world.town.heightfield.surface_at(xy[:, 0], xy[:, 1])
+        assert np.all(labels == Surface.ROAD), (world.time_s, labels)
+
+
+INDEX = 1  # a segment with traffic moving near the ego in its first second
+SHORT = ["data.sim.frames_per_segment=10", "data.sim.world.warmup_s=10"]
+
+
+def _sim_cfg():
+    return OmegaConf.to_object(validate_config(compose_conf(SHORT)).data.sim)
+
+
+def test_a_short_segment_is_as_dense_as_a_city_street():
+    """Occupied and dynamic cells of the 128 x 128 grid at 1/3 m, from the labels."""
+    occupied, dynamic = [], []
+    for frame in simulate_segment(_sim_cfg(), seed=0, index=INDEX):
+        assert np.array_equal(frame.ground, frame.surface != Surface.NONE)
+        p = frame.points
+        keep = (np.abs(p[:, 0]) < 64 / 3) & (np.abs(p[:, 1]) < 64 / 3) & (p[:, 2] < 3.0)
+        cells = np.floor((p[:, :2] + 64 / 3) * 3).astype(int)
+        cell_id = cells[:, 0] * 128 + cells[:, 1]
+        occupied.append(np.unique(cell_id[keep & ~frame.ground]).size / 128**2)
+        dynamic.append(np.unique(cell_id[keep & frame.moving]).size / 128**2)
+    assert 0.025 < np.mean(occupied) < 0.2, np.mean(occupied)
+    assert np.mean(dynamic) > 0.001, np.mean(dynamic)
+
+
+def test_same_seed_same_archive_bytes(tmp_path):
+    cfg = _sim_cfg()
+    cfg.frames_per_segment = 3
+    paths = [tmp_path / "a.npz", tmp_path / "b.npz"]
+    for path in paths:
+        archive.write_segment(simulate_segment(cfg, seed=3, index=1), path)
+    assert paths[0].read_bytes() == paths[1].read_bytes()
+    frames = list(archive.read_segment(paths[0]))
+    assert all(f.surface is not None and f.surface.dtype == np.int8 for f in frames)
