@@ -156,3 +156,49 @@ def test_same_seed_same_archive_bytes(tmp_path):
     assert paths[0].read_bytes() == paths[1].read_bytes()
     frames = list(archive.read_segment(paths[0]))
     assert all(f.surface is not None and f.surface.dtype == np.int8 for f in frames)
+
+
+def test_facade_clutter_stands_in_front_of_the_wall_clear_of_the_path():
+    """Every facade item lies in the facade zone: between the pedestrian path and the
+    building line, never on the road or the walking line."""
+    from dynocc.data.sim.town.facade_clutter import FACADE_MIX, FACADE_ZONE_M
+
+    town = build_town(TOWN, 7)
+    kinds = {name for name, _, _ in FACADE_MIX}
+    clutter = [o for o in town.static_objects if o.kind in kinds and o.kind != "planter"]
+    assert len(clutter) > 50
+    xy = np.array([o.center[:2] for o in clutter])
+    labels = town.heightfield.surface_at(xy[:, 0], xy[:, 1])
+    assert not np.any(labels == Surface.ROAD)
+    building_line = TOWN.half_road_width_m + TOWN.sidewalk_width_m
+    line_pts = np.concatenate(
+        [r.centreline.points_at(np.linspace(0.0, r.centreline.length, 2000)) for r in town.roads]
+    )
+    dist = np.linalg.norm(xy[:, None, :] - line_pts[None, :, :], axis=2).min(axis=1)
+    assert np.all(dist > building_line - FACADE_ZONE_M - 0.05), dist
+    assert np.all(dist > TOWN.pedestrian_offset_m + 0.4), dist
+
+
+def test_followers_start_behind_the_ego_and_take_its_turns():
+    world = World(WorldConfig(warmup_s=0.0), seed=5)
+    ego = world.ego
+    followers = [a for a in world.traffic.agents if a.convoy_leader is ego]
+    assert followers
+    for agent in followers:
+        assert agent.route[0] == ego.route[0] and agent.s < ego.s - ego.rear_overhang
+        assert agent.desired_speed > ego.desired_speed
+        # Where the follower's planned route meets the ego's, it continues the same way.
+        shared = [r for r in agent.route if r in ego.route[:-1]]
+        for seg in shared[:-1]:
+            k = agent.route.index(seg)
+            assert agent.route[k + 1] == ego.route[ego.route.index(seg) + 1]
+
+
+def test_warmup_ends_with_the_ego_rolling_unless_it_waits_too_long():
+    from dynocc.data.sim.world import EGO_ROLLING_MPS, EGO_WAIT_CAP_S
+
+    for seed in (0, 1, 2):
+        world = World(WorldConfig(warmup_s=5.0), seed=seed)
+        assert world.time_s == 0.0
+        waited = world._time_origin_s - 5.0
+        assert world.ego.v >= EGO_ROLLING_MPS or waited >= EGO_WAIT_CAP_S - 1e-6

@@ -34,6 +34,9 @@ from dynocc.data.sim.scene import Primitives, Scene, SceneObject
 from dynocc.data.sim.town import Town, TownParams, build_town
 from dynocc.grids import EGO_FOOTPRINT_X_M, EGO_FOOTPRINT_Y_M  # noqa: F401 (re-exported)
 
+EGO_ROLLING_MPS = 3.0  # the warm-up ends once the ego drives at least this fast, m/s ...
+EGO_WAIT_CAP_S = 40.0  # ... or after this many extra seconds of waiting
+
 
 @dataclass
 class WorldConfig:
@@ -57,7 +60,8 @@ class WorldConfig:
     ``pull_out_rate_per_s`` is the town-wide rate at which one of them pulls out into
     traffic), ``num_pedestrians`` people of whom ``standing_pedestrian_fraction`` stand
     still. ``warmup_s`` seconds are simulated at construction (time then restarts at 0) so
-    traffic is already flowing (in steps of 0.2 s).
+    traffic is already flowing (in steps of 0.2 s), longer while the ego stands still
+    (see :meth:`World.warmup`).
     """
 
     blocks_x: int = 3
@@ -122,7 +126,7 @@ class WorldConfig:
                 raise ValueError(f"WorldConfig.{f.name}={value!r} must be a finite number")
         ranges = {
             "num_moving_vehicles": (0, 200),
-            "num_parked_vehicles": (0, 400),
+            "num_parked_vehicles": (0, 1000),
             "num_pedestrians": (0, 400),
             "num_cyclists": (0, 50),
             "pull_out_rate_per_s": (0.0, 10.0),
@@ -222,10 +226,21 @@ class World:
         self.pedestrians.step(dt_s, self._clock_s, self.traffic, centers, yaws, halves)
         self._clock_s += dt_s
 
-    def warmup(self, seconds: float, dt_s: float = 0.2) -> None:
-        """Simulate ``seconds`` so traffic is flowing, then restart ``time_s`` at 0."""
+    def warmup(
+        self, seconds: float, dt_s: float = 0.2, until_ego_moving_s: float = EGO_WAIT_CAP_S
+    ) -> None:
+        """Simulate ``seconds`` so traffic is flowing, then restart ``time_s`` at 0.
+
+        If the ego is then standing (slower than ``EGO_ROLLING_MPS``: at a red light, in a
+        queue), keep simulating until it rolls again, for at most ``until_ego_moving_s``
+        more seconds, so a recording rarely starts with a long wait at a junction.
+        """
         for _ in range(int(round(seconds / dt_s))):
             self.step(dt_s)
+        extra_s = 0.0
+        while self.ego.v < EGO_ROLLING_MPS and extra_s < until_ego_moving_s:
+            self.step(dt_s)
+            extra_s += dt_s
         self._time_origin_s = self._clock_s
 
     # ---- ego --------------------------------------------------------------------------

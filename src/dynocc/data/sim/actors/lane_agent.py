@@ -72,6 +72,7 @@ class LaneAgent:
         "queue_head",
         "park_lane",
         "park_s",
+        "convoy_leader",
     )
 
     def __init__(self, track_id: int, kind: str, rng: np.random.Generator):
@@ -101,6 +102,7 @@ class LaneAgent:
         self.queue_head = False
         self.park_lane = -1  # parking manoeuvre: curb lane and rear-axle arc length of the spot
         self.park_s = 0.0
+        self.convoy_leader = None  # an agent ahead whose route choices this one copies
 
     def set_dims(self, length, width, height, rear_overhang, wheelbase):
         self.length = float(length)

@@ -29,6 +29,14 @@ from dynocc.data.sim.actors.vehicle_types import (
     _sample_vehicle_dims,
 )
 
+# So the ego drives among other road users, as in a busy street: the first moving vehicles
+# start behind the ego in its lane (cars a little faster than the ego that take its turns:
+# they catch up and follow it), and a share
+# of the others on lanes near the ego (lane midpoint within the radius, metres).
+EGO_FOLLOWERS = 3
+NEAR_EGO_SHARE = 0.35
+NEAR_EGO_RADIUS_M = 70.0
+
 
 class PlacementMixin:
     """Places the parked vehicles and the lane agents (ego first) at construction."""
@@ -50,7 +58,7 @@ class PlacementMixin:
                     if pos + dims[0] > b:
                         break
                     spots.append((seg.index, pos + dims[0] / 2, kind, dims))
-                    pos += dims[0] + float(rng.uniform(0.6, 2.2))
+                    pos += dims[0] + float(rng.uniform(0.5, 1.6))
         count = min(count, len(spots))  # a town with fewer spots fills every one
         chosen = sorted(rng.choice(len(spots), size=count, replace=False).tolist())
         offset = self.town.params.parking_offset_m
@@ -85,15 +93,20 @@ class PlacementMixin:
         lanes = [s for s in self.segments if s.kind == "lane" and s.length > 25.0]
         taken: dict[int, list[tuple[float, float]]] = {}
 
-        def try_place(agent: LaneAgent, tries: int = 400) -> bool:
-            for _ in range(tries):
-                seg = lanes[int(rng.integers(len(lanes)))]
-                lo = agent.rear_overhang + 2.0
+        def try_place(
+            agent: LaneAgent, tries: int = 400, pool=lanes, s_max=math.inf, s_min=0.0
+        ) -> bool:
+            for attempt in range(tries):
+                choices = pool if attempt < tries // 2 else lanes
+                seg = choices[int(rng.integers(len(choices)))]
+                lo = max(agent.rear_overhang + 2.0, s_min)
                 hi = seg.length - agent.front_ext - 16.0
+                if choices is pool:
+                    hi = min(hi, s_max)
                 if hi <= lo:
                     continue
                 s = float(rng.uniform(lo, hi))
-                body = (s - agent.rear_overhang - 4.0, s + agent.front_ext + 4.0)
+                body = (s - agent.rear_overhang - 3.0, s + agent.front_ext + 3.0)
                 if any(body[0] < b and a < body[1] for a, b in taken.get(seg.index, [])):
                     continue
                 taken.setdefault(seg.index, []).append(body)
@@ -116,17 +129,32 @@ class PlacementMixin:
         ego.headway_s = 1.4
         ego.min_gap_m = 2.5
         ego.desired_speed = float(config.ego_max_speed_mps)
-        if not try_place(ego, 2000):
+        room_for_followers = EGO_FOLLOWERS * 9.0 + 6.0
+        if not (try_place(ego, 2000, s_min=room_for_followers) or try_place(ego, 2000)):
             raise ValueError("could not place the ego vehicle")
         self.agents.append(ego)
+        ego_xy = (ego.x, ego.y)
+        near = [
+            s
+            for s in lanes
+            if math.dist(s.centreline.pose_at(0.5 * s.length)[:2], ego_xy) < NEAR_EGO_RADIUS_M
+        ] or lanes
+        ego_lane = [self.segments[ego.route[0]]]
+        behind_ego_s = ego.s - ego.rear_overhang - 4.0
         specs = [_pick(rng, MOVING_MIX) for _ in range(config.num_moving_vehicles)]
+        specs[:EGO_FOLLOWERS] = ["car"] * min(EGO_FOLLOWERS, len(specs))
         specs += ["cyclist"] * config.num_cyclists
-        for kind in specs:
+        for k, kind in enumerate(specs):
             agent = LaneAgent(self._new_id(), kind, rng)
             if kind == "cyclist":
                 agent.lateral = CYCLIST_OFFSET_M
             self._init_agent(agent, _sample_vehicle_dims(rng, kind), VEHICLE_TYPES[kind])
-            if not try_place(agent):
+            pool, s_max = (near if rng.random() < NEAR_EGO_SHARE else lanes), math.inf
+            if k < EGO_FOLLOWERS:  # a little faster than the ego: it catches up and follows
+                pool, s_max = ego_lane, behind_ego_s - 9.0 * k
+                agent.desired_speed = max(agent.desired_speed, ego.desired_speed + 0.5)
+                agent.convoy_leader = ego
+            if not try_place(agent, pool=pool, s_max=s_max):
                 field_name = "num_cyclists" if kind == "cyclist" else "num_moving_vehicles"
                 value = getattr(config, field_name)
                 raise ValueError(

@@ -19,6 +19,9 @@ class RoutingMixin:
         options = self.segments[seg_id].successors
         if len(options) == 1:
             return options[0]
+        leader = agent.convoy_leader
+        if leader is not None and seg_id in leader.route[:-1]:
+            return leader.route[leader.route.index(seg_id) + 1]  # keep following it
         weights = []
         big = agent.length > 7.0
         for o in options:

@@ -91,7 +91,7 @@ VEHICLE_TYPES = {
     ),
 }
 MOVING_MIX = (("car", 0.74), ("van", 0.12), ("truck", 0.08), ("bus", 0.06))
-PARKED_MIX = (("car", 0.86), ("van", 0.14))
+PARKED_MIX = (("car", 0.8), ("van", 0.2))
 
 
 def _pick(rng: np.random.Generator, mix) -> str:

@@ -59,7 +59,7 @@ class FurnitureMixin:
                 if all(np.linalg.norm(xy - f) > half + 1.0 for f in self.furniture[-30:]):
                     self._furniture_item(kind, xy, tangent, outward)
                     self.furniture.append(xy)
-            a += 2 * half + float(rng.uniform(1.5, 6.0))
+            a += 2 * half + float(rng.uniform(1.0, 4.0))
 
     def _furniture_item(self, kind, xy, along, outward):
         rng = self.rng

@@ -2,7 +2,8 @@
 
 A building on every right-angled junction corner; building lines filled with lots
 (buildings with a mix of setbacks, front-yard fences and hedges, walls, trees, standing
-spots for idle pedestrians) on a coarse occupancy grid so nothing overlaps; a ring of
+spots for idle pedestrians; clutter against the facades on the building line,
+:mod:`~dynocc.data.sim.town.facade_clutter`) on a coarse occupancy grid so nothing overlaps; a ring of
 buildings round each turning circle; street trees, street lights and street furniture
 (:mod:`~dynocc.data.sim.town.furniture`) on the curb side of the sidewalks; signs and
 traffic lights at the junction approaches. World frame, metres.
@@ -15,6 +16,7 @@ import math
 import numpy as np
 
 from dynocc.data.sim.scene import SceneObject
+from dynocc.data.sim.town.facade_clutter import FacadeClutterMixin
 from dynocc.data.sim.town.furniture import FurnitureMixin
 from dynocc.data.sim.town.polyline import _rot90
 from dynocc.data.sim.town.records import CONTROL_SIGNAL
@@ -35,7 +37,7 @@ def straight_runs(directions: np.ndarray) -> list[tuple[int, int]]:
 LOT_SPACING_M = 0.55  # between neighbouring lots (just over one 0.5 m occupancy cell)
 
 
-class StaticLayoutMixin(FurnitureMixin):
+class StaticLayoutMixin(FurnitureMixin, FacadeClutterMixin):
     """Places every static structure (see the module docstring); sets
     ``static_primitives``, ``static_objects``, ``standing`` and ``furniture``."""
 
@@ -101,7 +103,7 @@ class StaticLayoutMixin(FurnitureMixin):
             if width < 4.0:
                 break
             front = origin + (pos + width / 2) * along
-            if r < 0.86:
+            if r < 0.9:
                 depth = float(rng.uniform(8.0, 18.0))
                 h = rng.random()
                 height = float(
@@ -114,7 +116,7 @@ class StaticLayoutMixin(FurnitureMixin):
                 u = rng.random()
                 setback = (
                     0.0
-                    if u < 0.7
+                    if u < 0.55
                     else float(rng.uniform(0.4, 2.0))
                     if u < 0.88
                     else float(rng.uniform(2.5, 6.0))
@@ -127,17 +129,28 @@ class StaticLayoutMixin(FurnitureMixin):
                     if self._try_occupy(centre, yaw, w, d):
                         self._box("building", centre, yaw, w, d, height)
                         placed_width = w
+                        if setback < 0.4:
+                            wall_start = origin + pos * along + setback * outward
+                            self._facade_clutter(wall_start, along, outward, w)
                         break
                 if placed_width is None:
                     pos += 1.5  # blocked (a corner building, a driveway): slide along and retry
                     continue
                 width = placed_width
                 front = origin + (pos + width / 2) * along
-                if setback >= 1.0 and rng.random() < 0.5:
+                boundary = rng.random()  # what marks the front yard off the sidewalk
+                if setback >= 0.4 and (boundary < 0.45 or setback < 1.5):
                     fence_c = front + 0.2 * outward
+                    low_wall = boundary > 0.25
+                    depth = 0.25 if low_wall else 0.08
                     if self._try_occupy(fence_c, yaw, width * 0.95, 0.1):
                         self._box(
-                            "fence", fence_c, yaw, width * 0.95, 0.08, float(rng.uniform(1.0, 1.8))
+                            "wall" if low_wall else "fence",
+                            fence_c,
+                            yaw,
+                            width * 0.95,
+                            depth,
+                            float(rng.uniform(0.5, 1.0) if low_wall else rng.uniform(1.0, 1.8)),
                         )
                 elif setback >= 1.5:
                     hedge_c = front + 0.6 * outward
@@ -145,14 +158,14 @@ class StaticLayoutMixin(FurnitureMixin):
                         self._box(
                             "hedge", hedge_c, yaw, width * 0.9, 0.9, float(rng.uniform(0.8, 1.4))
                         )
-            elif r < 0.91:
+            elif r < 0.94:
                 centre = front + 0.2 * outward
                 if self._try_occupy(centre, yaw, width, 0.3):
                     self._box("wall", centre, yaw, width, 0.3, float(rng.uniform(1.4, 2.6)))
                     tree_xy = front + float(rng.uniform(3.0, 6.0)) * outward
                     if rng.random() < 0.6 and self._try_occupy(tree_xy, 0.0, 0.8, 0.8):
                         self._tree(tree_xy)
-            elif r < 0.97:
+            elif r < 0.98:
                 hedge_w = float(rng.uniform(0.7, 1.2))
                 centre = front + (0.2 + hedge_w / 2) * outward
                 if self._try_occupy(centre, yaw, width, hedge_w):
@@ -162,7 +175,7 @@ class StaticLayoutMixin(FurnitureMixin):
                 if self._try_occupy(tree_xy, 0.0, 0.8, 0.8):
                     self._tree(tree_xy)
             pos += width + LOT_SPACING_M
-            if rng.random() < 0.2:
+            if rng.random() < 0.12:
                 gap = float(rng.uniform(1.0, 7.0))
                 spot = origin + (pos + gap / 2) * along + 1.2 * outward
                 if gap >= 3.0 and self._try_occupy(spot, yaw, 1.0, 1.0):
