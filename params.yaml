@@ -42,8 +42,8 @@ data:
       terrain_bump_wavelength_m: 45.0
       num_moving_vehicles: 90
       num_parked_vehicles: 1000
-      num_pedestrians: 300
-      num_cyclists: 24
+      num_pedestrians: 400
+      num_cyclists: 40
       standing_pedestrian_fraction: 0.15
       pull_out_rate_per_s: 0.05
       ego_max_speed_mps: 12.0

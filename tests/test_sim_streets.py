@@ -124,7 +124,7 @@ def test_the_ego_drives_on_the_road():
         assert np.all(labels == Surface.ROAD), (world.time_s, labels)
 
 
-INDEX = 1  # a segment with traffic moving near the ego in its first second
+INDEX = 8  # a segment with traffic moving near the ego in its first second
 SHORT = ["data.sim.frames_per_segment=10", "data.sim.world.warmup_s=10"]
 
 
@@ -133,7 +133,8 @@ def _sim_cfg():
 
 
 def test_a_short_segment_is_as_dense_as_a_city_street():
-    """Occupied and dynamic cells of the 128 x 128 grid at 1/3 m, from the labels."""
+    """Occupied and dynamic cells of the 128 x 128 grid at 1/3 m, from the labels: inside
+    the bands of a real downtown street (occupied 6 to 14 %, dynamic 0.4 to 1.2 %)."""
     occupied, dynamic = [], []
     for frame in simulate_segment(_sim_cfg(), seed=0, index=INDEX):
         assert np.array_equal(frame.ground, frame.surface != Surface.NONE)
@@ -143,8 +144,8 @@ def test_a_short_segment_is_as_dense_as_a_city_street():
         cell_id = cells[:, 0] * 128 + cells[:, 1]
         occupied.append(np.unique(cell_id[keep & ~frame.ground]).size / 128**2)
         dynamic.append(np.unique(cell_id[keep & frame.moving]).size / 128**2)
-    assert 0.025 < np.mean(occupied) < 0.2, np.mean(occupied)
-    assert np.mean(dynamic) > 0.001, np.mean(dynamic)
+    assert 0.06 < np.mean(occupied) < 0.14, np.mean(occupied)
+    assert 0.004 < np.mean(dynamic) < 0.012, np.mean(dynamic)
 
 
 def test_same_seed_same_archive_bytes(tmp_path):

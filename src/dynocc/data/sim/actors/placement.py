@@ -58,7 +58,7 @@ class PlacementMixin:
                     if pos + dims[0] > b:
                         break
                     spots.append((seg.index, pos + dims[0] / 2, kind, dims))
-                    pos += dims[0] + float(rng.uniform(0.5, 1.6))
+                    pos += dims[0] + float(rng.uniform(0.4, 1.2))
         count = min(count, len(spots))  # a town with fewer spots fills every one
         chosen = sorted(rng.choice(len(spots), size=count, replace=False).tolist())
         offset = self.town.params.parking_offset_m
@@ -160,5 +160,7 @@ class PlacementMixin:
                 raise ValueError(
                     f"WorldConfig.{field_name}={value} does not fit on the town's lanes"
                 )
+            if agent.convoy_leader is ego and agent.route[0] != ego.route[0]:
+                agent.convoy_leader = None  # no room behind the ego: placed elsewhere
             agent.v = float(rng.uniform(0.0, 0.6)) * min(agent.desired_speed, 8.0)
             self.agents.append(agent)

@@ -51,8 +51,8 @@ class LaneGraphMixin:
         breaks = [0.0] + bends + [line.length]
         stretches = []
         for a, b in zip(breaks[:-1], breaks[1:]):
-            a0 = a + (5.0 if a > 0 else 10.0)  # long vehicles turning in swing wide
-            b0 = b - (6.0 if b < line.length else end_margin_m)
+            a0 = a + (5.0 if a > 0 else 6.0)  # long vehicles turning in swing wide
+            b0 = b - (5.0 if b < line.length else end_margin_m)
             if b0 - a0 > 6.0:
                 stretches.append((a0, b0))
         return stretches
@@ -98,7 +98,7 @@ class LaneGraphMixin:
                         end_junction=to_j,
                         start_junction=from_j,
                         speed_zones=self._speed_zones(lane_line),
-                        parking=self._parking_stretches(lane_line, 6.0 if to_j >= 0 else 12.0)
+                        parking=self._parking_stretches(lane_line, 4.0 if to_j >= 0 else 12.0)
                         if curb
                         else [],
                         leads_to_dead_end=to_j < 0,

@@ -59,7 +59,7 @@ class StaticPropsMixin:
         rng = self.rng
         z = self._terrain_z(xy[0], xy[1])
         crown = float(rng.uniform(1.3, 2.4)) * crown_scale
-        trunk_top = 2.0 + 0.5 * crown + float(rng.uniform(0.0, 0.6))  # crown base 2.0-2.6 m
+        trunk_top = 1.7 + 0.5 * crown + float(rng.uniform(0.0, 0.6))  # crown base 1.7-2.3 m
         radius = float(rng.uniform(0.12, 0.18))
         crown_centre = np.array([xy[0], xy[1], z + trunk_top + 0.5 * crown])
         obj = self._new_static(

@@ -116,9 +116,9 @@ class StaticLayoutMixin(FurnitureMixin, FacadeClutterMixin):
                 u = rng.random()
                 setback = (
                     0.0
-                    if u < 0.55
+                    if u < 0.7
                     else float(rng.uniform(0.4, 2.0))
-                    if u < 0.88
+                    if u < 0.92
                     else float(rng.uniform(2.5, 6.0))
                 )
                 placed_width = None
@@ -175,7 +175,7 @@ class StaticLayoutMixin(FurnitureMixin, FacadeClutterMixin):
                 if self._try_occupy(tree_xy, 0.0, 0.8, 0.8):
                     self._tree(tree_xy)
             pos += width + LOT_SPACING_M
-            if rng.random() < 0.12:
+            if rng.random() < 0.08:
                 gap = float(rng.uniform(1.0, 7.0))
                 spot = origin + (pos + gap / 2) * along + 1.2 * outward
                 if gap >= 3.0 and self._try_occupy(spot, yaw, 1.0, 1.0):
@@ -276,7 +276,7 @@ class StaticLayoutMixin(FurnitureMixin, FacadeClutterMixin):
 
                 # Street furniture on the curb side of the sidewalk.
                 lights = rng.random() < 0.8 and (side > 0) == (road.index % 2 == 0)
-                trees = rng.random() < 0.9
+                trees = rng.random() < 0.97
                 far_clear = corner_clear if ends_at_junction else p.dead_end_disc_radius_m + 2.0
                 usable = line.length - corner_clear - far_clear
                 if usable < 5.0:
@@ -295,10 +295,10 @@ class StaticLayoutMixin(FurnitureMixin, FacadeClutterMixin):
                     a = corner_clear + float(rng.uniform(2, 8))
                     while a < line.length - far_clear:
                         xy = side_line.points_at(np.array([a * scale]))[0]
-                        if all(np.linalg.norm(xy - f) > 2.5 for f in self.furniture[-60:]):
+                        if all(np.linalg.norm(xy - f) > 2.0 for f in self.furniture[-60:]):
                             self._tree(xy)
                             self.furniture.append(xy)
-                        a += float(rng.uniform(6, 10))
+                        a += float(rng.uniform(4.5, 7.5))
                 self._street_furniture(
                     side_line, side, corner_clear, line.length - far_clear, scale
                 )
