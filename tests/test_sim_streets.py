@@ -203,3 +203,55 @@ def test_warmup_ends_with_the_ego_rolling_unless_it_waits_too_long():
         assert world.time_s == 0.0
         waited = world._time_origin_s - 5.0
         assert world.ego.v >= EGO_ROLLING_MPS or waited >= EGO_WAIT_CAP_S - 1e-6
+
+
+def _give_way_junction(major_v, minor_wait_s, major_dist=40.0):
+    """A priority junction with two conflicting movements: 0 on the major road (rank 1),
+    1 from the minor arm (rank 0); both exits empty, no pedestrians, nothing committed."""
+    from types import SimpleNamespace as NS
+
+    from dynocc.data.sim.actors.right_of_way import RightOfWayMixin
+    from dynocc.data.sim.town import CONTROL_PRIORITY
+
+    class Rules(RightOfWayMixin):
+        pass
+
+    rules = Rules()
+    conflicts = np.array([[False, True], [True, False]])
+    rules.junctions = [NS(control=CONTROL_PRIORITY, conflicts=conflicts, big_conflicts=conflicts)]
+    conn = dict(crosswalks=(), entry_arm=0)
+    rules.segments = [
+        NS(movement=0, rank=1, exit_lane=2, **conn),
+        NS(movement=1, rank=0, exit_lane=3, **conn),
+        NS(length=60.0),
+        NS(length=60.0),
+    ]
+    rules.commits = [dict()]
+    rules._primary = {}
+    agent = dict(ns_junction=0, control_ok=True, queue_head=True, length=4.5, b_comf=2.0)
+    major = NS(track_id=1, ns_connector=0, v=major_v, ns_dist=major_dist, stopped_time=0.0, **agent)
+    minor = NS(track_id=2, ns_connector=1, v=0.0, ns_dist=0.5, stopped_time=minor_wait_s, **agent)
+    if major_v == 0.0:
+        major.stopped_time, major.ns_dist = 20.0, 0.5
+    rules._approaching = [[major, minor]]
+    return rules, major, minor
+
+
+def test_give_way_deadlock_breakers():
+    # A fresh wait at the minor arm gives way to an approaching major-road car.
+    rules, major, minor = _give_way_junction(major_v=10.0, minor_wait_s=2.0)
+    assert not rules._may_enter(minor, set()) and rules._may_enter(major, set())
+    # After a long wait the minor head takes the right of way; the major car can still
+    # stop comfortably 40 m out, so it yields.
+    rules, major, minor = _give_way_junction(major_v=10.0, minor_wait_s=12.0)
+    assert rules._may_enter(minor, set()) and not rules._may_enter(major, set())
+    # A major car too close to stop keeps its right of way even then.
+    rules, major, minor = _give_way_junction(major_v=10.0, minor_wait_s=12.0, major_dist=8.0)
+    assert not rules._may_enter(minor, set()) and rules._may_enter(major, set())
+    # A major-road car standing at its line, held up by its full exit lane, is no gap to
+    # wait for (and takes no right of way by its long wait).
+    from types import SimpleNamespace as NS
+
+    rules, major, minor = _give_way_junction(major_v=0.0, minor_wait_s=1.0)
+    rules._primary = {2: [NS(s=2.0, rear_overhang=1.0)]}
+    assert rules._may_enter(minor, set()) and not rules._may_enter(major, set())

@@ -193,7 +193,7 @@ def segment_ground_mrf(
     outer_cell_factor: int = 4,
     max_range_m: float = 80.0,
     max_slope: float = 0.15,
-    seed_height_m: float = 0.2,
+    seed_height_m: float = 0.25,
     flat_spread_m: float = 0.25,
     outlier_depth_m: float = 0.25,
     fit_radii_m: tuple[float, ...] = (0.8, 1.6, 3.2, 6.4),

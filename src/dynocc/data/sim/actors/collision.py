@@ -5,6 +5,32 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numba import njit
+
+
+@njit(cache=True)
+def _penetration_kernel(cx, cy, yaw, half_l, half_w, centers, yaws, halves):
+    """Per box of ``centers (N, 2)``, ``yaws (N,)``, ``halves (N, 2)`` the overlap depth
+    with the box at ``(cx, cy)``, ``yaw``, half extents ``half_l, half_w`` (see
+    :func:`box_penetration`)."""
+    num = centers.shape[0]
+    depth = np.empty(num)
+    ca, sa = math.cos(yaw), math.sin(yaw)
+    for i in range(num):
+        cb, sb = math.cos(yaws[i]), math.sin(yaws[i])
+        hl, hw = halves[i, 0], halves[i, 1]
+        dx, dy = centers[i, 0] - cx, centers[i, 1] - cy
+        best = math.inf
+        # The axes of the first box: (ca, sa) and (-sa, ca).
+        for ax, ay, ra in ((ca, sa, half_l), (-sa, ca, half_w)):
+            rb = abs(cb * ax + sb * ay) * hl + abs(-sb * ax + cb * ay) * hw
+            best = min(best, ra + rb - abs(dx * ax + dy * ay))
+        # The axes of the other box: (cb, sb) and (-sb, cb).
+        for ax, ay, rb in ((cb, sb, hl), (-sb, cb, hw)):
+            ra = abs(ax * ca + ay * sa) * half_l + abs(ax * -sa + ay * ca) * half_w
+            best = min(best, ra + rb - abs(dx * ax + dy * ay))
+        depth[i] = best
+    return depth
 
 
 def box_penetration(
@@ -23,21 +49,13 @@ def box_penetration(
     """
     if len(centers) == 0:
         return np.zeros(0)
-    a_axes = np.array([[math.cos(yaw), math.sin(yaw)], [-math.sin(yaw), math.cos(yaw)]])  # (2, 2)
-    b_axes = np.stack(
-        [np.stack([np.cos(yaws), np.sin(yaws)], -1), np.stack([-np.sin(yaws), np.cos(yaws)], -1)],
-        axis=1,
-    )  # (N, 2, 2)
-    delta = centers - center  # (N, 2)
-    depth = np.full(len(centers), np.inf)
-    for k in range(2):
-        axis = a_axes[k]
-        ra = half[k]
-        rb = np.abs(b_axes[:, 0] @ axis) * halves[:, 0] + np.abs(b_axes[:, 1] @ axis) * halves[:, 1]
-        depth = np.minimum(depth, ra + rb - np.abs(delta @ axis))
-    for k in range(2):
-        axes = b_axes[:, k]  # (N, 2)
-        rb = halves[:, k]
-        ra = np.abs(axes @ a_axes[0]) * half[0] + np.abs(axes @ a_axes[1]) * half[1]
-        depth = np.minimum(depth, ra + rb - np.abs(np.sum(delta * axes, axis=1)))
-    return depth
+    return _penetration_kernel(
+        float(center[0]),
+        float(center[1]),
+        float(yaw),
+        float(half[0]),
+        float(half[1]),
+        np.ascontiguousarray(centers, np.float64).reshape(-1, 2),
+        np.ascontiguousarray(yaws, np.float64).reshape(-1),
+        np.ascontiguousarray(halves, np.float64).reshape(-1, 2),
+    )

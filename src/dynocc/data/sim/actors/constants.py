@@ -11,6 +11,7 @@ ROUTE_HORIZON_M = 110.0
 LEADER_HORIZON_M = 90.0
 STOP_HORIZON_M = 90.0
 GAP_ACCEPTANCE_S = 6.5
+PATIENCE_S = 8.0  # a queue head waiting this long at its line takes the right of way
 CYCLIST_OFFSET_M = 0.9
 PULL_OUT_LENGTH_M = 11.0
 PARK_RAMP_M = 12.0

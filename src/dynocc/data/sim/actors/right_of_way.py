@@ -6,6 +6,13 @@ Turning movements yield to conflicting movements of higher rank (gap acceptance)
 agent may enter only if no committed agent has a conflicting movement, its exit lane has
 room (no gridlock) and no pedestrian is on the crosswalks it drives over.
 
+Deadlock breakers: a vehicle standing at its line is no gap to wait for (it is held up
+itself, and commits keep conflicting entries apart); at an all-way stop an earlier arrival
+whose exit or crosswalk is blocked does not hold the others; and a queue head that has
+waited longer than ``PATIENCE_S`` at its line takes the right of way from conflicting
+approaches with a shorter wait that can still stop comfortably (they yield to it), so no
+arm starves behind a steady stream on the major road.
+
 Part of :class:`~dynocc.data.sim.actors.traffic.Traffic` (a mixin). Metres, seconds.
 """
 
@@ -13,7 +20,7 @@ from __future__ import annotations
 
 import math
 
-from dynocc.data.sim.actors.constants import GAP_ACCEPTANCE_S, STOP_HORIZON_M
+from dynocc.data.sim.actors.constants import GAP_ACCEPTANCE_S, PATIENCE_S, STOP_HORIZON_M
 from dynocc.data.sim.actors.lane_agent import LaneAgent
 from dynocc.data.sim.town import (
     CONTROL_ALL_STOP,
@@ -89,6 +96,23 @@ class RightOfWayMixin:
                 free -= other.length + 2.5
         return free
 
+    def _blocked_beyond_line(self, agent: LaneAgent, ped_crossing: set[int]) -> bool:
+        """Whether ``agent``'s exit lane is full or a pedestrian is on its crosswalks."""
+        conn = self.segments[agent.ns_connector]
+        if any(cw in ped_crossing for cw in conn.crosswalks):
+            return True
+        return self._exit_space(conn.exit_lane, agent.ns_junction, agent) < agent.length + 3.0
+
+    @staticmethod
+    def _can_stop(agent: LaneAgent) -> bool:
+        """Whether ``agent`` can still stop comfortably before its next stop line."""
+        return agent.ns_dist > agent.v * agent.v / (2.0 * agent.b_comf) + 0.5 * agent.v
+
+    @staticmethod
+    def _waited_longer(a: LaneAgent, b: LaneAgent) -> bool:
+        """Whether ``a`` has stood at its line longer than ``b`` (ties: lower track id)."""
+        return (a.stopped_time, -a.track_id) > (b.stopped_time, -b.track_id)
+
     def _may_enter(self, agent: LaneAgent, ped_crossing: set[int]) -> bool:
         """Whether ``agent`` may pass its next stop line now (see the module docstring)."""
         if not agent.control_ok:
@@ -104,7 +128,11 @@ class RightOfWayMixin:
                 if other is agent or other.stop_junction != j or other.stop_since < 0:
                     continue
                 om = self.segments[other.ns_connector].movement
-                if other.stop_since < agent.stop_since and junction.conflicts[m, om]:
+                if (
+                    other.stop_since < agent.stop_since
+                    and junction.conflicts[m, om]
+                    and not self._blocked_beyond_line(other, ped_crossing)
+                ):
                     return False
         big = agent.length > 7.0
         for other, oconn in self.commits[j].values():
@@ -124,12 +152,25 @@ class RightOfWayMixin:
                 rear = -math.inf
             if rear < clear_s + 0.5:
                 return False
+        patient = agent.stopped_time > PATIENCE_S
+        yields = self._can_stop(agent)
         for other in self._approaching[j]:
             # Only the first vehicle of each queue can take the right of way.
             if other is agent or not other.control_ok or not other.queue_head:
                 continue
             oseg = self.segments[other.ns_connector]
-            if oseg.rank <= conn.rank or not junction.conflicts[m, oseg.movement]:
+            if not junction.conflicts[m, oseg.movement]:
+                continue
+            if (
+                yields
+                and other.stopped_time > PATIENCE_S
+                and self._waited_longer(other, agent)
+                and not self._blocked_beyond_line(other, ped_crossing)
+            ):
+                return False  # a long wait at the line takes the right of way
+            if oseg.rank <= conn.rank or other.v < 0.5:
+                continue
+            if patient and self._waited_longer(agent, other) and self._can_stop(other):
                 continue
             if other.ns_dist / max(other.v, 1.5) < GAP_ACCEPTANCE_S:
                 return False
