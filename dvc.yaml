@@ -228,8 +228,9 @@ stages:
         - data/grids
         - data/masks
       # Only what this entry reads (tests/test_dvc_yaml.py keeps the list complete): the
-      # predictor keys less the four the command sets and the other families' networks,
-      # so changing one family's network re-runs that family's entries and evaluate.
+      # predictor keys less the four the command sets and the other families' networks and
+      # training overrides, so changing one family's network or overrides re-runs that
+      # family's entries and evaluate.
       # predictor.outside_fill, loss_cells and footprint are read by compensated entries
       # only; an implicit entry re-runs when they change, with identical results (one knob
       # for every entry).
@@ -240,6 +241,7 @@ stages:
         - preprocess
         - data.source
         - predictor.networks.${item.family}
+        - predictor.training.${item.family}
         - predictor.store_dir
         - predictor.masks_dir
         - predictor.output

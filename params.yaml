@@ -176,6 +176,18 @@ predictors:
     family: mim
     mask_source: none
     ego_motion: compensated
+  double_prong_flow_ego:
+    family: double_prong_flow
+    mask_source: predicted
+    ego_motion: compensated
+  double_prong_flow_gt_ego:
+    family: double_prong_flow
+    mask_source: gt
+    ego_motion: compensated
+  double_prong_flow_none_ego:
+    family: double_prong_flow
+    mask_source: none
+    ego_motion: compensated
 predictor:
   store_dir: data/grids
   masks_dir: data/masks
@@ -240,6 +252,33 @@ predictor:
       - 16
       filter_size: 5
       patch_size: 4
+    double_prong_flow:
+      channels:
+      - 16
+      - 24
+      - 32
+      - 32
+      dilations:
+      - 2
+      - 4
+      refine_channels: 8
+  training:
+    double_prong: {}
+    prednet: {}
+    predrnnpp: {}
+    mim: {}
+    double_prong_flow:
+      train_crop_cells: null
+      max_windows: null
+      full_weight: 0.0
+      dynamic_weight: 20.0
+      precision: bf16-mixed
+      mode1:
+        max_epochs: 7
+        lr: 0.002
+      mode2:
+        max_epochs: 0
+        lr: 0.0005
 evaluate:
   models:
   - double_prong_predicted
@@ -250,6 +289,9 @@ evaluate:
   - prednet_ego
   - predrnnpp_ego
   - mim_ego
+  - double_prong_flow_ego
+  - double_prong_flow_gt_ego
+  - double_prong_flow_none_ego
   baselines:
   - last_frame
   - constant_velocity_last_frame

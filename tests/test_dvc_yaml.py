@@ -140,9 +140,10 @@ def test_each_predictor_stage_depends_on_every_predictor_key_it_reads(index):
             continue
         params = _params(stage)
         assert "predictor" not in params, "not the whole group"
-        networks = [p for p in params if p.startswith("predictor.networks")]
-        assert len(networks) == 1, (stage.addressing, networks)
-        missing = {k for k in read - {"networks"} if f"predictor.{k}" not in params}
+        for section in ("networks", "training"):
+            own = [p for p in params if p.startswith(f"predictor.{section}")]
+            assert len(own) == 1, (stage.addressing, own)
+        missing = {k for k in read - {"networks", "training"} if f"predictor.{k}" not in params}
         assert not missing, (stage.addressing, missing)
 
 

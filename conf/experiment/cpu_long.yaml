@@ -13,3 +13,7 @@ predictor:
   max_eval_windows: null
   mode1: {max_epochs: 6, lr: 0.003}
   mode2: {max_epochs: 3, lr: 0.0003}
+  networks:
+    double_prong_flow: {channels: [16, 32, 48, 48], dilations: [2, 4], refine_channels: 8}
+  training:
+    double_prong_flow: {mode1: {max_epochs: 14, lr: 0.002}, mode2: {max_epochs: 2, lr: 0.0005}}

@@ -38,6 +38,9 @@ predictor:
     prednet: {stack_sizes: [2, 42, 84]}                                  # 1.23 M (paper 1.2 M)
     predrnnpp: {num_hidden: [28, 28, 28, 28], filter_size: 5, patch_size: 4}   # 1.83 M
     mim: {num_hidden: [54, 54, 54, 54], filter_size: 5, patch_size: 4}         # 6.89 M
+    double_prong_flow: {channels: [32, 64, 128, 128], dilations: [2, 4, 8], refine_channels: 16}   # 0.74 M
+  training:
+    double_prong_flow: {mode1: {max_epochs: 30, lr: 0.001}, mode2: {max_epochs: 10, lr: 0.0002}}
 # Every family in both settings: the default table (conf/predictors/default.yaml) plus the
 # implicit rows it leaves out.
 predictors:

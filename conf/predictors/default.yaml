@@ -13,3 +13,6 @@ double_prong_none_ego: {family: double_prong, mask_source: none, ego_motion: com
 prednet_ego: {family: prednet, mask_source: none, ego_motion: compensated}
 predrnnpp_ego: {family: predrnnpp, mask_source: none, ego_motion: compensated}
 mim_ego: {family: mim, mask_source: none, ego_motion: compensated}
+double_prong_flow_ego: {family: double_prong_flow, mask_source: predicted, ego_motion: compensated}
+double_prong_flow_gt_ego: {family: double_prong_flow, mask_source: gt, ego_motion: compensated}
+double_prong_flow_none_ego: {family: double_prong_flow, mask_source: none, ego_motion: compensated}

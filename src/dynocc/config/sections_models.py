@@ -169,11 +169,32 @@ class PredictorEntryConfig:
         )
 
 
+#: The ``predictor`` keys a family's ``predictor.training.<family>`` may set: its budget and
+#: training geometry, never what names it, where it reads or writes, or its network.
+TRAINING_OVERRIDABLE = (
+    "batch_size",
+    "require_dynamic",
+    "train_stride",
+    "max_windows",
+    "train_crop_cells",
+    "gradient_clip_val",
+    "dynamic_weight",
+    "full_weight",
+    "prediction_error",
+    "occupied_weight",
+    "mode1",
+    "mode2",
+)
+
+
 @dataclass
 class PredictorConfig:
     """``train_predictor``: one occupancy predictor, trained in mode 1 (t+1) then mode 2
     (recursive), on windows of ``window`` frames of which ``observed`` are given;
-    ``networks`` maps each family to its network's keyword arguments."""
+    ``networks`` maps each family to its network's keyword arguments, ``training`` each
+    family to the keys of this section it trains with instead of the shared ones
+    (:data:`TRAINING_OVERRIDABLE`, and ``precision`` for ``trainer.precision``; merged by
+    :func:`dynocc.stages.train_predictor.with_family_training`, for that family only)."""
 
     store_dir: str = MISSING
     masks_dir: str = MISSING
@@ -208,8 +229,17 @@ class PredictorConfig:
     mode1: PredictorModeConfig = MISSING
     mode2: PredictorModeConfig = MISSING
     networks: dict[str, Any] = MISSING
+    training: dict[str, Any] = MISSING
 
     def validate(self) -> None:
+        for family, overrides in self.training.items():
+            unknown = sorted(set(overrides or {}) - set(TRAINING_OVERRIDABLE) - {"precision"})
+            _require(
+                not unknown,
+                f"predictor.training.{family}",
+                unknown,
+                f"keys among {sorted(TRAINING_OVERRIDABLE)} or precision",
+            )
         _require(
             self.mask_source in MASK_SOURCES,
             "predictor.mask_source",

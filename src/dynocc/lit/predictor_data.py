@@ -72,6 +72,11 @@ class SequenceDataset(Dataset):
         resolution_m: grid resolution of those warps, metres per cell.
         ego_x_m, ego_y_m: the ego footprint (vehicle frame, metres) of ``fixed_footprint``.
         motion: add ``sgm``, ``flow``, ``object_id`` and ``motion_labels`` to every item.
+        cache_windows: keep every segment in memory and each window's ``fixed_*`` tensors
+            after their first warp (masks as bool, exact), up to ``cache_bytes`` in all: a
+            model that trains for many epochs on few windows then warps each once. The
+            items are the same as without the cache.
+        cache_bytes: the cache's limit, bytes (windows beyond it are warped on every read).
     """
 
     def __init__(
@@ -92,6 +97,8 @@ class SequenceDataset(Dataset):
         ego_x_m: tuple[float, float] = EGO_FOOTPRINT_X_M,
         ego_y_m: tuple[float, float] = EGO_FOOTPRINT_Y_M,
         motion: bool = False,
+        cache_windows: bool = False,
+        cache_bytes: int = 1024**3,
     ):
         mask_source = mask_source or "none"  # None: the model reads no mask
         if mask_source not in MASK_SOURCES:
@@ -130,7 +137,12 @@ class SequenceDataset(Dataset):
                 starts = [s for s in starts if dynamic[s + self.window] > dynamic[s]]
             index.extend((segment, int(s)) for s in starts)
         self.index = seeded_subset(index, max_windows, seed)
-        self._segments = SegmentCache(self._load_segment, capacity=cache_size)
+        self.cache_windows = bool(cache_windows)
+        self.cache_bytes = int(cache_bytes)
+        self._fixed_cache: dict[int, dict[str, torch.Tensor]] = {}
+        self._fixed_cache_bytes = 0
+        capacity = None if self.cache_windows else cache_size
+        self._segments = SegmentCache(self._load_segment, capacity=capacity)
 
     def __len__(self) -> int:
         return len(self.index)
@@ -194,6 +206,40 @@ class SequenceDataset(Dataset):
         self._vacated[observed] = (round(float(mean[0]), 6), round(float(mean[1]), 6))
         return self._vacated[observed]
 
+    def _fixed_tensors(
+        self, index: int, window: dict[str, torch.Tensor], poses: torch.Tensor
+    ) -> dict[str, torch.Tensor]:
+        """Window ``index``'s tensors in the fixed frame (whole grid; see the class doc),
+        from the cache with ``cache_windows``: the masks (0/1 after the nearest warp) are
+        kept as bool and restored to float32, so the values are the warp's exactly."""
+        cached = self._fixed_cache.get(index)
+        if cached is not None:
+            return {
+                key: value.to(torch.float32) if key in ("mask", "true_mask") else value.clone()
+                for key, value in cached.items()
+            }
+        fixed = window_in_reference_frame(
+            window["masses"][None],
+            {"mask": window["mask"][None], "true_mask": window["true_mask"][None]},
+            poses[None],
+            self.reference_frame,
+            self.resolution_m,
+            self._ego_mask(window["masses"].shape[-1]),
+        )
+        fixed = {key: value[0] for key, value in fixed.items()}
+        if self.cache_windows:
+            compact = {}
+            for key, value in fixed.items():
+                binary = key in ("mask", "true_mask") and bool(((value == 0) | (value == 1)).all())
+                compact[key] = value.to(torch.bool) if binary else value.contiguous().clone()
+            size = sum(value.numel() * value.element_size() for value in compact.values())
+            if all(compact[key].dtype == torch.bool for key in ("mask", "true_mask")) and (
+                self._fixed_cache_bytes + size <= self.cache_bytes
+            ):
+                self._fixed_cache[index] = compact
+                self._fixed_cache_bytes += size
+        return fixed
+
     def item(self, index: int, crop: bool = True) -> dict[str, Any]:
         """Window ``index`` (see the class doc); ``crop=False``: the whole grid even with
         ``crop_cells`` set."""
@@ -220,15 +266,8 @@ class SequenceDataset(Dataset):
         }
         window_poses = torch.from_numpy(np.ascontiguousarray(poses[frames], dtype=np.float64))
         if self.reference_frame is not None:
-            fixed = window_in_reference_frame(
-                window["masses"][None],
-                {"mask": window["mask"][None], "true_mask": window["true_mask"][None]},
-                window_poses[None],
-                self.reference_frame,
-                self.resolution_m,
-                self._ego_mask(eogm.shape[-1]),
-            )
-            window.update({f"fixed_{key}": value[0] for key, value in fixed.items()})
+            fixed = self._fixed_tensors(index, window, window_poses)
+            window.update({f"fixed_{key}": value for key, value in fixed.items()})
         extra: dict[str, Any] = {}
         if self.motion:
             window["sgm"] = torch.from_numpy(np.ascontiguousarray(arrays["sgm"][frames]))
@@ -254,6 +293,7 @@ class PredictorDataModule(SplitDataModule):
     ``max_eval_windows``); ``train_stride`` None gives 1 for train. ``reference_frame``:
     the ``fixed_*`` tensors of a compensated model (see :class:`SequenceDataset`).
     ``motion``: every split's items also carry the motion ground truth (evaluation).
+    ``cache_windows``: the training split caches its windows' warps (:class:`SequenceDataset`).
     """
 
     def __init__(
@@ -275,9 +315,11 @@ class PredictorDataModule(SplitDataModule):
         ego_x_m: tuple[float, float] = EGO_FOOTPRINT_X_M,
         ego_y_m: tuple[float, float] = EGO_FOOTPRINT_Y_M,
         motion: bool = False,
+        cache_windows: bool = False,
     ):
         super().__init__()
         self.motion = bool(motion)
+        self.cache_windows = bool(cache_windows)
         self.ego_x_m, self.ego_y_m = tuple(ego_x_m), tuple(ego_y_m)
         self.train_crop_cells = train_crop_cells
         self.reference_frame = reference_frame
@@ -314,6 +356,7 @@ class PredictorDataModule(SplitDataModule):
                 ego_x_m=self.ego_x_m,
                 ego_y_m=self.ego_y_m,
                 motion=self.motion,
+                cache_windows=self.cache_windows and train,
             )
         return self.datasets[split]
 

@@ -46,7 +46,7 @@ from dynocc.config import validate_config
 from dynocc.errors import ConfigError
 from dynocc.lit.artifacts import update_hyperparameters
 from dynocc.lit.checkpoints import module_from_checkpoint
-from dynocc.lit.families import check_families, reads_masks
+from dynocc.lit.families import check_families, family_class, reads_masks
 from dynocc.lit.precision import EVALUATION_PRECISION
 from dynocc.lit.predictor import PredictorModule
 from dynocc.lit.predictor_data import PredictorDataModule
@@ -80,6 +80,25 @@ def predictor_sweep(cfg: DictConfig) -> SweepContext | None:
         name="predictors",
         tags={"dynocc.sweep": "predictors"},
     )
+
+
+def with_family_training(cfg: DictConfig) -> DictConfig:
+    """The configuration ``predictor.family`` trains with: ``predictor.training.<family>``
+    merged over the ``predictor`` section (``mode1`` / ``mode2`` key by key; its
+    ``precision`` over ``trainer.precision``), and ``predictor.training`` removed, so that a
+    family without overrides sees exactly the section it saw before there were any. Read-only;
+    the merged values are validated (ConfigError)."""
+    values = OmegaConf.to_container(cfg, resolve=True)
+    overrides = dict(values["predictor"].pop("training", {}).get(cfg.predictor.family) or {})
+    precision = overrides.pop("precision", None)
+    merged = OmegaConf.merge(OmegaConf.create(values), {"predictor": overrides})
+    if precision is not None:
+        merged.trainer.precision = precision
+    checked = OmegaConf.to_container(merged)
+    checked["predictor"]["training"] = {}
+    validate_config(checked)
+    OmegaConf.set_readonly(merged, True)
+    return merged
 
 
 def network_kwargs(cfg: DictConfig) -> dict:
@@ -149,6 +168,8 @@ def predictor_datamodule(
         resolution_m=cfg.grid.resolution_m,
         ego_x_m=tuple(cfg.grid.ego_footprint_x_m),
         ego_y_m=tuple(cfg.grid.ego_footprint_y_m),
+        motion=bool(getattr(family_class(pred.family), "needs_motion", False)),
+        cache_windows=bool(getattr(family_class(pred.family), "caches_windows", False)),
     )
 
 
@@ -282,6 +303,8 @@ def run(
     """Train ``predictor.family`` in mode 1 then mode 2; write checkpoints and metrics."""
     cfg = validate_config(cfg)
     check_families(cfg)
+    sweep = sweep or predictor_sweep(cfg)  # shared by every family, overrides or not
+    cfg = with_family_training(cfg)
     pred = cfg.predictor
     L.seed_everything(cfg.seed, workers=True)
     checkpoint_dir = output_dir / pred.checkpoint_root / pred.name
@@ -293,9 +316,7 @@ def run(
             f"(predictor.require_dynamic={pred.require_dynamic}): segments are too short or static"
         )
 
-    with tracked_run(
-        cfg, f"train_predictor[{pred.name}]", sweep=sweep or predictor_sweep(cfg)
-    ) as tracker:
+    with tracked_run(cfg, f"train_predictor[{pred.name}]", sweep=sweep) as tracker:
         tracker.set_tag("dynocc.variant", pred.name)
         tracker.set_tag("dynocc.family", pred.family)
         source = mask_source(cfg)

@@ -2,6 +2,8 @@
 ``("family", name)`` in :mod:`dynocc.registry` (``predictor.family`` picks one).
 
     double_prong.py   the paper's double-prong PredNet (reads the dynamic masks)
+    double_prong_flow.py  a double prong whose dynamic prong moves the dynamic layer by a
+                      predicted velocity (reads the masks, trains on the stored flow)
     prednet.py        single PredNet (Lotter et al.) on the whole eOGM
     rnn.py            PredRNN++ and MIM, trained with their own MSE protocol
 
@@ -38,14 +40,16 @@ def reads_masks(name: str) -> bool:
 
 def check_families(cfg: Any) -> None:
     """ConfigError naming the key unless every family the configuration names is registered:
-    ``predictor.family``, the keys of ``predictor.networks`` and each ``predictors`` entry; an
+    ``predictor.family``, the keys of ``predictor.networks`` and ``predictor.training`` and
+    each ``predictors`` entry; an
     entry whose family reads no mask must say ``mask_source: none``."""
     names = family_names()
     if cfg.predictor.family not in names:
         raise ConfigError(f"predictor.family must be one of {names}, got {cfg.predictor.family!r}")
-    unknown = sorted(set(cfg.predictor.networks) - set(names))
-    if unknown:
-        raise ConfigError(f"predictor.networks must have keys among {names}, got {unknown}")
+    for section in ("networks", "training"):
+        unknown = sorted(set(cfg.predictor[section]) - set(names))
+        if unknown:
+            raise ConfigError(f"predictor.{section} must have keys among {names}, got {unknown}")
     for key, entry in cfg.predictors.items():
         if entry.family not in names:
             raise ConfigError(

@@ -1,0 +1,208 @@
+"""Double prong with explicit motion (:mod:`dynocc.models.double_prong_flow`): a predicted
+velocity field moves the dynamic layer forward, the static prong is a residual over the
+static layer, Dempster's rule fuses them. See ``docs/method.md``, "Double prong with
+explicit motion". Compensated ego motion only (the motion is predicted in the fixed frame).
+
+Prongs, for each future step ``s = 1 .. F`` (fixed frame of the last observed frame k - 1):
+    * dynamic: the network's ``dynamic[s]``, the layer ``D = masses[k-1] * M[k-1]`` moved
+      by ``s v`` and refined;
+    * static: ``S' = ResidualMassHead(D, S)`` (the module's head, with its learned footprint;
+      once per window) over the static layer ``S = masses[k-1] * (1 - M[k-1])``; then, with
+      ``a_s`` the occupied mass the move brings into a cell and ``e_s = max(D_O - a_s, 0)``
+      what it takes away, the static evidence is discounted where the dynamic layer arrives
+      (``S' * (1 - a_s)``) and the cells it leaves get free mass ``e_s``.
+    * fused: ``dempster_fuse(static, dynamic)``. With a zero velocity ``a_s = D_O`` and
+      ``e_s = 0``, so the untrained model is the last observed frame exactly.
+
+Mask source ``none`` (the data's masks are all static): every occupied cell of a frame
+(``p >= OCCUPIED_FROM``) is in the dynamic layer; the flow loss keeps the velocity of the
+cells that do not move at zero.
+
+Losses (both modes; ``F`` future frames):
+    * ``flow``: SmoothL1 (beta 1 cell per frame) between ``v`` and the true velocity of the
+      last observed frame, ``-flow[k-1] / resolution`` (the store's backward flow, metres
+      per frame along the fixed frame's axes), weighted 1 on moving cells, ``STILL_WEIGHT``
+      on the cells of the dynamic layer that do not move and ``BACKGROUND_WEIGHT`` elsewhere
+      (MotionNet's 0.005); only windows with motion labels and finite flow count.
+    * ``occupancy``: binary cross-entropy of the fused occupancy probability against the
+      target's over the first ``h`` future frames (``loss_cells``), moving cells (the
+      target's true dynamic mask and the dynamic layer) weighted ``1 + dynamic_weight``.
+    * ``loss = flow + full_weight * occupancy``; with ``full_weight`` 0 (and flow in the
+      batch) only the velocity is computed, not the moved frames. Mode 1: ``h`` grows from 1 to ``F`` over
+      the mode's optimiser steps (a curriculum); mode 2: ``h = F``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+import torch.nn.functional as F
+
+from dynocc.lit.families._base import Batch, LossParts, PredictorFamily, loss_cells
+from dynocc.metrics.occupancy import OCCUPIED_FROM, occupancy_probability
+from dynocc.models import build
+from dynocc.models.double_prong import dempster_fuse, valid_masses
+from dynocc.registry import register
+
+#: Weight of the flow loss on the dynamic layer's cells whose true flow is zero.
+STILL_WEIGHT = 0.05
+#: Weight of the flow loss on every other cell (MotionNet's background weight).
+BACKGROUND_WEIGHT = 0.005
+#: True flow (metres per frame) above which a cell counts as moving.
+MOVING_FROM_M = 1e-3
+
+
+def occupied_cells(masses: torch.Tensor) -> torch.Tensor:
+    """``(..., 1, H, W)`` float 0/1: the cells of ``masses (..., 2, H, W)`` with ``p >=
+    OCCUPIED_FROM`` (the dynamic layer's cells under mask source ``none``)."""
+    return (occupancy_probability(masses) >= OCCUPIED_FROM).unsqueeze(-3).to(masses.dtype)
+
+
+def flow_loss(
+    velocity: torch.Tensor,
+    flow: torch.Tensor,
+    labelled: torch.Tensor,
+    layer_cells: torch.Tensor,
+    resolution_m: float,
+) -> torch.Tensor:
+    """Weighted SmoothL1 of ``velocity (B, 2, H, W)`` (cells per frame) against the true
+    velocity ``-flow / resolution_m`` of ``flow (B, 2, H, W)`` (backward flow, metres, NaN
+    unknown); ``labelled (B,)`` bool, ``layer_cells (B, 1, H, W)`` the dynamic layer. Zero
+    (with a graph) where nothing is labelled."""
+    known = torch.isfinite(flow).all(dim=1, keepdim=True) & labelled.view(-1, 1, 1, 1)
+    flow = torch.where(known, flow, torch.zeros((), dtype=flow.dtype))
+    target = -flow / float(resolution_m)
+    moving = flow.norm(dim=1, keepdim=True) > MOVING_FROM_M
+    weight = torch.full_like(target[:, :1], BACKGROUND_WEIGHT)
+    weight = torch.where(layer_cells > 0.5, torch.full_like(weight, STILL_WEIGHT), weight)
+    weight = torch.where(moving, torch.ones_like(weight), weight) * known
+    error = F.smooth_l1_loss(velocity.float(), target, reduction="none", beta=1.0).sum(1, True)
+    return (error * weight).sum() / weight.sum().clamp(min=1.0)
+
+
+@register("family", "double_prong_flow")
+class DoubleProngFlowFamily(PredictorFamily):
+    """Reads the dynamic masks; trains on the store's ground-truth flow (``needs_motion``)."""
+
+    network = "double_prong_flow"
+    reads_masks = True
+    #: The training windows carry ``flow``, ``object_id`` and ``motion_labels``.
+    needs_motion = True
+    #: Many epochs over few whole-grid windows: the training split warps each window once.
+    caches_windows = True
+
+    def __init__(self, hparams: Any) -> None:
+        super().__init__(hparams)
+        if hparams.get("ego_motion", "implicit") != "compensated":
+            raise ValueError(
+                "family double_prong_flow predicts in the fixed frame: "
+                "ego_motion must be 'compensated'"
+            )
+
+    def build_network(self, **kwargs: Any):
+        return build(
+            "predictor_network", self.network, observed=int(self.hparams.observed), **kwargs
+        )
+
+    def dynamic_mask(self, batch: Batch) -> torch.Tensor:
+        """``(B, T, 1, H, W)``: the batch's mask, or its occupied cells under ``none``; never
+        the ego's own footprint (``batch["footprint"]`` where the batch has it: those cells
+        are the learned footprint's, and the output warp moves the ego)."""
+        if self.hparams.get("mask_source") == "none":
+            mask = occupied_cells(batch["masses"])
+        else:
+            mask = batch["mask"].to(batch["masses"].dtype)
+        if batch.get("footprint") is not None:
+            mask = mask * (~batch["footprint"]).to(mask.dtype)
+        return mask
+
+    def prongs(self, module, batch: Batch, steps: int) -> dict[str, torch.Tensor]:
+        """The network's outputs plus ``static`` and ``fused (B, steps, 2, H, W)``."""
+        k = int(self.hparams.observed)
+        masses, mask = batch["masses"], self.dynamic_mask(batch)
+        out = module.model(masses, mask, observed=k, steps=steps)
+        arrived = out["moved"][:, :, 0]  # (B, F, H, W)
+        left = (out["layer"][:, None, 0] - arrived).clamp(min=0.0)
+        static_window = masses[:, :k] * (1.0 - mask[:, :k].to(masses.dtype))
+        # the head once (its base S is the same for every step); it sees the dynamic layer
+        raw = out["layer"][:, None]
+        static = module.residual_output(raw, {**batch, "masses": static_window}, k, k)
+        keep = 1.0 - arrived.clamp(0.0, 1.0)
+        s_o, s_f = valid_masses(static[:, :1, 0] * keep, static[:, :1, 1] * keep + left)
+        static = torch.stack([s_o, s_f], dim=2)
+        out.update(static=static, fused=dempster_fuse(static, out["dynamic"]), mask=mask)
+        return out
+
+    def predict_future(self, module, batch: Batch) -> torch.Tensor:
+        steps = batch["masses"].shape[1] - int(self.hparams.observed)
+        return self.prongs(module, batch, steps)["fused"]
+
+    def horizon(self, module, future: int) -> int:
+        """Future frames the mode-1 occupancy loss counts at this optimiser step: 1 at the
+        first step, ``future`` at the last (``Trainer.estimated_stepping_batches``); all of
+        them outside a trainer."""
+        trainer = getattr(module, "_trainer", None)
+        total = int(getattr(trainer, "estimated_stepping_batches", 0) or 0) if trainer else 0
+        if total <= 1 or not module.training:
+            return future
+        fraction = min(int(module.global_step) / (total - 1), 1.0)
+        return 1 + int(round(fraction * (future - 1)))
+
+    def losses(self, module, batch: Batch, horizon: int | None) -> tuple[torch.Tensor, LossParts]:
+        k = int(self.hparams.observed)
+        masses = batch["masses"]
+        future = masses.shape[1] - k
+        steps = future if horizon is None else horizon
+        weight_occupancy = float(self.hparams.full_weight)
+        if weight_occupancy == 0.0 and "flow" in batch:
+            # flow only: the velocity is all the loss reads (no move, fusion or occupancy)
+            mask = self.dynamic_mask(batch)
+            _, velocity = module.model.motion(masses, mask, k)
+            out = {"velocity": velocity, "mask": mask}
+        else:
+            out = self.prongs(module, batch, steps)
+        parts: LossParts = {}
+        if "flow" in batch:
+            labelled = batch.get("motion_labels")
+            if labelled is None:
+                labelled = torch.ones(masses.shape[0], dtype=torch.bool, device=masses.device)
+            layer_cells = out["mask"][:, k - 1] * occupied_cells(masses[:, k - 1])
+            parts["flow"] = flow_loss(
+                out["velocity"],
+                batch["flow"][:, k - 1].to(masses.device),
+                labelled.bool(),
+                layer_cells,
+                float(self.hparams.resolution_m),
+            )
+        if "fused" not in out:
+            return parts["flow"], parts
+        target = occupancy_probability(masses[:, k : k + steps]).float().clamp(0.0, 1.0)
+        predicted = occupancy_probability(out["fused"]).float().clamp(1e-4, 1.0 - 1e-4)
+        moving = batch["true_mask"][:, k : k + steps, 0].float()
+        moving = torch.maximum(moving, out["mask"][:, k - 1 : k, 0].float())
+        weight = 1.0 + float(self.hparams.dynamic_weight) * moving
+        valid = loss_cells(batch)
+        if valid is not None:
+            weight = weight * valid[:, k - 1 : k - 1 + steps, 0].to(weight.dtype)
+        # written out: autocast refuses F.binary_cross_entropy on some devices
+        bce = -(target * predicted.log() + (1.0 - target) * (1.0 - predicted).log())
+        parts["occupancy"] = (bce * weight).sum() / weight.sum().clamp(min=1.0)
+        loss = parts.get("flow", 0.0) + weight_occupancy * parts["occupancy"]
+        return loss, parts
+
+    def mode1_loss(self, module, batch: Batch) -> tuple[torch.Tensor, LossParts]:
+        future = batch["masses"].shape[1] - int(self.hparams.observed)
+        return self.losses(module, batch, self.horizon(module, future))
+
+    def mode2_loss(self, module, batch: Batch, training: bool) -> tuple[torch.Tensor, LossParts]:
+        return self.losses(module, batch, None)
+
+    def training_logs(self, module) -> dict[str, float]:
+        if int(self.hparams.mode) != 1:
+            return {}
+        future = int(self.hparams.get("window") or 20) - int(self.hparams.observed)
+        return {"horizon": float(self.horizon(module, future))}
+
+
+__all__ = ["DoubleProngFlowFamily", "flow_loss", "occupied_cells"]

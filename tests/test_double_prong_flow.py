@@ -1,0 +1,314 @@
+"""The double prong with explicit motion: the splat, the untrained identity, the flow loss,
+gradients through the move, a few training steps, and its per-family training settings."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from omegaconf import OmegaConf
+
+from dynocc.baselines import constant_velocity_last_frame
+from dynocc.config import validate_config
+from dynocc.grids import GridSpec
+from dynocc.grids.raytrace import ego_footprint_mask
+from dynocc.lit.evaluation import BaselineModule
+from dynocc.lit.families.double_prong_flow import flow_loss
+from dynocc.lit.predictor import PredictorModule
+from dynocc.models.double_prong_flow import splat_forward
+
+SMALL = {"channels": [4, 4, 8, 8], "dilations": [2], "refine_channels": 2}
+RES = 1.0 / 3.0
+
+
+def _random_window(seed: int, size: int = 64, length: int = 8):
+    """Random valid masses and a turning, driving ego (as tests/test_ego_frame.py)."""
+    from dynocc.grids.warp import se2_matrix
+
+    rng = np.random.default_rng(seed)
+    m_o = rng.random((2, length, size, size)).astype(np.float32)
+    m_f = ((1.0 - m_o) * rng.random((2, length, size, size))).astype(np.float32)
+    masses = np.stack([m_o, m_f], axis=2)
+    poses = np.zeros((2, length, 4, 4))
+    for b in range(2):
+        for t in range(length):
+            planar = se2_matrix(1.1 * t + b, 0.3 * t, 0.04 * t * (1 + b))
+            poses[b, t] = np.eye(4)
+            poses[b, t, :2, :2], poses[b, t, :2, 3] = planar[:2, :2], planar[:2, 2]
+    mask = (rng.random((2, length, 1, size, size)) < 0.05).astype(np.float32)
+    batch = {
+        "masses": torch.tensor(masses),
+        "mask": torch.tensor(mask),
+        "true_mask": torch.tensor(mask),
+        "poses": torch.tensor(poses),
+    }
+    return masses, poses, batch
+
+
+def _moving_box_batch(batch: int = 2, size: int = 32, length: int = 8, speed: int = 2):
+    """A 4 x 5 occupied box on free ground moving ``speed`` columns per frame (vehicle
+    ``-y``), a still ego: the true backward flow is ``(0, +speed * RES)`` metres."""
+    masses = torch.zeros(batch, length, 2, size, size)
+    masses[:, :, 1] = 0.9
+    mask = torch.zeros(batch, length, 1, size, size)
+    flow = torch.zeros(batch, length, 2, size, size)
+    for t in range(length):
+        rows, cols = slice(10, 14), slice(2 + speed * t, 7 + speed * t)
+        masses[:, t, :, rows, cols] = torch.tensor([0.95, 0.0]).view(2, 1, 1)
+        mask[:, t, 0, rows, cols] = 1.0
+        flow[:, t, 1, rows, cols] = speed * RES
+    return {
+        "masses": masses,
+        "mask": mask,
+        "true_mask": mask.clone(),
+        "poses": torch.eye(4, dtype=torch.float64).expand(batch, length, 4, 4).clone(),
+        "flow": flow,
+        "motion_labels": torch.ones(batch, dtype=torch.bool),
+    }
+
+
+def test_splat_moves_a_box_by_an_integer_velocity_exactly_and_conserves_it():
+    layer = torch.zeros(1, 2, 16, 16)
+    layer[0, 0, 3:6, 4:8] = torch.arange(12.0).view(3, 4) / 12 + 0.1
+    layer[0, 1, 3:6, 4:8] = 0.05
+    shift = torch.zeros(1, 2, 16, 16)
+    shift[:, 0], shift[:, 1] = 5.0, -2.0
+    moved = splat_forward(layer, shift)
+    expected = torch.zeros_like(layer)
+    expected[0, :, 8:11, 2:6] = layer[0, :, 3:6, 4:8]
+    assert torch.equal(moved, expected)
+    assert torch.equal(moved.sum(dim=(2, 3)), layer.sum(dim=(2, 3)))
+    assert (moved[0, :, 3:6, 6:8] == 0).all(), "the old cells are left empty"
+    # Mass moved beyond the grid is dropped.
+    shift[:, 0] = 13.0
+    assert splat_forward(layer, shift).sum() == 0
+
+
+def test_a_half_cell_velocity_splits_the_mass_bilinearly():
+    layer = torch.zeros(1, 1, 8, 8)
+    layer[0, 0, 2, 3] = 1.0
+    shift = torch.zeros(1, 2, 8, 8)
+    shift[:, 0] = 0.5
+    moved = splat_forward(layer, shift)[0, 0]
+    assert moved[2, 3] == 0.5 and moved[3, 3] == 0.5 and moved.sum() == 1.0
+    shift[:, 1] = -0.5
+    moved = splat_forward(layer, shift)[0, 0]
+    np.testing.assert_array_equal(moved[2:4, 2:4].numpy(), np.full((2, 2), 0.25))
+    assert moved.sum() == 1.0
+
+
+@pytest.mark.parametrize("mask_source", ["gt", "none"])
+def test_the_untrained_model_is_the_constant_velocity_ego_copy(mask_source):
+    masses, poses, batch = _random_window(seed=4)
+    spec = GridSpec(size=64)
+    module = PredictorModule(
+        "double_prong_flow", SMALL, observed=4, ego_motion="compensated", mask_source=mask_source
+    ).eval()
+    copy = PredictorModule("prednet", {"stack_sizes": [2, 4]}, observed=4, ego_motion="compensated")
+    with torch.no_grad():
+        _, fixed, _ = module.forecast(batch, in_own_frames=False)
+        got = module.predict_future(batch).numpy()
+        copied = copy.eval().predict_future(batch).numpy()
+    # In the fixed frame, the last observed grid bit for bit; in the future frames, the
+    # same warps as every other untrained compensated family's, and the numpy baseline to
+    # the float32 warp's precision.
+    last = module.network_batch(batch)["masses"][:, 3:4].expand_as(fixed)
+    assert torch.equal(fixed, last)
+    np.testing.assert_array_equal(got, copied)
+    expected = constant_velocity_last_frame(masses, poses, 4, ego_mask=ego_footprint_mask(spec))
+    np.testing.assert_allclose(got, expected, atol=1e-5)
+    # Border fill and learned footprint: the *_border_vacated baseline.
+    vacated = (0.02, 0.9)
+    module = PredictorModule(
+        "double_prong_flow",
+        SMALL,
+        observed=4,
+        ego_motion="compensated",
+        mask_source=mask_source,
+        outside_fill="border",
+        footprint="learned",
+        vacated_masses=vacated,
+    ).eval()
+    baseline = BaselineModule(
+        "constant_velocity_last_frame_border_vacated",
+        observed=4,
+        resolution_m=spec.resolution_m,
+        vacated_masses=vacated,
+    )
+    with torch.no_grad():
+        got = module.predict_future(batch).numpy()
+        np.testing.assert_allclose(got, baseline.predict_future(batch).numpy(), atol=1e-5)
+
+
+def test_the_flow_loss_is_zero_at_the_true_velocity_and_positive_otherwise():
+    batch = _moving_box_batch()
+    flow = batch["flow"][:, 4]
+    truth = -flow / RES  # (0, -2) cells per frame on the box
+    labelled = torch.ones(2, dtype=torch.bool)
+    layer = batch["mask"][:, 4]
+    assert flow_loss(truth, flow, labelled, layer, RES) == 0
+    assert flow_loss(torch.zeros_like(truth), flow, labelled, layer, RES) > 0.5
+    assert flow_loss(truth + 0.1, flow, labelled, layer, RES) > 0
+    # Unlabelled windows and unknown (NaN) flow count nothing.
+    assert flow_loss(torch.zeros_like(truth), flow, ~labelled, layer, RES) == 0
+    unknown = torch.full_like(flow, float("nan"))
+    assert flow_loss(torch.zeros_like(truth), unknown, labelled, layer, RES) == 0
+
+
+def test_gradients_reach_the_velocity_head_through_the_splat():
+    batch = _moving_box_batch()
+    del batch["flow"]  # the occupancy loss alone, through the move
+    module = PredictorModule(
+        "double_prong_flow", SMALL, observed=5, ego_motion="compensated", mode=2
+    )
+    loss, parts = module.compute_loss(batch, training=True)
+    assert set(parts) == {"occupancy"}
+    loss.backward()
+    assert module.model.velocity_head.weight.grad.abs().sum() > 0
+    assert module.model.velocity_head.bias.grad.abs().sum() > 0
+
+
+def test_a_flow_only_loss_computes_the_velocity_alone_and_gives_the_same_flow_term():
+    torch.manual_seed(1)
+    batch = _moving_box_batch()
+    losses, grads = {}, {}
+    for weight in (0.0, 0.5):
+        torch.manual_seed(1)
+        module = PredictorModule(
+            "double_prong_flow", SMALL, observed=5, ego_motion="compensated", full_weight=weight
+        )
+        torch.nn.init.normal_(module.model.velocity_head.weight, std=0.1)  # a non-zero velocity
+        loss, parts = module.compute_loss(batch, training=True)
+        losses[weight] = parts
+        module.model.zero_grad()
+        parts["flow"].backward()
+        grads[weight] = module.model.stem[0].weight.grad.clone()
+    assert set(losses[0.0]) == {"flow"} and set(losses[0.5]) == {"flow", "occupancy"}
+    assert torch.equal(losses[0.0]["flow"], losses[0.5]["flow"])
+    assert torch.allclose(grads[0.0], grads[0.5]) and grads[0.0].abs().sum() > 0
+
+
+def test_the_family_learns_a_velocity_in_a_few_steps():
+    torch.manual_seed(0)
+    batch = _moving_box_batch()
+    module = PredictorModule(
+        "double_prong_flow", SMALL, observed=5, ego_motion="compensated", full_weight=0.0
+    )
+    optimiser = torch.optim.Adam(module.parameters(), lr=5e-3)
+    losses = []
+    for _ in range(40):
+        optimiser.zero_grad()
+        loss, _ = module.compute_loss(batch, training=True)
+        loss.backward()
+        optimiser.step()
+        losses.append(float(loss.detach()))
+    assert losses[-1] < 0.3 * losses[0]
+    module.eval()
+    with torch.no_grad():
+        out = module.family.prongs(module, module.network_batch(batch), 3)
+    v_y = out["velocity"][:, 1, 10:14, 10:15]  # the box at the last observed frame
+    assert (v_y < -1.0).float().mean() > 0.8, v_y.mean()
+    # The moved box lies ahead of the copy: more occupied mass where it will be.
+    assert out["fused"][:, 2, 0, 10:14, 16:21].mean() > 0.3
+
+
+def _composed(overrides=()):
+    from dynocc.config.compose import compose_conf
+
+    return validate_config(compose_conf(list(overrides)))
+
+
+def test_per_family_training_overrides_leave_the_paper_families_unchanged():
+    from dynocc.stages.train_predictor import predictor_datamodule, with_family_training
+
+    cfg = _composed()
+    for family in ("double_prong", "prednet", "predrnnpp", "mim"):
+        cfg_family = _composed([f"predictor.family={family}"])
+        resolved = OmegaConf.to_container(with_family_training(cfg_family), resolve=True)
+        shared = OmegaConf.to_container(cfg_family, resolve=True)
+        del shared["predictor"]["training"]
+        assert resolved == shared, family
+        datamodule = predictor_datamodule(with_family_training(cfg_family), "gt", None)
+        assert not datamodule.motion
+    flow_cfg = with_family_training(_composed(["predictor.family=double_prong_flow"]))
+    own = cfg.predictor.training.double_prong_flow
+    assert flow_cfg.predictor.train_crop_cells is None
+    assert flow_cfg.trainer.precision == own.precision
+    assert flow_cfg.predictor.mode1.lr == own.mode1.lr
+    assert flow_cfg.predictor.batch_size == cfg.predictor.batch_size  # not overridden
+    assert "training" not in flow_cfg.predictor
+    assert predictor_datamodule(flow_cfg, "gt", 4).motion, "trains on the stored flow"
+    entries = {k: v for k, v in cfg.predictors.items() if v.family == "double_prong_flow"}
+    assert {k: v.mask_source for k, v in entries.items()} == {
+        "double_prong_flow_ego": "predicted",
+        "double_prong_flow_gt_ego": "gt",
+        "double_prong_flow_none_ego": "none",
+    }
+    assert {v.ego_motion for v in entries.values()} == {"compensated"}
+
+
+def test_an_override_of_a_key_a_family_may_not_set_is_refused():
+    from dynocc.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="predictor.training.double_prong_flow"):
+        _composed(["+predictor.training.double_prong_flow.window=12"])
+
+
+def test_cached_windows_are_the_uncached_items_with_crops_and_a_byte_limit(tmp_path):
+    """``cache_windows``: each window's warp is kept after its first read (masks as bool)
+    and every item, cropped or not, equals the uncached dataset's; over ``cache_bytes`` a
+    window is simply warped again."""
+    from dynocc.lit.predictor_data import SequenceDataset
+    from dynocc.store.grids import SegmentGrids, write_manifest, write_segment_grids
+
+    frames, size = 10, 32
+    rng = np.random.default_rng(2)
+    eogm = np.zeros((frames, 2, size, size), np.float32)
+    eogm[:, 1] = 0.6 + 0.05 * rng.random((frames, size, size))
+    dynamic = np.zeros((frames, size, size), bool)
+    for t in range(frames):  # a 4 x 4 box moving one cell per frame, dynamic
+        eogm[t, 0, 6:10, 2 + t : 6 + t], eogm[t, 1, 6:10, 2 + t : 6 + t] = 0.95, 0.0
+        dynamic[t, 6:10, 2 + t : 6 + t] = True
+    poses = np.tile(np.eye(4), (frames, 1, 1))
+    poses[:, 0, 3] = 0.8 * np.arange(frames)  # 8 m/s along x and a drift: the warp moves cells
+    poses[:, 1, 3] = 0.1 * np.arange(frames) ** 2 / frames
+    segment = SegmentGrids(
+        name="drive",
+        timestamps_us=np.arange(frames, dtype=np.int64) * 100_000,
+        poses=poses,
+        sgm=np.ones((frames, size, size), np.uint8),
+        eogm=eogm.astype(np.float16),
+        dynamic_mask=dynamic,
+        rgm=np.zeros((frames, 1, size, size), np.uint8),
+        rgm_offsets=np.array([5], np.int64),
+        rgm_valid=np.ones((frames, 1), bool),
+        resolution_m=RES,
+    )
+    write_segment_grids(tmp_path / "segments" / "drive.npz", segment)
+    entry = {"name": "drive", "file": "segments/drive.npz", "frames": frames, "split": "train"}
+    write_manifest(tmp_path / "manifest.json", [entry])
+    options = dict(window=6, mask_source="gt", reference_frame=3, crop_cells=16, motion=False)
+    plain = SequenceDataset(tmp_path, "train", **options)
+    cached = SequenceDataset(tmp_path, "train", cache_windows=True, **options)
+    limited = SequenceDataset(tmp_path, "train", cache_windows=True, cache_bytes=1, **options)
+    for epoch in range(2):
+        for index in range(len(plain)):
+            items = []
+            for dataset in (plain, cached, limited):
+                torch.manual_seed(10 * epoch + index)
+                items.append(dataset[index])
+            for key, value in items[0].items():
+                for other in items[1:]:
+                    if torch.is_tensor(value):
+                        assert other[key].dtype == value.dtype, key
+                        assert torch.equal(other[key], value), (epoch, index, key)
+                    else:
+                        assert other[key] == value, key
+        whole = cached.item(0, crop=False)
+        assert torch.equal(whole["fixed_masses"], plain.item(0, crop=False)["fixed_masses"])
+    assert len(cached._fixed_cache) == len(plain) and not limited._fixed_cache
+    assert cached._fixed_cache[0]["mask"].dtype == torch.bool
+    whole["fixed_masses"].add_(1.0)  # a caller's in-place change does not reach the cache
+    assert torch.equal(
+        cached.item(0, crop=False)["fixed_masses"], plain.item(0, crop=False)["fixed_masses"]
+    )
