@@ -134,7 +134,7 @@ segmenter:
   ablation_group: ''
   resume: false
 segmenter_ablation:
-  max_epochs: 8
+  max_epochs: 5
   max_frames_per_split: 100
   width: 0.125
   lr: 0.005
@@ -155,14 +155,6 @@ predictors:
   double_prong_predicted_ego:
     family: double_prong
     mask_source: predicted
-    ego_motion: compensated
-  double_prong_gt_ego:
-    family: double_prong
-    mask_source: gt
-    ego_motion: compensated
-  double_prong_none_ego:
-    family: double_prong
-    mask_source: none
     ego_motion: compensated
   prednet_ego:
     family: prednet
@@ -284,8 +276,6 @@ evaluate:
   - double_prong_predicted
   - prednet
   - double_prong_predicted_ego
-  - double_prong_gt_ego
-  - double_prong_none_ego
   - prednet_ego
   - predrnnpp_ego
   - mim_ego
@@ -314,6 +304,7 @@ evaluate:
   report_path: reports/results.md
   headline:
     mse:
+      dpf_ego: double_prong_flow_ego
       dp_ego: double_prong_predicted_ego
       cv_border: constant_velocity_last_frame_border
       cv_vacated: constant_velocity_last_frame_border_vacated
@@ -321,11 +312,14 @@ evaluate:
       dp: double_prong_predicted
       last: last_frame
     is:
+      dpf_ego: double_prong_flow_ego
       dp_ego: double_prong_predicted_ego
       cv_border: constant_velocity_last_frame_border
       cv_vacated: constant_velocity_last_frame_border_vacated
       cv_last: constant_velocity_last_frame
     msiou_1s:
+      dpf_ego: double_prong_flow_ego
+      cv_objects: constant_velocity_objects
       cv_objects_labelled: constant_velocity_objects_labelled
       cv_last: constant_velocity_last_frame
 stream:

@@ -52,7 +52,16 @@ def test_the_paper_experiment_adds_the_implicit_rows_to_the_table():
     default = set(composed_params()["predictors"])
     paper = set(composed_params(["experiment=paper"])["predictors"])
     assert default < paper
-    assert {"double_prong_gt", "double_prong_none", "predrnnpp", "mim"} == paper - default
+    implicit = {"double_prong_gt", "double_prong_none", "predrnnpp", "mim"}
+    paper_ablation = {"double_prong_gt_ego", "double_prong_none_ego"}
+    assert implicit | paper_ablation == paper - default
+
+
+def test_the_long_run_adds_the_paper_familys_mask_ablation():
+    default = set(composed_params()["predictors"])
+    long_run = set(composed_params(["experiment=cpu_long"])["predictors"])
+    assert {"double_prong_gt_ego", "double_prong_none_ego"} == long_run - default
+    assert {"double_prong_flow_gt_ego", "double_prong_flow_none_ego"} <= default
 
 
 def test_each_top_level_section_has_its_home_in_a_group_of_conf():

@@ -42,8 +42,10 @@ predictor:
   training:
     double_prong_flow: {mode1: {max_epochs: 30, lr: 0.001}, mode2: {max_epochs: 10, lr: 0.0002}}
 # Every family in both settings: the default table (conf/predictors/default.yaml) plus the
-# implicit rows it leaves out.
+# rows it leaves out (the paper family's mask-source ablation, the implicit rows).
 predictors:
+  double_prong_gt_ego: {family: double_prong, mask_source: gt, ego_motion: compensated}
+  double_prong_none_ego: {family: double_prong, mask_source: none, ego_motion: compensated}
   double_prong_gt: {family: double_prong, mask_source: gt, ego_motion: implicit}
   double_prong_none: {family: double_prong, mask_source: none, ego_motion: implicit}
   predrnnpp: {family: predrnnpp, mask_source: none, ego_motion: implicit}

@@ -187,11 +187,15 @@ def render_report(
 
     trained = [n for n in results if n not in BASELINE_KINDS]
     windows = next(iter(results.values()))["test_windows"] if results else 0
-    seconds = {}
+    seconds, steps = {}, {}
     for name in trained:
         saved = _read_json(inputs / cfg.predictor.metrics_dir / "timings" / f"{name}.json")
         if saved:
             seconds[name] = saved["mode1_seconds"] + saved["mode2_seconds"]
+        trained_metrics = _read_json(inputs / cfg.predictor.metrics_dir / f"{name}.json") or {}
+        counts = [trained_metrics.get(mode, {}).get("steps") for mode in ("mode1", "mode2")]
+        if None not in counts:
+            steps[name] = sum(counts)
     lines = [
         "# dynocc results",
         "",
@@ -212,8 +216,11 @@ def render_report(
     ]
     if seconds:
         lines.append(
-            "Training time (mode 1 + mode 2, this machine): "
-            + ", ".join(f"{n} {s:.0f} s" for n, s in seconds.items())
+            "Training time (mode 1 + mode 2, this machine; optimiser steps): "
+            + ", ".join(
+                f"{n} {s:.0f} s" + (f" ({steps[n]} steps)" if n in steps else "")
+                for n, s in seconds.items()
+            )
             + "."
         )
         lines.append("")

@@ -278,7 +278,7 @@ def _train_mode(
         io.atomic_copy(best_path, checkpoint_dir / f"mode{mode}.ckpt")
         best_path = checkpoint_dir / f"mode{mode}.ckpt"
     score = float(best.best_model_score) if best.best_model_score is not None else float("nan")
-    return best_path, {"val_mse": score}, seconds
+    return best_path, {"val_mse": score, "steps": int(trainer.global_step)}, seconds
 
 
 def _evaluate(cfg: DictConfig, checkpoint: Path, datamodule: PredictorDataModule) -> dict:
@@ -335,7 +335,7 @@ def run(
             )
         else:
             _copy_as_mode2(mode1, mode2_path)
-            mode2, val2, seconds2 = mode2_path, {}, 0.0
+            mode2, val2, seconds2 = mode2_path, {"steps": 0}, 0.0
         test1 = _evaluate(cfg, mode1, datamodule)
         test2 = _evaluate(cfg, mode2, datamodule)
         result = {
