@@ -312,3 +312,165 @@ def test_cached_windows_are_the_uncached_items_with_crops_and_a_byte_limit(tmp_p
     assert torch.equal(
         cached.item(0, crop=False)["fixed_masses"], plain.item(0, crop=False)["fixed_masses"]
     )
+
+
+# ----------------------------------------------------------------------------- forecast flow
+
+
+def _motion_window(size: int = 64, length: int = 8, speed: int = 2, poses=None):
+    """One window of a 4 x 5 box at rows 6..9 (ahead of the ego) moving ``speed`` columns per
+    frame (vehicle ``-y``) in every frame's own grid, with what the motion metrics read: the
+    store's backward flow ``(0, +speed * RES)`` metres on the box, ``object_id`` 0 there,
+    an SGM (occupied on the box, free elsewhere); a still ego unless ``poses`` are given."""
+    from dynocc.grids import Cell
+
+    masses = torch.zeros(length, 2, size, size)
+    masses[:, 1] = 0.9
+    mask = torch.zeros(length, 1, size, size)
+    flow = torch.zeros(length, 2, size, size)
+    for t in range(length):
+        rows, cols = slice(6, 10), slice(2 + speed * t, 7 + speed * t)
+        masses[t, :, rows, cols] = torch.tensor([0.95, 0.0]).view(2, 1, 1)
+        mask[t, 0, rows, cols] = 1.0
+        flow[t, 1, rows, cols] = speed * RES
+    sgm = torch.where(mask[:, 0] > 0.5, int(Cell.OCCUPIED), int(Cell.FREE)).to(torch.uint8)
+    if poses is None:
+        poses = torch.eye(4, dtype=torch.float64).expand(length, 4, 4).clone()
+    return {
+        "masses": masses,
+        "mask": mask,
+        "true_mask": mask.clone(),
+        "poses": poses,
+        "flow": flow,
+        "object_id": torch.where(mask[:, 0] > 0.5, 0, -1),
+        "sgm": sgm,
+        "motion_labels": torch.tensor(True),
+    }
+
+
+def _flow_module(bias=(0.0, 0.0), **options):
+    """An untrained flow model whose velocity is ``bias`` (cells per frame) everywhere."""
+    module = PredictorModule(
+        "double_prong_flow", SMALL, observed=5, ego_motion="compensated", **options
+    )
+    with torch.no_grad():
+        module.model.velocity_head.bias.copy_(torch.tensor(bias))
+    return module.eval()
+
+
+def _tested_flow_epe(module, item) -> float:
+    import lightning as L
+
+    trainer = L.Trainer(
+        accelerator="cpu", logger=False, enable_progress_bar=False, enable_model_summary=False
+    )
+    loader = torch.utils.data.DataLoader([item], batch_size=1)
+    trainer.test(module, dataloaders=loader, verbose=False)
+    return float(module.test_summary["flow_epe"])
+
+
+def test_the_carried_velocity_is_the_mass_weighted_mean_of_what_arrives():
+    from dynocc.models.double_prong_flow import carried_velocity
+
+    occupied = torch.zeros(1, 8, 8)
+    occupied[0, 3, 2], occupied[0, 3, 4] = 0.2, 0.6
+    velocity = torch.zeros(1, 2, 8, 8)
+    velocity[0, 1, 3, 2] = -2.0  # two columns per frame (vehicle -y); the other cell stands
+    carried = carried_velocity(occupied, velocity, steps=2)
+    # step 1: both reach column 4, (0.2 * -2 + 0.6 * 0) / 0.8; step 2: apart again
+    assert carried[0, 0, 1, 3, 4] == pytest.approx(-0.5)
+    assert carried[0, 1, 1, 3, 6] == -2.0 and carried[0, 1, 1, 3, 4] == 0.0
+    reached = torch.zeros(2, 8, 8, dtype=torch.bool)
+    reached[0, 3, 4], reached[1, 3, 4], reached[1, 3, 6] = True, True, True
+    assert (carried[0].abs().sum(1)[~reached] == 0).all(), "0 where nothing moved in"
+
+
+def test_a_set_velocity_scores_flow_epe_zero_and_the_masses_are_unchanged():
+    """The velocity head's bias set to the box's true velocity (0, -2) cells per frame: the
+    forecast's flow is the store's (0, +2 RES) metres on the moved box, so ``Trainer.test``
+    scores a flow EPE of 0; the masses are ``predict_future``'s bit for bit."""
+    item = _motion_window()
+    module = _flow_module(bias=(0.0, -2.0))
+    batch = {k: v[None] for k, v in item.items()}
+    with torch.no_grad():
+        masses, flow = module.forecast_with_flow(batch)
+        assert torch.equal(masses, module.predict_future(batch))
+    assert flow.shape == (1, 3, 2, 64, 64) and flow.dtype == torch.float32
+    box = batch["true_mask"][0, 5:, 0] > 0.5  # where the box truly is in frames 5 .. 7
+    moved = flow[0].abs().sum(1) > 0
+    assert torch.equal(moved, box), "the flow lies on the moved box and nowhere else"
+    np.testing.assert_allclose(flow[0, :, 1][box].numpy(), 2 * RES, rtol=1e-6)
+    assert (flow[0, :, 0] == 0).all()
+    assert _tested_flow_epe(module, item) == pytest.approx(0.0, abs=1e-6)
+
+
+def test_an_untrained_model_forecasts_no_motion_so_its_epe_is_the_true_speed():
+    item = _motion_window()
+    module = _flow_module()
+    with torch.no_grad():
+        _, flow = module.forecast_with_flow({k: v[None] for k, v in item.items()})
+    assert (flow == 0).all()
+    assert _tested_flow_epe(module, item) == pytest.approx(2 * RES, rel=1e-6)
+
+
+def test_the_masses_of_a_trained_looking_model_are_unchanged_by_the_flow():
+    _, _, batch = _random_window(seed=5)
+    torch.manual_seed(2)
+    module = PredictorModule(
+        "double_prong_flow", SMALL, observed=4, ego_motion="compensated", outside_fill="border"
+    ).eval()
+    torch.nn.init.normal_(module.model.velocity_head.weight, std=0.3)
+    torch.nn.init.normal_(module.model.refine_offsets.weight, std=0.1)
+    with torch.no_grad():
+        masses, flow = module.forecast_with_flow(batch)
+        assert torch.equal(masses, module.predict_future(batch))
+    assert flow.abs().sum() > 0 and torch.isfinite(flow).all()
+    copy = PredictorModule("prednet", {"stack_sizes": [2, 4]}, observed=4)
+    assert copy.forecast_with_flow(batch)[1] is None, "a family without motion has no flow"
+
+
+@pytest.mark.parametrize("pose_source", ["recorded", "constant_velocity"])
+def test_with_a_turning_ego_the_flow_turns_into_each_future_frames_axes(pose_source):
+    """The ego drives and turns 0.15 rad per frame; the box moves at a world velocity ``u``
+    (metres per frame), the velocity head's bias ``R_{k-1}^T u / RES`` (the fixed frame's
+    axes). Each future frame ``t``'s flow is the store's ``-R_t^T u`` (ego motion removed,
+    frame ``t``'s axes) on the cells holding the moved box, 0 elsewhere: the fixed-frame
+    flow carried by the object baselines' rule (nearest cell, rotated)."""
+    from dynocc.grids.warp import relative_se2 as relative_se2_numpy
+    from dynocc.grids.warp import se2_matrix
+    from dynocc.lit.ego_frame import future_poses
+    from dynocc.object_baselines import _flow_into_frame
+
+    length, observed, yaw_rate = 8, 5, 0.15
+    poses = np.tile(np.eye(4), (length, 1, 1))
+    for t in range(length):
+        planar = se2_matrix(0.9 * t, 0.1 * t * t, yaw_rate * t)
+        poses[t, :2, :2], poses[t, :2, 3] = planar[:2, :2], planar[:2, 2]
+    poses = torch.from_numpy(poses)
+    item = _motion_window(poses=poses)
+    u = np.array([0.4, -0.5])  # world metres per frame
+    rotation_last = poses[observed - 1, :2, :2].numpy()
+    bias = rotation_last.T @ u / RES
+    module = _flow_module(bias=tuple(bias), future_poses=pose_source)
+    batch = {k: v[None] for k, v in item.items()}
+    with torch.no_grad():
+        _, flow = module.forecast_with_flow(batch)
+        fixed = module.family.predict_future_with_flow(module, module.network_batch(batch))[1]
+    used = future_poses(batch["poses"], observed, pose_source)[0].numpy()
+    spec = GridSpec(size=64, resolution_m=RES)
+    ego = ego_footprint_mask(spec)
+    for s in range(length - observed):
+        t = observed + s
+        transform = relative_se2_numpy(used[observed - 1], used[t])
+        expected = _flow_into_frame(fixed[0, s].double().numpy(), transform, spec)
+        expected[:, ego] = 0.0
+        np.testing.assert_allclose(flow[0, s].numpy(), expected, atol=1e-6)
+        cells = flow[0, s].abs().sum(0) > 0
+        assert cells.sum() >= 20, "the moved box is in the future frame"
+        truth = -used[t, :2, :2].T @ u  # the store's backward flow in frame t's axes
+        np.testing.assert_allclose(
+            flow[0, s][:, cells].numpy(),
+            np.broadcast_to(truth[:, None], (2, int(cells.sum()))),
+            atol=1e-5,
+        )
+        assert not np.allclose(truth, -u), "the frame did turn"

@@ -11,7 +11,7 @@ import numpy as np  # noqa: E402
 from PIL import Image  # noqa: E402
 
 from dynocc.report.figures import draw_figures, write_window_animation  # noqa: E402
-from dynocc.report.results import motion_lines  # noqa: E402
+from dynocc.report.results import mask_ablation_lines, motion_lines  # noqa: E402
 from dynocc.report.tables import motion_table  # noqa: E402
 from dynocc.viz.grids import OUTLINE_COLOUR, mask_boundary, outline_rgb  # noqa: E402
 from dynocc.viz.rows import row_styles  # noqa: E402
@@ -247,3 +247,40 @@ def test_readme_block_says_which_headline_columns_read_higher_is_better():
     block = headline_block({**old, "msiou_1s": {"cv_last": 0.3, "cv_objects_labelled": 0.6}})
     assert f"(lower is better; higher for {label})." in block
     assert block.splitlines()[0] == f"| model | MSE ×1e-2 | {label} |"
+
+
+def _ablation_tables(none_mse: float):
+    predictors = {
+        name: {"family": "double_prong_flow", "ego_motion": "compensated", "mask_source": source}
+        for name, source in (("flow_gt", "gt"), ("flow", "predicted"), ("flow_none", "none"))
+    }
+    predictors["other_none"] = {
+        "family": "prednet",
+        "ego_motion": "compensated",
+        "mask_source": "none",
+    }
+    scores = (("flow_gt", 0.3, 0.2), ("flow", 0.2, 0.3), ("flow_none", 0.1, none_mse))
+    results = {
+        name: {
+            "moving_soft_iou_1s": iou,
+            "moving_soft_iou_1s_se": 0.01,
+            "moving_mse": mse,
+            "moving_mse_se": 0.02,
+        }
+        for name, iou, mse in (*scores, ("other_none", 0.9, 0.0))
+    }
+    return predictors, results
+
+
+def test_the_mask_ablation_line_states_each_source_and_whether_the_order_holds():
+    predictors, results = _ablation_tables(none_mse=0.4)
+    (line, blank) = mask_ablation_lines(predictors, results)
+    assert blank == ""
+    assert "gt `flow_gt` 0.300 ± 0.010 / 0.200 ± 0.020" in line
+    assert "none `flow_none` 0.100 ± 0.010 / 0.400 ± 0.020" in line
+    assert line.count("`double_prong_flow`") == 1 and "prednet" not in line
+    assert "holds." in line
+    predictors, results = _ablation_tables(none_mse=0.1)  # no mask scores best on the MSE
+    assert "does not hold here." in mask_ablation_lines(predictors, results)[0]
+    del results["flow_none"]  # a family without every source has no line
+    assert mask_ablation_lines(predictors, results) == []

@@ -12,7 +12,8 @@ Training modes (``docs/method.md``, "Double-prong prediction")
 
 Evaluation (``val`` / ``test``): :meth:`PredictorModule.predict_future` runs free after
 ``observed`` frames; logged ``{stage}/loss`` (the mode's loss), ``{stage}/mse`` and
-``{stage}/dynamic_mse`` (:class:`dynocc.lit.evaluation.ForecastModule`).
+``{stage}/dynamic_mse`` (:class:`dynocc.lit.evaluation.ForecastModule`); on ``test`` with
+the forecast's flow (:meth:`PredictorModule.forecast_with_flow`) for the motion metrics.
 
 Non-finite losses raise ``FloatingPointError`` so that a run stops with a clear message (a
 checkpoint callback keeps the last good checkpoint).
@@ -38,6 +39,8 @@ from dynocc.lit.ego_frame import (
     from_reference_frame,
     future_poses,
     into_frame,
+    relative_se2,
+    warp,
     window_in_reference_frame,
 )
 from dynocc.lit.evaluation import ForecastModule
@@ -334,6 +337,36 @@ class PredictorModule(ForecastModule):
         own = self.own_frames(predicted, last_observed, poses) if in_own_frames else None
         return own, predicted if in_current_frame else None, poses
 
+    def forecast_with_flow(self, batch: dict) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """:meth:`predict_future`'s masses (bit for bit) and the family's backward flow
+        (:meth:`PredictorFamily.predict_future_with_flow`; None for a family that forecasts
+        no motion) in each future frame's own vehicle axes: a compensated model's through
+        :meth:`own_flow` with the poses its masses are warped with."""
+        if not self.compensated:
+            return self.family.predict_future_with_flow(self, batch)
+        k = int(self.hparams.observed)
+        poses = future_poses(batch["poses"], k, self.future_pose_source)
+        predicted, flow = self.family.predict_future_with_flow(self, self.network_batch(batch))
+        own = self.own_frames(predicted, batch["masses"][:, k - 1], poses)
+        return own, None if flow is None else self.own_flow(flow, poses)
+
+    def own_flow(self, flow: torch.Tensor, poses: torch.Tensor) -> torch.Tensor:
+        """A compensated model's flow ``(B, T - observed, 2, H, W)`` (metres per frame along
+        the fixed frame's axes) in each future frame's vehicle frame (``poses`` as in
+        :meth:`own_frames`): every cell takes the vector of the fixed-frame cell holding its
+        centre (nearest, 0 off the grid: a bilinear mix with the zeros beside an object
+        would shorten its vectors), rotated into that frame's axes, 0 on the ego footprint;
+        the rule of :mod:`dynocc.object_baselines`. Float32."""
+        k, (batch, steps) = int(self.hparams.observed), flow.shape[:2]
+        reference = poses[:, k - 1 : k].expand(-1, steps, -1, -1)
+        transforms = relative_se2(reference, poses[:, k:]).reshape(batch * steps, 3, 3)
+        res = float(self.hparams.resolution_m)
+        moved = warp(flow.float().flatten(0, 1), transforms, res, "nearest").double()
+        turned = torch.einsum("nij,njhw->nihw", transforms[:, :2, :2], moved)
+        turned = turned.float().reshape(flow.shape)
+        ego = self._ego_mask(flow.shape[-1]).to(flow.device)
+        return torch.where(ego, torch.zeros((), dtype=turned.dtype), turned)
+
     def own_frames(
         self, predicted: torch.Tensor, last_observed: torch.Tensor, poses: torch.Tensor
     ) -> torch.Tensor:
@@ -388,14 +421,17 @@ class PredictorModule(ForecastModule):
     def _evaluate(self, batch: dict, stage: str) -> dict[str, torch.Tensor]:
         loss, _ = self.compute_loss(batch, training=False)
         k = int(self.hparams.observed)
-        future = self.predict_future(batch)
+        if stage == "test":  # the test split also scores the forecast's motion (flow_epe)
+            future, flow = self.forecast_with_flow(batch)
+        else:
+            future, flow = self.predict_future(batch), None
         if stage == "val" and self._example is None:
             self._example = {
                 "observed": batch["masses"][0, k - 1].detach().cpu().numpy(),
                 "truth": batch["masses"][0, k:].detach().cpu().numpy(),
                 "predicted": future[0].detach().cpu().numpy(),
             }
-        return self._forecast_metrics(batch, future, stage, extra={"loss": loss})
+        return self._forecast_metrics(batch, future, stage, extra={"loss": loss}, flow=flow)
 
     def validation_step(self, batch: dict, batch_idx: int) -> dict[str, torch.Tensor]:
         return self._evaluate(batch, "val")

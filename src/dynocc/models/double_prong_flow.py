@@ -14,6 +14,9 @@ the two by Dempster's rule.
 With the velocity head's weights and bias at zero every step's splat is ``D`` itself, so
 an untrained model returns the last observed frame: the constant-velocity ego copy.
 
+The forecast's motion (what the flow metric scores) is the velocity the move carries into
+each cell, :func:`carried_velocity`: 0 where nothing moved in.
+
 Grid convention (:mod:`dynocc.grids`): row ``u = (half - x) / res``, column ``v = (half -
 y) / res``, so a velocity ``(v_x, v_y)`` moves a cell by ``(-v_x, -v_y)`` (rows, columns).
 """
@@ -72,6 +75,32 @@ def velocity_to_shift(velocity: torch.Tensor) -> torch.Tensor:
     """``(..., 2, H, W)`` velocity ``(v_x, v_y)`` (cells per frame, vehicle axes) ->
     the ``(rows, columns)`` shift of one frame, ``(-v_x, -v_y)``."""
     return -velocity
+
+
+#: Occupied mass a step's splat must bring into a cell for the cell to carry a velocity.
+ARRIVED_FROM = 1e-6
+
+
+def carried_velocity(occupied: torch.Tensor, velocity: torch.Tensor, steps: int) -> torch.Tensor:
+    """``(B, F, 2, H, W)`` float32: the velocity of what the move of step ``s = 1 .. F``
+    brings into each cell, cells per frame along the vehicle axes (:class:`DoubleProngFlow`'s
+    ``velocity (B, 2, H, W)``, constant over the steps). The velocity weighted by the
+    layer's ``occupied (B, H, W)`` mass (``layer[:, 0]``, ``D_O``) is splatted by ``s v``
+    beside that mass (:func:`splat_forward`, the move of the forward pass) and divided by
+    it: the weighted mean velocity of a cell's sources, 0 where less than
+    :data:`ARRIVED_FROM` arrived. Where only one velocity arrives it is that velocity."""
+    batch, height, width = occupied.shape
+    occupied = occupied.float()[:, None]
+    carried = torch.cat([occupied * velocity.float(), occupied], dim=1)  # (B, 3, H, W)
+    step = torch.arange(1, steps + 1, device=velocity.device, dtype=torch.float32)
+    shift = step.view(1, steps, 1, 1, 1) * velocity_to_shift(velocity.float())[:, None]
+    moved = splat_forward(
+        carried[:, None].expand(-1, steps, -1, -1, -1).reshape(batch * steps, 3, height, width),
+        shift.reshape(batch * steps, 2, height, width),
+    ).reshape(batch, steps, 3, height, width)
+    weight = moved[:, :, 2:]
+    mean = moved[:, :, :2] / weight.clamp(min=ARRIVED_FROM)
+    return torch.where(weight >= ARRIVED_FROM, mean, torch.zeros((), dtype=mean.dtype))
 
 
 def _conv(in_channels: int, out_channels: int, stride: int = 1, dilation: int = 1) -> nn.Module:
@@ -202,4 +231,10 @@ class DoubleProngFlow(nn.Module):
         }
 
 
-__all__ = ["DoubleProngFlow", "splat_forward", "velocity_to_shift"]
+__all__ = [
+    "ARRIVED_FROM",
+    "DoubleProngFlow",
+    "carried_velocity",
+    "splat_forward",
+    "velocity_to_shift",
+]

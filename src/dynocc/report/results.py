@@ -7,7 +7,7 @@ import time
 from pathlib import Path
 
 import torch
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 
 from dynocc.baselines import BASELINE_KINDS
 from dynocc.metrics import prediction_metrics
@@ -151,6 +151,50 @@ def motion_lines(results: dict) -> list[str]:
     return lines
 
 
+#: The mask sources of an ablation, in the order the paper expects them to score (best first).
+MASK_ORDER = ("gt", "predicted", "none")
+
+
+def mask_ablation_lines(predictors: dict, results: dict) -> list[str]:
+    """For each family trained with every mask source in the same ego-motion setting (the
+    ``predictors`` table), its moving soft-IoU at 1 s and moving MSE per mask source with
+    the standard errors, and whether the expected order holds (ground-truth masks >=
+    predicted >= none on the soft-IoU, <= on the MSE); ``[]`` when no family has all three."""
+    groups: dict[tuple[str, str], dict[str, str]] = {}
+    for name, entry in predictors.items():
+        if name in results:
+            key = (str(entry["family"]), str(entry["ego_motion"]))
+            groups.setdefault(key, {})[str(entry["mask_source"])] = name
+    lines = []
+    for (family, ego_motion), by_source in sorted(groups.items()):
+        names = [by_source.get(source) for source in MASK_ORDER]
+        rows = [results[n] for n in names if n is not None]
+        metrics = ("moving_soft_iou_1s", "moving_mse")
+        if len(rows) < len(MASK_ORDER) or any(r.get(m) is None for r in rows for m in metrics):
+            continue
+
+        def cell(row: dict, metric: str) -> str:
+            se = row.get(f"{metric}_se")
+            return f"{row[metric]:.3f}" + (f" ± {se:.3f}" if se is not None else "")
+
+        parts = [
+            f"{source} `{n}` {cell(r, metrics[0])} / {cell(r, metrics[1])}"
+            for source, n, r in zip(MASK_ORDER, names, rows)
+        ]
+        iou = [r[metrics[0]] for r in rows]
+        mse = [r[metrics[1]] for r in rows]
+        holds = iou[0] >= iou[1] >= iou[2] and mse[0] <= mse[1] <= mse[2]
+        lines += [
+            f"Mask sources of `{family}` ({ego_motion}), moving soft-IoU at 1 s / moving MSE: "
+            + "; ".join(parts)
+            + ". The expected order (ground-truth masks best, no mask worst, on both) "
+            + ("holds." if holds else "does not hold here.")
+            + " The differences are to be read against the standard errors.",
+            "",
+        ]
+    return lines
+
+
 def _count(chosen: list[str], of: list[str]) -> str:
     """``chosen`` of ``of`` in words: "all 3 have", "none has", "2 (a, b) have" or, when
     more than half are chosen, "5 (all but c) have"."""
@@ -281,6 +325,7 @@ def render_report(
         motion_table(results, curves, motion_labels, cfg.data.source, skipped),
         "",
         *motion_lines(results),
+        *mask_ablation_lines(OmegaConf.to_container(cfg.predictors), results),
     ]
     if "motion_curves" in figures:
         lines += [f"![per-horizon motion curves]({rel(figures['motion_curves'])})", ""]

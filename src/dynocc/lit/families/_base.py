@@ -90,6 +90,16 @@ class PredictorFamily:
         paper's direct output; the residual head of ``output: residual``)."""
         raise NotImplementedError
 
+    def predict_future_with_flow(
+        self, module: Any, batch: Batch
+    ) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """``(masses, flow)``: the :meth:`predict_future` masses (bit for bit) and, for a
+        family that forecasts motion, the backward flow ``(B, T - observed, 2, H, W)`` of
+        what it moves (dx, dy), metres per frame along the axes of the frame it predicts in
+        (a compensated model's fixed frame; the module rotates it into each future frame's),
+        ego motion not added, 0 where it moves nothing. None (the default): no motion."""
+        return self.predict_future(module, batch), None
+
     def mode1_loss(self, module: Any, batch: Batch) -> tuple[torch.Tensor, LossParts]:
         """``(loss, parts)`` of mode 1 (t+1, teacher forcing over all frames)."""
         raise NotImplementedError

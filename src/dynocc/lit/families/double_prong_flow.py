@@ -14,6 +14,11 @@ Prongs, for each future step ``s = 1 .. F`` (fixed frame of the last observed fr
     * fused: ``dempster_fuse(static, dynamic)``. With a zero velocity ``a_s = D_O`` and
       ``e_s = 0``, so the untrained model is the last observed frame exactly.
 
+Forecast motion (``flow_epe``): on the cells step ``s``'s move reaches, the backward flow
+``-v * resolution_m`` (metres per frame, the fixed frame's axes), 0 elsewhere
+(:meth:`DoubleProngFlowFamily.predict_future_with_flow`); the module turns it into each
+future frame's axes (:meth:`dynocc.lit.predictor.PredictorModule.own_flow`).
+
 Mask source ``none`` (the data's masks are all static): every occupied cell of a frame
 (``p >= OCCUPIED_FROM``) is in the dynamic layer; the flow loss keeps the velocity of the
 cells that do not move at zero.
@@ -43,6 +48,7 @@ from dynocc.lit.families._base import Batch, LossParts, PredictorFamily, loss_ce
 from dynocc.metrics.occupancy import OCCUPIED_FROM, occupancy_probability
 from dynocc.models import build
 from dynocc.models.double_prong import dempster_fuse, valid_masses
+from dynocc.models.double_prong_flow import carried_velocity
 from dynocc.registry import register
 
 #: Weight of the flow loss on the dynamic layer's cells whose true flow is zero.
@@ -138,13 +144,27 @@ class DoubleProngFlowFamily(PredictorFamily):
         steps = batch["masses"].shape[1] - int(self.hparams.observed)
         return self.prongs(module, batch, steps)["fused"]
 
+    def predict_future_with_flow(self, module, batch: Batch) -> tuple[torch.Tensor, torch.Tensor]:
+        """The fused masses of :meth:`predict_future` (the same computation) and the move's
+        backward flow ``(B, F, 2, H, W)`` float32 (dx, dy), metres per frame along the fixed
+        frame's axes: ``-v * resolution_m`` of what step ``s``'s splat brings into a cell
+        (:func:`dynocc.models.double_prong_flow.carried_velocity`, weighted by the layer's
+        occupied mass), 0 where nothing moved in; the ego's motion is not in it (the
+        store's convention)."""
+        steps = batch["masses"].shape[1] - int(self.hparams.observed)
+        out = self.prongs(module, batch, steps)
+        velocity = carried_velocity(out["layer"][:, 0], out["velocity"], steps)
+        return out["fused"], -velocity * float(self.hparams.resolution_m)
+
     def horizon(self, module, future: int) -> int:
         """Future frames the mode-1 occupancy loss counts at this optimiser step: 1 at the
         first step, ``future`` at the last (``Trainer.estimated_stepping_batches``); all of
         them outside a trainer."""
+        if not module.training:  # (a test-only Trainer has no training steps to estimate)
+            return future
         trainer = getattr(module, "_trainer", None)
         total = int(getattr(trainer, "estimated_stepping_batches", 0) or 0) if trainer else 0
-        if total <= 1 or not module.training:
+        if total <= 1:
             return future
         fraction = min(int(module.global_step) / (total - 1), 1.0)
         return 1 + int(round(fraction * (future - 1)))
