@@ -24,7 +24,7 @@ from dynocc.lit.families import family_names
 from dynocc.lit.learnability import (
     demo_settings,
     held_out_scenes,
-    module_overrides,
+    lr_factor,
     reference_forecasters,
     score_forecaster,
     synthetic_predictor,
@@ -34,8 +34,22 @@ from dynocc.lit.learnability import (
 #: What a forecast that moves the boxes must reach at 1.0 s on the held-out scenes.
 LEARNED_MSIOU_1S = 0.5
 CONFIG = REPO_ROOT / "conf" / "predictor" / "default.yaml"
-#: Optimiser steps of the explicit-motion family's run (batches of 4 fresh scenes).
+#: The explicit-motion family's run: optimiser steps of batches of 4 fresh scenes of 80 x 80
+#: cells (26.7 m: a 12 m/s car's 1.5 s of motion fits, the speeds are drawn as at 96), the
+#: recursive mode (every future step from the start), a linear warm-up then a cosine decay
+#: (a constant rate ends noisy: more steps scored lower), the flow loss plus the occupancy
+#: BCE at 0.1 with moving cells x 21 (flow alone learned more slowly).
 FLOW_STEPS = 300
+FLOW_SCENES = SceneParams(size=80)
+FLOW_TRAINING = dict(
+    mode=2,
+    lr=2e-3,
+    warmup_steps=20,
+    decay="cosine",
+    full_weight=0.1,
+    dynamic_weight=20.0,
+    precision="bf16-mixed",
+)
 
 
 @pytest.fixture(scope="module")
@@ -179,12 +193,26 @@ def test_the_explicit_motion_family_learns_motion_from_scratch():
     """(d): ``double_prong_flow`` at demo size, a few hundred CPU steps from scratch."""
     if "double_prong_flow" not in family_names():
         pytest.skip("the double_prong_flow family is not registered")
-    network, training = demo_settings("double_prong_flow", CONFIG)
-    # its loss weights and precision; the recursive mode (every future step from the start)
-    # at lr 2e-3 learned fastest here (mode 1's curriculum, and lr 4e-3, slower)
-    settings = {**module_overrides(training, mode=2), "lr": 2e-3}
-    result = train_on_synthetic("double_prong_flow", FLOW_STEPS, network, mode=2, **settings)
+    network, _ = demo_settings("double_prong_flow", CONFIG)
+    result = train_on_synthetic(
+        "double_prong_flow", FLOW_STEPS, network, params=FLOW_SCENES, **FLOW_TRAINING
+    )
     assert result.metrics["moving_soft_iou_1s"] >= LEARNED_MSIOU_1S, result.row()
+    assert len(result.losses) == FLOW_STEPS
+    assert np.mean(result.losses[-20:]) < 0.5 * np.mean(result.losses[:20])
+
+
+def test_the_learning_rate_schedule_warms_up_then_decays():
+    assert lr_factor(0, 100, warmup_steps=10) == pytest.approx(0.1)
+    assert lr_factor(9, 100, warmup_steps=10) == pytest.approx(1.0)
+    assert lr_factor(50, 100, warmup_steps=10) == 1.0  # constant after the warm-up
+    cosine = dict(warmup_steps=10, decay="cosine", final=0.1)
+    assert lr_factor(10, 100, **cosine) == pytest.approx(1.0)
+    assert lr_factor(99, 100, **cosine) == pytest.approx(0.1)
+    # half-way through the decay: the mean of the two ends
+    assert lr_factor(10 + 89 / 2, 100, **cosine) == pytest.approx(0.55)
+    with pytest.raises(ValueError):
+        lr_factor(0, 100, decay="linear")
 
 
 def test_a_driving_ego_sees_static_structure_move_without_flow():

@@ -39,6 +39,8 @@ log = logging.getLogger(__name__)
 
 #: The metrics a learnability run reports, by registered name.
 SCORED_METRICS = ("moving_soft_iou_1s", "moving_soft_iou", "moving_mse")
+#: Learning-rate decays of :func:`lr_factor`.
+LR_DECAYS = ("constant", "cosine")
 #: First seed of the held-out scenes (training scenes use seeds below it).
 EVAL_SEED = 1_000_000
 
@@ -55,6 +57,7 @@ class LearnabilityResult:
     seconds: float
     metrics: dict[str, float]
     module: Any = field(default=None, repr=False)
+    losses: list[float] = field(default_factory=list, repr=False)
 
     def row(self, **extra: Any) -> dict[str, Any]:
         """A JSON-ready dict of the row (``extra`` keys appended)."""
@@ -174,6 +177,10 @@ def train_on_synthetic(
     precision: str = "32-true",
     gradient_clip_val: float = 1.0,
     progress_every: int = 0,
+    warmup_steps: int = 0,
+    decay: str = "constant",
+    final_lr_fraction: float = 0.0,
+    betas: tuple[float, float] = (0.9, 0.999),
     **module_kwargs: Any,
 ) -> LearnabilityResult:
     """Train ``family`` from scratch for ``steps`` optimiser steps of ``batch_size`` fresh
@@ -189,6 +196,12 @@ def train_on_synthetic(
         gradient_clip_val: gradient norm clip (0: none).
         progress_every: log the step, the elapsed seconds and the loss every this many
             steps (``logging`` INFO of this module; 0: never).
+        warmup_steps, decay, final_lr_fraction: the learning-rate schedule
+            (:func:`lr_factor`): a linear warm-up over ``warmup_steps``, then ``"constant"``
+            or ``"cosine"`` down to ``final_lr_fraction x lr`` at the last step.
+        betas: Adam's ``(beta1, beta2)``.
+
+    The result's ``losses`` are the training loss of every optimiser step.
 
     Torch's global seed is set to ``seed`` first (the network's initialisation).
     """
@@ -198,6 +211,7 @@ def train_on_synthetic(
 
     params = params or SceneParams()
     torch.manual_seed(seed)
+    losses: list[float] = []
     module = synthetic_predictor(family, params, network_kwargs, mode, lr, **module_kwargs)
     started = time.perf_counter()
     if steps > 0:
@@ -216,13 +230,63 @@ def train_on_synthetic(
             enable_progress_bar=False,
             enable_model_summary=False,
             num_sanity_val_steps=0,
-            callbacks=[_Progress(progress_every, started)] if progress_every else None,
+            callbacks=[
+                _Schedule(steps, warmup_steps, decay, final_lr_fraction, betas, losses),
+                *([_Progress(progress_every, started)] if progress_every else []),
+            ],
         )
         loader = DataLoader(train, batch_size=batch_size, collate_fn=default_collate)
         trainer.fit(module, train_dataloaders=loader)
     seconds = time.perf_counter() - started
     metrics = score_forecaster(module, held_out_scenes(eval_scenes, params))
-    return LearnabilityResult(family, int(steps), seconds, metrics, module)
+    return LearnabilityResult(family, int(steps), seconds, metrics, module, losses)
+
+
+def lr_factor(
+    step: int, steps: int, warmup_steps: int = 0, decay: str = "constant", final: float = 0.0
+) -> float:
+    """The learning rate of optimiser step ``step`` (0-based, of ``steps``) as a fraction of
+    the base: ``(step + 1) / warmup_steps`` during the warm-up, then 1 (``"constant"``) or a
+    half cosine from 1 at the end of the warm-up to ``final`` at the last step
+    (``"cosine"``)."""
+    if decay not in LR_DECAYS:
+        raise ValueError(f"decay must be one of {LR_DECAYS}, got {decay!r}")
+    if step < warmup_steps:
+        return (step + 1) / warmup_steps
+    if decay == "constant":
+        return 1.0
+    span = max(steps - 1 - warmup_steps, 1)
+    progress = min((step - warmup_steps) / span, 1.0)
+    return final + (1.0 - final) * 0.5 * (1.0 + math.cos(math.pi * progress))
+
+
+class _Schedule:
+    """A Lightning callback setting every parameter group's learning rate
+    (:func:`lr_factor` of the group's initial one) and Adam betas before each optimiser
+    step, and appending each step's loss to ``losses``."""
+
+    def __new__(cls, steps, warmup_steps, decay, final, betas, losses: list):
+        import lightning as L
+
+        lr_factor(0, steps, warmup_steps, decay, final)  # validates the arguments
+        base: list[float] = []
+
+        class Schedule(L.Callback):
+            def on_train_batch_start(self, trainer, module, batch, batch_idx):
+                groups = trainer.optimizers[0].param_groups
+                if not base:
+                    base.extend(group["lr"] for group in groups)
+                factor = lr_factor(trainer.global_step, steps, warmup_steps, decay, final)
+                for group, lr in zip(groups, base):
+                    group["lr"] = lr * factor
+                    if "betas" in group:
+                        group["betas"] = tuple(betas)
+
+            def on_train_batch_end(self, trainer, module, outputs, batch, batch_idx):
+                loss = outputs["loss"] if isinstance(outputs, dict) else outputs
+                losses.append(float(loss))
+
+        return Schedule()
 
 
 class _Progress:
@@ -268,11 +332,13 @@ def module_overrides(training: dict, mode: int) -> dict:
 
 __all__ = [
     "EVAL_SEED",
+    "LR_DECAYS",
     "SCORED_METRICS",
     "LearnabilityResult",
     "demo_settings",
     "module_overrides",
     "held_out_scenes",
+    "lr_factor",
     "reference_forecasters",
     "score_forecaster",
     "synthetic_predictor",
