@@ -16,6 +16,7 @@ from dynocc.lit.evaluation import BaselineModule
 from dynocc.lit.families.double_prong_flow import flow_loss
 from dynocc.lit.predictor import PredictorModule
 from dynocc.models.double_prong_flow import splat_forward
+from dynocc.motion_prior import tracker_velocity_prior
 
 SMALL = {"channels": [4, 4, 8, 8], "dilations": [2], "refine_channels": 2}
 RES = 1.0 / 3.0
@@ -210,6 +211,55 @@ def test_the_family_learns_a_velocity_in_a_few_steps():
     assert (v_y < -1.0).float().mean() > 0.8, v_y.mean()
     # The moved box lies ahead of the copy: more occupied mass where it will be.
     assert out["fused"][:, 2, 0, 10:14, 16:21].mean() > 0.3
+
+
+def test_the_tracker_prior_is_the_box_velocity_on_its_last_observed_cells():
+    batch = _moving_box_batch(speed=2)  # 2 columns a frame: v_y = -2 cells per frame
+    prior = tracker_velocity_prior(batch["masses"], batch["mask"], batch["poses"], 5, RES)
+    box = batch["mask"][:, 4, 0] > 0.5  # rows 10-13, columns 10-14
+    assert prior.shape == (2, 2, 32, 32) and not prior.requires_grad
+    np.testing.assert_allclose(prior[:, 0][box].numpy(), 0.0, atol=1e-5)
+    np.testing.assert_allclose(prior[:, 1][box].numpy(), -2.0, atol=1e-5)
+    assert (prior[:, :, ~box[0]] == 0).all()
+    # A driving ego (+0.5 m a frame along x): the tracker removes the ego motion through the
+    # poses, in each frame's own vehicle frame the box also drifts back 1.5 cells a frame.
+    driving = batch["poses"].clone()
+    driving[:, :, 0, 3] = 0.5 * torch.arange(8, dtype=torch.float64)
+    masses = torch.zeros_like(batch["masses"])
+    mask = torch.zeros_like(batch["mask"])
+    for t in range(8):
+        rows, cols = slice(4 + (3 * t) // 2, 8 + (3 * t) // 2), slice(2 + 2 * t, 7 + 2 * t)
+        mask[:, t, 0, rows, cols] = 1.0
+    masses[:, :, :1] = 0.95 * mask
+    prior = tracker_velocity_prior(masses, mask, driving, 4, RES)
+    box = mask[:, 3, 0] > 0.5
+    # x: -0.5 m per frame in the own frame's cells (the integer rows: 1.5 on average, fitted
+    # over rows 4, 5, 7, 8: slope 1.4 cells) plus the ego's 1.5 cells -> 0.1 cells per frame
+    np.testing.assert_allclose(prior[:, 0][box].numpy(), 1.5 - 1.4, atol=1e-5)
+    np.testing.assert_allclose(prior[:, 1][box].numpy(), -2.0, atol=1e-5)
+
+
+def test_the_prior_enters_the_velocity_through_a_gate_that_starts_at_zero_and_learns():
+    batch = _moving_box_batch(speed=2)
+    module = PredictorModule(
+        "double_prong_flow", SMALL, observed=5, ego_motion="compensated", mode=2
+    )
+    with torch.no_grad():
+        out = module.family.prongs(module, module.network_batch(batch), 3)
+    box = batch["mask"][:, 4, 0] > 0.5
+    assert (out["prior"][:, 1][box] == -2.0).all()
+    assert (out["velocity"] == 0).all()  # g = 0, head 0: the copy
+    loss, _ = module.compute_loss(batch, training=True)
+    loss.backward()
+    assert module.model.prior_gate.bias.grad.abs() > 0
+    assert module.model.prior_gate.weight.grad.abs().sum() > 0
+    # Full trust (g = 1): the velocity is the prior and the box lands where it will be.
+    with torch.no_grad():
+        module.model.prior_gate.bias.fill_(1.0)
+        out = module.family.prongs(module, module.network_batch(batch), 3)
+    assert torch.equal(out["velocity"], out["prior"])
+    expected = batch["mask"][:, 7, 0] * 0.95  # the box 3 frames on
+    torch.testing.assert_close(out["moved"][:, 2, 0], expected)
 
 
 def _composed(overrides=()):

@@ -38,8 +38,9 @@ CONFIG = REPO_ROOT / "conf" / "predictor" / "default.yaml"
 #: cells (26.7 m: a 12 m/s car's 1.5 s of motion fits, the speeds are drawn as at 96), the
 #: recursive mode (every future step from the start), a linear warm-up then a cosine decay
 #: (a constant rate ends noisy: more steps scored lower), the flow loss plus the occupancy
-#: BCE at 0.1 with moving cells x 21 (flow alone learned more slowly).
-FLOW_STEPS = 300
+#: BCE at 0.1 with moving cells x 21 (flow alone learned more slowly). With the tracker's
+#: velocity prior the family scores 0.70 / 0.80 / 0.70 (seeds 0 / 1 / 2) after 150 steps.
+FLOW_STEPS = 150
 FLOW_SCENES = SceneParams(size=80)
 FLOW_TRAINING = dict(
     mode=2,

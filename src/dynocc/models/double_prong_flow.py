@@ -11,7 +11,11 @@ zero-initialised refinement adds what a move cannot express (cells that appear o
 The family (:mod:`dynocc.lit.families.double_prong_flow`) makes the static prong and fuses
 the two by Dempster's rule.
 
-With the velocity head's weights and bias at zero every step's splat is ``D`` itself, so
+A velocity prior ``P (B, 2, H, W)`` (same unit and axes; the object tracker's velocities,
+:func:`dynocc.motion_prior.tracker_velocity_prior`) is two more input channels and enters
+the velocity as ``v = g P + head(features)``, with ``g (B, 1, H, W)`` a per-cell gate (a
+1 x 1 convolution of the features, the trust in the tracker). With the velocity head's and
+the gate's weights and biases at zero ``v = 0`` and every step's splat is ``D`` itself, so
 an untrained model returns the last observed frame: the constant-velocity ego copy.
 
 The forecast's motion (what the flow metric scores) is the velocity the move carries into
@@ -124,7 +128,7 @@ class DoubleProngFlow(nn.Module):
     Args:
         observed: observed frames ``k`` the network reads (the input has ``4 k - 1``
             channels: ``m_O, m_F`` of each frame, the ``m_O`` differences of consecutive
-            frames, each frame's mask).
+            frames, each frame's mask) plus the two of the velocity prior.
         channels: widths ``(full, 1/2, 1/4, 1/8)`` of the encoder: one full-resolution layer,
             three stride-2 convolutions down to 1/8 of the grid.
         dilations: dilations of the 3 x 3 convolutions at 1/8 (each reaches ``8 x dilation``
@@ -150,13 +154,17 @@ class DoubleProngFlow(nn.Module):
             raise ValueError(f"observed must be >= 2 (motion needs two frames), got {observed}")
         full, half, quarter, eighth = (int(c) for c in channels)
         self.observed = int(observed)
-        self.stem = _conv(4 * self.observed - 1, full)
+        self.stem = _conv(4 * self.observed + 1, full)
         self.down = nn.Sequential(
             _conv(full, half, stride=2), _conv(half, quarter, stride=2), _conv(quarter, eighth, 2)
         )
         self.context = nn.Sequential(*[_conv(eighth, eighth, dilation=d) for d in dilations])
         self.fuse = _conv(full + eighth, full)
         self.velocity_head = _zero_conv(full, 2)
+        # the per-cell trust g in the velocity prior (0 at the start: v = 0)
+        self.prior_gate = nn.Conv2d(full, 1, 1)
+        nn.init.zeros_(self.prior_gate.weight)
+        nn.init.zeros_(self.prior_gate.bias)
         # The refinement of step s: W moved_s + a + (s / F) b (W a 2 x 2 matrix), with
         # (a, b) from the features once per window (linear in the horizon: no per-step maps).
         self.refine_features = nn.Sequential(_conv(full, int(refine_channels)))
@@ -164,37 +172,55 @@ class DoubleProngFlow(nn.Module):
         # W: an einsum, not a convolution (small-channel convolutions over F frames are slow)
         self.refine_moved = nn.Parameter(torch.zeros(2, 2))
 
-    def inputs(self, masses: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-        """``(B, 4 k - 1, H, W)`` motion-head input from the observed ``masses (B, k, 2, H,
-        W)`` and ``mask (B, k, 1, H, W)`` (fixed frame)."""
+    def inputs(self, masses: torch.Tensor, mask: torch.Tensor, prior: torch.Tensor) -> torch.Tensor:
+        """``(B, 4 k + 1, H, W)`` motion-head input from the observed ``masses (B, k, 2, H,
+        W)``, ``mask (B, k, 1, H, W)`` (fixed frame) and the velocity ``prior (B, 2, H,
+        W)``."""
         occupied = masses[:, :, 0]
         differences = occupied[:, 1:] - occupied[:, :-1]
-        return torch.cat([masses.flatten(1, 2), differences, mask.flatten(1, 2)], dim=1)
+        prior = prior.to(masses.dtype)
+        return torch.cat([masses.flatten(1, 2), differences, mask.flatten(1, 2), prior], dim=1)
 
     def motion(
-        self, masses: torch.Tensor, mask: torch.Tensor, observed: int
+        self,
+        masses: torch.Tensor,
+        mask: torch.Tensor,
+        observed: int,
+        prior: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """``(features, velocity)``: the full-resolution features ``(B, channels[0], H, W)``
-        and the float32 velocity ``(B, 2, H, W)`` (cells per frame) from frames ``0 ..
-        observed - 1`` of ``masses (B, T, 2, H, W)`` and ``mask (B, T, 1, H, W)``; what
-        :meth:`forward` moves the layer with (a flow-only loss needs nothing more)."""
+        and the float32 velocity ``(B, 2, H, W)`` (cells per frame), ``g prior +
+        head(features)``, from frames ``0 .. observed - 1`` of ``masses (B, T, 2, H, W)``
+        and ``mask (B, T, 1, H, W)`` and the velocity ``prior (B, 2, H, W)`` (cells per
+        frame; None: zero); what :meth:`forward` moves the layer with (a flow-only loss
+        needs nothing more)."""
         k = int(observed)
         if k != self.observed:
             raise ValueError(f"the network was built for {self.observed} observed frames, got {k}")
         seen_masses, seen_mask = masses[:, :k], mask[:, :k].to(masses.dtype)
         height, width = seen_masses.shape[-2:]
-        stem = self.stem(self.inputs(seen_masses, seen_mask))
+        if prior is None:
+            prior = seen_masses.new_zeros(seen_masses.shape[0], 2, height, width)
+        prior = prior.detach().float()
+        stem = self.stem(self.inputs(seen_masses, seen_mask, prior))
         coarse = self.context(self.down(stem))
         coarse = F.interpolate(coarse, size=(height, width), mode="bilinear", align_corners=False)
         features = self.fuse(torch.cat([stem, coarse], dim=1))
-        return features, self.velocity_head(features).float()
+        gate = self.prior_gate(features).float()
+        return features, gate * prior + self.velocity_head(features).float()
 
     def forward(
-        self, masses: torch.Tensor, mask: torch.Tensor, observed: int, steps: int
+        self,
+        masses: torch.Tensor,
+        mask: torch.Tensor,
+        observed: int,
+        steps: int,
+        prior: torch.Tensor | None = None,
     ) -> dict[str, torch.Tensor]:
         """Predict ``steps`` future frames from frames ``0 .. observed - 1`` of ``masses (B,
         T, 2, H, W)`` and ``mask (B, T, 1, H, W)`` (the mask that selects the dynamic layer;
-        frames ``>= observed`` are never read).
+        frames ``>= observed`` are never read) and the velocity ``prior (B, 2, H, W)``
+        (cells per frame; None: zero).
 
         Returns:
             ``velocity (B, 2, H, W)``: float32 ``(v_x, v_y)``, cells per frame.
@@ -207,7 +233,7 @@ class DoubleProngFlow(nn.Module):
             raise ValueError(f"the network was built for {self.observed} observed frames, got {k}")
         seen_masses, seen_mask = masses[:, :k], mask[:, :k].to(masses.dtype)
         batch, _, _, height, width = seen_masses.shape
-        features, velocity = self.motion(masses, mask, k)
+        features, velocity = self.motion(masses, mask, k, prior)
         layer = (seen_masses[:, -1] * seen_mask[:, -1]).float()
         step = torch.arange(1, steps + 1, device=masses.device, dtype=torch.float32)
         shift = step.view(1, steps, 1, 1, 1) * velocity_to_shift(velocity)[:, None]

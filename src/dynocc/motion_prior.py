@@ -1,0 +1,67 @@
+"""The object tracker's velocities as a per-cell prior for a learned motion head.
+
+:func:`tracker_velocity_prior` runs :func:`dynocc.object_tracks.object_tracks_from_masks`
+(connected components of the dynamic masks, world centroids associated over the observed
+frames, a least-squares velocity per object; the tracker of the ``constant_velocity_objects``
+baseline) on each window and paints every track's velocity on the cells it covers in the
+last observed frame, in the unit and axes of the motion head's velocity
+(:mod:`dynocc.models.double_prong_flow`): cells per frame, ``(v_x, v_y)`` along the last
+observed frame's vehicle axes (x forward, y left). Every other cell gets 0. The prior is an
+input, never differentiated (numpy per window).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from dynocc.grids import GridSpec
+from dynocc.metrics.occupancy import FRAME_PERIOD_S
+from dynocc.object_tracks import ASSOCIATION_GATE_M, object_tracks_from_masks
+
+
+def tracker_velocity_prior(
+    masses: torch.Tensor,
+    mask: torch.Tensor,
+    poses: torch.Tensor,
+    observed: int,
+    resolution_m: float,
+    gate_m: float = ASSOCIATION_GATE_M,
+    frame_period_s: float = FRAME_PERIOD_S,
+) -> torch.Tensor:
+    """The tracked objects' velocities on their last observed cells.
+
+    Args:
+        masses: ``(B, T, 2, H, W)`` masses (only the shape, device and the grid are read).
+        mask: ``(B, T, 1, H, W)`` dynamic cells (> 0.5) of each frame; frames ``0 ..
+            observed - 1`` are tracked, each in the vehicle frame that ``poses`` gives it.
+        poses: ``(B, T, 4, 4)`` world-from-vehicle poses of those frames (metres). For
+            frames already in the last observed frame's vehicle frame (a compensated
+            network batch), that frame's pose for every frame.
+        observed: observed frames ``k``; the prior is for frame ``k - 1``.
+        resolution_m: cell size, metres.
+        gate_m, frame_period_s: as in :func:`object_tracks_from_masks`.
+
+    Returns ``(B, 2, H, W)`` float32 on ``masses``' device, no gradient: ``v * frame_period_s
+    / resolution_m`` (cells per frame, ``(v_x, v_y)``) of each track on its cells of frame
+    ``k - 1``, 0 elsewhere (cells seen in one frame only, background).
+    """
+    k = int(observed)
+    batch, _, _, height, width = masses.shape
+    if height != width:
+        raise ValueError(f"the tracker needs square grids, got {height} x {width}")
+    spec = GridSpec(size=int(width), resolution_m=float(resolution_m))
+    seen = (mask[:, :k, 0].detach().float() > 0.5).cpu().numpy()
+    seen_poses = poses[:, :k].detach().cpu().numpy().astype(np.float64)
+    prior = np.zeros((batch, 2, height, width), dtype=np.float32)
+    to_cells = float(frame_period_s) / float(resolution_m)
+    for window in range(batch):
+        tracks = object_tracks_from_masks(
+            seen[window], seen_poses[window], spec, gate_m, frame_period_s
+        )
+        for track in tracks:
+            prior[window, :, track.cells] = track.velocity_mps * to_cells  # (n, 2)
+    return torch.from_numpy(prior).to(masses.device)
+
+
+__all__ = ["tracker_velocity_prior"]
