@@ -134,8 +134,8 @@ segmenter:
   ablation_group: ''
   resume: false
 segmenter_ablation:
-  max_epochs: 5
-  max_frames_per_split: 100
+  max_epochs: 4
+  max_frames_per_split: 50
   width: 0.125
   lr: 0.005
   select_on: iou_mean
@@ -147,10 +147,6 @@ predictors:
   double_prong_predicted:
     family: double_prong
     mask_source: predicted
-    ego_motion: implicit
-  prednet:
-    family: prednet
-    mask_source: none
     ego_motion: implicit
   double_prong_predicted_ego:
     family: double_prong
@@ -255,10 +251,14 @@ predictor:
       - 4
       refine_channels: 8
   training:
-    double_prong: {}
-    prednet: {}
-    predrnnpp: {}
-    mim: {}
+    double_prong:
+      precision: bf16-mixed
+    prednet:
+      precision: bf16-mixed
+    predrnnpp:
+      precision: bf16-mixed
+    mim:
+      precision: bf16-mixed
     double_prong_flow:
       train_crop_cells: null
       max_windows: null
@@ -266,7 +266,7 @@ predictor:
       dynamic_weight: 20.0
       precision: bf16-mixed
       mode1:
-        max_epochs: 7
+        max_epochs: 4
         lr: 0.002
       mode2:
         max_epochs: 0
@@ -274,7 +274,6 @@ predictor:
 evaluate:
   models:
   - double_prong_predicted
-  - prednet
   - double_prong_predicted_ego
   - prednet_ego
   - predrnnpp_ego

@@ -29,11 +29,14 @@ starts a fresh stream), one JSON line per pass with its ``repeat`` index, then o
 ``total_ms_p99`` over the passes: on shared cores the tail moves by tens of percent between
 identical passes, and a single pass does not say how far. ``--observed-frames 5 2`` adds
 the predictor's observed window as a lever (fewer frames, fewer recurrent steps; forecasts
-then differ from ``evaluate``'s, see ``reports/latency.md``).
+then differ from ``evaluate``'s, see ``reports/latency.md``); ``--predictor A B`` streams
+several ``predictors`` entries in the same run, interleaved with the levers.
 
     python benchmarks/runtime.py --config demo paper [--frames 40] [--levers fp32 bf16 ...]
     python benchmarks/runtime.py --levers openvino_bf16 --frames 100 --repeats 5
     python benchmarks/runtime.py --levers openvino_bf16 --observed-frames 5 2 --repeats 3
+    python benchmarks/runtime.py --levers fp32 bf16 --repeats 10 \
+        --predictor double_prong_predicted_ego double_prong_flow_ego
 """
 
 from __future__ import annotations
@@ -119,7 +122,12 @@ def main() -> None:
     parser.add_argument(
         "--levers", nargs="+", default=["fp32", "bf16", "openvino_bf16"], choices=LEVERS
     )
-    parser.add_argument("--predictor", default="double_prong_predicted_ego")
+    parser.add_argument(
+        "--predictor",
+        nargs="+",
+        default=["double_prong_predicted_ego"],
+        help="predictors entries, each a lever of its own (interleaved in one run)",
+    )
     parser.add_argument("--frames", type=int, default=40)
     parser.add_argument("--warmup", type=int, default=6)
     parser.add_argument("--threads", type=int, default=2)
@@ -147,28 +155,32 @@ def main() -> None:
     points = int(np.mean([f.num_points for f in frames]))
     for config in args.config:
         forecasters = {}
-        for lever in args.levers:
-            for observed in args.observed_frames:
-                try:
-                    forecasters[lever, observed] = build_forecaster(
-                        CONFIGS[config], args.predictor, lever, observed
-                    )
-                except ConfigError as error:  # e.g. onnxruntime not installed
-                    skipped = {"lever": lever, "observed_frames": observed, "skipped": str(error)}
-                    print(json.dumps({"config": config, **skipped}))
+        for entry in args.predictor:
+            for lever in args.levers:
+                for observed in args.observed_frames:
+                    try:
+                        forecasters[entry, lever, observed] = build_forecaster(
+                            CONFIGS[config], entry, lever, observed
+                        )
+                    except ConfigError as error:  # e.g. onnxruntime not installed
+                        skipped = {"predictor": entry, "lever": lever, "skipped": str(error)}
+                        print(
+                            json.dumps({"config": config, "observed_frames": observed, **skipped})
+                        )
         passes: dict[tuple, list[dict]] = {key: [] for key in forecasters}
         for repeat in range(args.repeats):
-            for (lever, observed), forecaster in forecasters.items():
+            for (entry, lever, observed), forecaster in forecasters.items():
                 forecaster.reset()
-                line = stream_once(forecaster, frames, args, config, lever, points)
+                line = stream_once(forecaster, frames, args, config, entry, lever, points)
                 if args.repeats > 1:
                     line["repeat"] = repeat
-                passes[lever, observed].append(line)
+                passes[entry, lever, observed].append(line)
                 print(json.dumps(line), flush=True)
         if args.repeats > 1:
-            for (lever, _), lines in passes.items():
+            for (entry, lever, _), lines in passes.items():
                 summary = {
                     "config": config,
+                    "predictor": entry,
                     "lever": lever,
                     "observed_frames": lines[0]["observed_frames"],
                     "summary": True,
@@ -182,7 +194,7 @@ def main() -> None:
                 print(json.dumps(summary), flush=True)
 
 
-def stream_once(forecaster, frames, args, config: str, lever: str, points: int) -> dict:
+def stream_once(forecaster, frames, args, config: str, entry: str, lever: str, points: int) -> dict:
     """One pass of ``frames`` through ``forecaster``: the JSON line of its latencies."""
     started = time.perf_counter()
     records, own_frames_ms = [], []
@@ -204,7 +216,7 @@ def stream_once(forecaster, frames, args, config: str, lever: str, points: int) 
     line = {
         "config": config,
         "lever": lever,
-        "predictor": args.predictor,
+        "predictor": entry,
         "precision": forecaster.precision,
         "threads": torch.get_num_threads(),
         "observed_frames": forecaster.observed,

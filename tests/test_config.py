@@ -52,15 +52,15 @@ def test_the_paper_experiment_adds_the_implicit_rows_to_the_table():
     default = set(composed_params()["predictors"])
     paper = set(composed_params(["experiment=paper"])["predictors"])
     assert default < paper
-    implicit = {"double_prong_gt", "double_prong_none", "predrnnpp", "mim"}
+    implicit = {"double_prong_gt", "double_prong_none", "predrnnpp", "mim", "prednet"}
     paper_ablation = {"double_prong_gt_ego", "double_prong_none_ego"}
     assert implicit | paper_ablation == paper - default
 
 
-def test_the_long_run_adds_the_paper_familys_mask_ablation():
+def test_the_long_run_adds_the_paper_familys_mask_ablation_and_the_implicit_prednet():
     default = set(composed_params()["predictors"])
     long_run = set(composed_params(["experiment=cpu_long"])["predictors"])
-    assert {"double_prong_gt_ego", "double_prong_none_ego"} == long_run - default
+    assert {"double_prong_gt_ego", "double_prong_none_ego", "prednet"} == long_run - default
     assert {"double_prong_flow_gt_ego", "double_prong_flow_none_ego"} <= default
 
 
@@ -129,7 +129,7 @@ def test_the_schema_holds_no_values():
         ("predictor.prediction_error=huber", "predictor.prediction_error"),
         ("segmenter_ablation.select_on=iou_static", "segmenter_ablation.select_on"),
         ("predictor.mode1.lr=0", "predictor.mode1.lr"),
-        ("predictors.prednet.mask_source=lidar", "predictors.prednet.mask_source"),
+        ("predictors.prednet_ego.mask_source=lidar", "predictors.prednet_ego.mask_source"),
     ],
 )
 def test_bad_value_is_named(override, named):

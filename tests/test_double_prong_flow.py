@@ -268,7 +268,7 @@ def _composed(overrides=()):
     return validate_config(compose_conf(list(overrides)))
 
 
-def test_per_family_training_overrides_leave_the_paper_families_unchanged():
+def test_per_family_training_overrides_change_the_paper_families_precision_only():
     from dynocc.stages.train_predictor import predictor_datamodule, with_family_training
 
     cfg = _composed()
@@ -277,6 +277,8 @@ def test_per_family_training_overrides_leave_the_paper_families_unchanged():
         resolved = OmegaConf.to_container(with_family_training(cfg_family), resolve=True)
         shared = OmegaConf.to_container(cfg_family, resolve=True)
         del shared["predictor"]["training"]
+        assert shared["trainer"]["precision"] == "32-true"
+        shared["trainer"]["precision"] = "bf16-mixed"
         assert resolved == shared, family
         datamodule = predictor_datamodule(with_family_training(cfg_family), "gt", None)
         assert not datamodule.motion

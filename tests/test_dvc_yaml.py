@@ -149,7 +149,6 @@ def test_each_predictor_stage_depends_on_every_predictor_key_it_reads(index):
 
 def test_one_family_network_re_runs_that_family_and_evaluate_only(index):
     assert _affected(index, "predictor.networks.prednet") == {
-        "train_predictor@prednet",
         "train_predictor@prednet_ego",
         "evaluate",
     }

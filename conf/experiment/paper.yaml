@@ -46,6 +46,7 @@ predictor:
 predictors:
   double_prong_gt_ego: {family: double_prong, mask_source: gt, ego_motion: compensated}
   double_prong_none_ego: {family: double_prong, mask_source: none, ego_motion: compensated}
+  prednet: {family: prednet, mask_source: none, ego_motion: implicit}
   double_prong_gt: {family: double_prong, mask_source: gt, ego_motion: implicit}
   double_prong_none: {family: double_prong, mask_source: none, ego_motion: implicit}
   predrnnpp: {family: predrnnpp, mask_source: none, ego_motion: implicit}

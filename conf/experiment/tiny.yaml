@@ -50,5 +50,9 @@ predictor:
     double_prong: {static_stack: [2, 4], dynamic_stack: [2, 4]}
     prednet: {stack_sizes: [2, 4]}
     double_prong_flow: {channels: [4, 4, 4, 4], dilations: [2], refine_channels: 2}
-  training:
+  training:                     # the paper families in 32 bits (the tests' pinned values)
+    double_prong: {precision: 32-true}
+    prednet: {precision: 32-true}
+    predrnnpp: {precision: 32-true}
+    mim: {precision: 32-true}
     double_prong_flow: {train_crop_cells: 32, max_windows: 2, mode1: {max_epochs: 1}, mode2: {max_epochs: 1}}

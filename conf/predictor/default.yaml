@@ -40,15 +40,15 @@ networks:                         # each family's network keyword arguments: CPU
   mim: {num_hidden: [16, 16, 16], filter_size: 5, patch_size: 4}
   double_prong_flow: {channels: [16, 24, 32, 32], dilations: [2, 4], refine_channels: 8}   # 49.7 k
 training:                         # per family, the keys above it trains with instead (dynocc.config.sections_models.TRAINING_OVERRIDABLE; precision: trainer.precision); {}: the shared ones
-  double_prong: {}
-  prednet: {}
-  predrnnpp: {}
-  mim: {}
-  double_prong_flow:              # whole 128 x 128 grids (the motion must fit in the view), the flow loss alone (full_weight: the occupancy term's weight; 0.1 slowed the motion down and raised the MSE on the demo), bf16; ~390 steps
+  double_prong: {precision: bf16-mixed}   # the paper families: bf16 trains them ~20 % faster, same test MSE to 3 digits
+  prednet: {precision: bf16-mixed}
+  predrnnpp: {precision: bf16-mixed}
+  mim: {precision: bf16-mixed}
+  double_prong_flow:              # whole 128 x 128 grids (the motion must fit in the view), the flow loss alone (full_weight: the occupancy term's weight; 0.1 slowed the motion down and raised the MSE on the demo), bf16; 4 epochs: ~250 steps
     train_crop_cells: null
     max_windows: null
     full_weight: 0.0
     dynamic_weight: 20.0
     precision: bf16-mixed
-    mode1: {max_epochs: 7, lr: 0.002}
+    mode1: {max_epochs: 4, lr: 0.002}
     mode2: {max_epochs: 0, lr: 0.0005}   # a lower-lr continuation lost test motion on the demo

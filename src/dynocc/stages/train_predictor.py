@@ -23,7 +23,8 @@ test MSE in the future vehicle frames with ``predictor.future_poses``).
 
 Both modes select on validation MSE of the occupancy probability over the predicted frames
 (free-running after ``observed`` frames in both modes). Mode 2 with ``max_epochs: 0`` keeps
-the mode-1 weights as ``mode2.ckpt`` (documented in the metrics as ``mode2_epochs: 0``).
+the mode-1 weights as ``mode2.ckpt`` (documented in the metrics as ``mode2_epochs: 0``)
+and mode 1's test metrics (the same weights, one test pass).
 
 Every model of one pipeline run is one MLflow child run under one parent
 (``predictor:<digest>``, keyed by the configuration the models share), through Lightning's
@@ -337,7 +338,8 @@ def run(
             _copy_as_mode2(mode1, mode2_path)
             mode2, val2, seconds2 = mode2_path, {"steps": 0}, 0.0
         test1 = _evaluate(cfg, mode1, datamodule)
-        test2 = _evaluate(cfg, mode2, datamodule)
+        # a mode 2 of no epochs holds the mode-1 weights: its test pass would repeat this one
+        test2 = _evaluate(cfg, mode2, datamodule) if pred.mode2.max_epochs > 0 else dict(test1)
         result = {
             "name": pred.name,
             "family": pred.family,
