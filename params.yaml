@@ -21,6 +21,8 @@ data:
       blocks_y: 3
       block_size_m: 75.0
       lanes_per_direction: 1
+      avenue_lanes_per_direction: 2   # the middle road of each axis is an avenue
+      avenue_median_width_m: 1.5      # with a raised median (0: none)
       lane_width_m: 3.5
       parking_width_m: 2.3
       sidewalk_width_m: 3.0
@@ -40,7 +42,7 @@ data:
       terrain_slope: 0.02
       terrain_bump_amplitude_m: 0.3
       terrain_bump_wavelength_m: 45.0
-      num_moving_vehicles: 90
+      num_moving_vehicles: 110
       num_parked_vehicles: 1000
       num_pedestrians: 400
       num_cyclists: 40

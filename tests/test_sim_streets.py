@@ -25,8 +25,9 @@ def town():
 
 
 def _mid_block_profiles(town, offsets_m):
-    """Heights minus the smooth terrain at ``offsets_m`` (metres from the road centreline)
-    across the middle of every road, both sides: ``(2 * roads, len(offsets_m))``."""
+    """Heights minus the smooth terrain at ``offsets_m`` (metres beyond each road's curb,
+    negative on the road) across the middle of every road, both sides:
+    ``(2 * roads, len(offsets_m))``."""
     rows = []
     for road in town.roads:
         line = road.centreline
@@ -34,17 +35,18 @@ def _mid_block_profiles(town, offsets_m):
         t = line.tangents_at(np.array([line.length / 2]))[0]
         n = np.array([-t[1], t[0]])
         for side in (1, -1):
-            xy = p[None, :] + side * np.asarray(offsets_m)[:, None] * n[None, :]
+            across = road.half_width_m + np.asarray(offsets_m)
+            xy = p[None, :] + side * across[:, None] * n[None, :]
             h = town.heightfield.height_at(xy[:, 0], xy[:, 1])
             rows.append(h - town.terrain_shape.height(xy[:, 0], xy[:, 1]))
     return np.array(rows)
 
 
 def test_curb_heights_cross_slopes_and_falls_are_in_range(town):
-    hw, sw = TOWN.half_road_width_m, TOWN.sidewalk_width_m
+    sw = TOWN.sidewalk_width_m
     # Past the 1.2 m ramp zone a sidewalk is the curb plus its cross-slope; the road is
     # its own fall below the smooth terrain.
-    prof = _mid_block_profiles(town, [hw - 1.0, hw + 1.4, hw + 2.9])
+    prof = _mid_block_profiles(town, [-1.0, 1.4, 2.9])
     road, near, far = prof[:, 0], prof[:, 1], prof[:, 2]
     slope = (far - near) / 1.5
     curb = near - 1.4 * slope
@@ -57,12 +59,12 @@ def test_curb_heights_cross_slopes_and_falls_are_in_range(town):
 
 
 def test_driveway_ramps_lower_the_curb(town):
-    hw = TOWN.half_road_width_m
     surface = town.heightfield.surface
     assert surface is not None and set(np.unique(surface)) == {1, 2, 3}
     # Walk every road's curb: the step from road to sidewalk drops to a lip at ramps.
     steps = []
     for road in town.roads:
+        hw = road.half_width_m
         line = road.centreline
         s = np.linspace(25.0, line.length - 25.0, max(2, int(line.length - 50.0)))
         p = line.points_at(s)
@@ -81,7 +83,7 @@ def test_driveway_ramps_lower_the_curb(town):
 def test_surface_labels_and_turning_circle_island(town):
     hf = town.heightfield
     hw = TOWN.half_road_width_m
-    road = town.roads[0]
+    road = next(r for r in town.roads if r.median_width_m == 0.0)
     p = road.centreline.points_at(np.array([road.centreline.length / 2]))[0]
     t = road.centreline.tangents_at(np.array([road.centreline.length / 2]))[0]
     n = np.array([-t[1], t[0]])
@@ -124,7 +126,7 @@ def test_the_ego_drives_on_the_road():
         assert np.all(labels == Surface.ROAD), (world.time_s, labels)
 
 
-INDEX = 8  # a segment with traffic moving near the ego in its first second
+INDEX = 5  # a segment with traffic moving near the ego in its first second
 SHORT = ["data.sim.frames_per_segment=10", "data.sim.world.warmup_s=10"]
 
 
@@ -255,3 +257,105 @@ def test_give_way_deadlock_breakers():
     rules, major, minor = _give_way_junction(major_v=0.0, minor_wait_s=1.0)
     rules._primary = {2: [NS(s=2.0, rear_overhang=1.0)]}
     assert rules._may_enter(minor, set()) and not rules._may_enter(major, set())
+
+
+def _avenues(town):
+    return [r for r in town.roads if r.median_width_m > 0.0]
+
+
+def test_avenues_have_two_lanes_per_direction_and_a_raised_median(town):
+    avenues = _avenues(town)
+    axes = {int(abs(r.centreline.directions[0][0]) > 0.5) for r in avenues}
+    assert len(avenues) >= 4 and axes == {0, 1}  # one avenue along each axis
+    assert all(r.lanes_per_direction == 1 for r in town.roads if r.median_width_m == 0.0)
+    hf = town.heightfield
+    w = TOWN.lane_width_m
+    for road in avenues:
+        assert road.lanes_per_direction == 2 and road.median_width_m == TOWN.avenue_median_width_m
+        assert road.half_width_m == pytest.approx(TOWN.avenue_half_width_m)
+        line = road.centreline
+        mid = np.array([line.length / 2])
+        p, t = line.points_at(mid)[0], line.tangents_at(mid)[0]
+        n = np.array([-t[1], t[0]])
+        for lanes in (road.forward_lanes, road.backward_lanes):
+            segs = [town.segments[k] for k in lanes]
+            assert [s.lane_index for s in segs] == [0, 1]
+            for s in segs:  # lane centres beyond half the median, one lane width apart
+                q = s.centreline.points_at(np.array([s.length / 2]))[0]
+                expected = 0.5 * road.median_width_m + (s.lane_index + 0.5) * w
+                assert abs(np.dot(q - p, n)) == pytest.approx(expected, abs=0.05)
+        # Mid-block: a curbed median 10-15 cm above the lanes, labelled sidewalk.
+        xy = p + np.array([0.0, 0.3, 2.5, 6.0, -2.5, -6.0])[:, None] * n
+        h = hf.height_at(xy[:, 0], xy[:, 1])
+        labels = hf.surface_at(xy[:, 0], xy[:, 1])
+        assert labels[0] == labels[1] == Surface.SIDEWALK
+        assert np.all(labels[2:] == Surface.ROAD)
+        lane_h = 0.5 * (h[2] + h[4])
+        assert 0.08 < h[0] - lane_h < 0.17 and 0.08 < h[1] - lane_h < 0.17
+        # The median ends before the stop line: the junction stays open.
+        setback = town.junctions[road.start_junction].stop_setback_m
+        end = line.points_at(np.array([setback - 1.0]))[0]
+        assert hf.surface_at(end[:1], end[1:])[0] == Surface.ROAD
+    # Turns: left from the inner lane, right from the curb lane of a two-lane approach.
+    for junction in town.junctions:
+        for k in junction.movements:
+            c = town.segments[k]
+            lanes_in = junction.arms[c.entry_arm].incoming
+            if len(lanes_in) == 2:
+                assert c.turn != "left" or c.entry_lane == lanes_in[0]
+                assert c.turn != "right" or c.entry_lane == lanes_in[1]
+            lanes_out = junction.arms[c.exit_arm].outgoing
+            if c.turn == "right":
+                assert c.exit_lane == lanes_out[-1]
+
+
+def test_vehicles_on_an_avenue_use_both_lanes():
+    world = World(WorldConfig(warmup_s=0.0, num_pedestrians=0), seed=7)
+    town = world.town
+    on_lane = {0: 0, 1: 0}
+    for _ in range(60):
+        world.step(0.25)
+        for agent in world.traffic.agents:
+            seg = town.segments[agent.route[0]]
+            if seg.kind == "lane" and town.roads[seg.road].lanes_per_direction == 2:
+                on_lane[seg.lane_index] += 1
+    assert on_lane[0] > 50 and on_lane[1] > 50, on_lane
+
+
+def test_a_median_s_returns_are_labelled_and_removed_as_ground(town):
+    """A sweep from the curb lane of an avenue over the town's own ground: the returns on
+    the raised median are labelled sidewalk and ground removal keeps them as ground."""
+    from synthetic import Scene, cast_sweep
+
+    from dynocc.grids.ground import segment_ground_mrf
+
+    hf = town.heightfield
+    road = _avenues(town)[0]
+    line = road.centreline
+    mid = np.array([line.length / 2])
+    t = line.tangents_at(mid)[0]
+    n = np.array([-t[1], t[0]])
+    # The sensor's vehicle frame: x along the road, y to the left, over the right inner lane.
+    origin = line.points_at(mid)[0] - (0.5 * road.median_width_m + 0.5 * TOWN.lane_width_m) * n
+
+    def to_world(x, y):
+        x, y = np.asarray(x, float), np.asarray(y, float)
+        return origin[0] + x * t[0] + y * n[0], origin[1] + x * t[1] + y * n[1]
+
+    z0 = float(hf.height_at(*[np.array([v]) for v in origin])[0])
+
+    class TownGround:
+        def height(self, x, y):
+            return hf.height_at(*to_world(x, y)) - z0
+
+    cloud = cast_sweep(Scene(TownGround()), np.random.default_rng(0), azimuth_steps=1024)
+    x, y = cloud.points[:, 0].astype(float), cloud.points[:, 1].astype(float)
+    wx, wy = to_world(x, y)
+    labels = hf.surface_at(wx, wy)
+    ground = segment_ground_mrf(cloud.points)
+    centre_y = 0.5 * road.median_width_m + 0.5 * TOWN.lane_width_m
+    on_median = (np.abs(y - centre_y) < 0.5 * road.median_width_m - 0.15) & (np.abs(x) < 20.0)
+    assert on_median.sum() > 300
+    assert np.mean(labels[on_median] == Surface.SIDEWALK) > 0.95
+    assert ground[on_median].mean() > 0.99
+    assert ground[np.hypot(x, y) < 30.0].mean() > 0.99

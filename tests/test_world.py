@@ -202,9 +202,9 @@ def test_terrain_curbs_and_memory():
     hf = town.heightfield
     assert hf.heights.dtype == np.float32 and hf.heights.nbytes < 100e6
     assert hf.resolution_m == pytest.approx(0.15)
-    hw = town.params.half_road_width_m
     steps = []
     for road in town.roads:
+        hw = road.half_width_m
         line = road.centreline
         mid = line.length / 2
         p = line.points_at(np.array([mid]))[0]

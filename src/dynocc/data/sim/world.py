@@ -43,7 +43,10 @@ class WorldConfig:
     """Knobs of the simulated world (lengths in metres, speeds in m/s, rates per second).
 
     Town: ``blocks_x x blocks_y`` blocks of ``block_size_m`` (centreline to centreline),
-    ``lanes_per_direction`` (1 or 2) lanes of ``lane_width_m``, a parking strip of
+    ``lanes_per_direction`` (1 or 2) lanes of ``lane_width_m`` (the avenues, the middle grid
+    line of each axis, the horizontal one only where it does not cross the vertical one:
+    ``avenue_lanes_per_direction`` lanes each side of a raised median of
+    ``avenue_median_width_m``, 0 for none), a parking strip of
     ``parking_width_m`` at each curb, sidewalks of ``sidewalk_width_m`` behind curbs of
     ``curb_height_min_m`` to ``curb_height_max_m`` (per road side), sidewalk cross-slopes of
     ``sidewalk_cross_slope_min`` to ``..._max``, driveway ramps every ``driveway_spacing_m``
@@ -86,6 +89,8 @@ class WorldConfig:
     pull_out_rate_per_s: float = 0.05
     ego_max_speed_mps: float = 12.0
     lanes_per_direction: int = 1
+    avenue_lanes_per_direction: int = 2
+    avenue_median_width_m: float = 1.5
     parking_width_m: float = 2.3
     curve_radius_m: float = 25.0
     num_dead_ends: int = 2
@@ -110,6 +115,7 @@ class WorldConfig:
             "num_pedestrians",
             "num_cyclists",
             "lanes_per_direction",
+            "avenue_lanes_per_direction",
             "num_dead_ends",
         )
         for name in ints:

@@ -94,7 +94,7 @@ class PlacementMixin:
         taken: dict[int, list[tuple[float, float]]] = {}
 
         def try_place(
-            agent: LaneAgent, tries: int = 400, pool=lanes, s_max=math.inf, s_min=0.0
+            agent: LaneAgent, tries: int = 1000, pool=lanes, s_max=math.inf, s_min=0.0
         ) -> bool:
             for attempt in range(tries):
                 choices = pool if attempt < tries // 2 else lanes

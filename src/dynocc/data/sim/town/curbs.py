@@ -9,7 +9,8 @@ and the curb cuts at crosswalk ends lower the curb to a lip of 15 % of its heigh
 road edge, ramping up to the full sidewalk over 1.2 m. Where a smooth random field says the
 road falls away, the carriageway is lowered by up to ``road_fall_m`` (never more than
 leaves the sidewalk ``max_sidewalk_rise_m`` above the road). Dead-end turning circles get a
-raised traffic island. Heights in metres, world frame (x east, y north, z up).
+raised traffic island, and the avenues a raised median (``MEDIAN_CURB_MIN_M`` to
+``..._MAX_M`` above the carriageway, from stop line to stop line). Heights in metres, world frame (x east, y north, z up).
 """
 
 from __future__ import annotations
@@ -25,6 +26,9 @@ CUT_LIP_FRACTION = 0.15  # curb left at the road edge of a driveway ramp or curb
 RAMP_LENGTH_M = 1.2  # a ramp rises from the lip to the full sidewalk over this run
 ISLAND_RADIUS_M = 2.5  # the raised island at the centre of a dead-end turning circle
 BLEND_M = 4.0  # width over which curb heights and slopes of neighbouring road sides blend
+MEDIAN_CURB_MIN_M = 0.10  # a median's curb height above the carriageway, drawn per town
+MEDIAN_CURB_MAX_M = 0.15
+MEDIAN_END_GAP_M = 0.5  # a median ends this far short of the stop line
 
 
 def stamp_rectangle(field, xs, ys, centre, along, half_length, half_width, value=1.0):
@@ -54,10 +58,10 @@ def driveway_sites(roads, params, rng):
 
     Spacing is ``driveway_spacing_m`` on average (at least 8 m), away from the road ends.
     """
-    hw = params.half_road_width_m
-    clear = hw + params.sidewalk_width_m + 14.0  # corner lots keep their buildings
     sites = []
     for road in roads:
+        hw = road.half_width_m
+        clear = hw + params.sidewalk_width_m + 14.0  # corner lots keep their buildings
         line = road.centreline
         far = clear if road.end_junction >= 0 else params.dead_end_disc_radius_m + 6.0
         for side in (+1, -1):
@@ -96,7 +100,7 @@ class CurbMixin:
     ``(NX, NY)`` int8 surface map (:class:`~dynocc.data.frame.Surface`).
     """
 
-    def _shape_ground(self, xs, ys, heights, road_dist, road_side):
+    def _shape_ground(self, xs, ys, heights, road_dist, road_side, median):
         p = self.p
         rng = self.rng
         hw = p.half_road_width_m
@@ -133,14 +137,18 @@ class CurbMixin:
                 near = (xs[:, None] - c[0]) ** 2 + (ys[None, :] - c[1]) ** 2 <= ISLAND_RADIUS_M**2
                 island |= near
         island &= on_road
+        median = median & on_road & ~island
 
-        # Where the road falls away, lower the carriageway (the sidewalk stays put).
+        # Where the road falls away, lower the carriageway (the sidewalk stays put); a
+        # median stands on the carriageway.
         fall = p.road_fall_m * np.clip(2.0 * smooth_field(xs, ys, rng, 110.0) - 1.0, 0.0, 1.0)
         fall = np.minimum(fall, np.maximum(p.max_sidewalk_rise_m - curb, 0.0))
-        heights += np.where(on_road & ~island, -fall, np.where(island, curb, rise))
+        median_curb = float(rng.uniform(MEDIAN_CURB_MIN_M, MEDIAN_CURB_MAX_M))
+        on_road_height = np.where(median, median_curb - fall, -fall)
+        heights += np.where(on_road & ~island, on_road_height, np.where(island, curb, rise))
 
         surface = np.full(heights.shape, int(Surface.TERRAIN), np.int8)
         surface[off_road <= sw] = int(Surface.SIDEWALK)
         surface[on_road] = int(Surface.ROAD)
-        surface[island] = int(Surface.SIDEWALK)
+        surface[island | median] = int(Surface.SIDEWALK)
         return heights, surface

@@ -77,10 +77,9 @@ class JunctionMixin:
             self._build_movements(junction)
 
     def _build_movements(self, junction: Junction):
-        p = self.p
-        nl = p.lanes_per_direction
         rank_of = {}
         for ai, arm_in in enumerate(junction.arms):
+            nl = len(arm_in.incoming)
             d_in = -arm_in.direction
             for k, lane_in in enumerate(arm_in.incoming):
                 options = []
@@ -99,20 +98,23 @@ class JunctionMixin:
                     else:
                         continue
                     options.append((ao, turn))
+                # Left turns from the inner lane, right turns from the curb lane; straight on
+                # only into a lane of the same index, so two lanes never merge into one.
                 allowed = [
                     o
                     for o in options
-                    if nl == 1
-                    or o[1] == TURN_STRAIGHT
+                    if (o[1] == TURN_STRAIGHT and k < len(junction.arms[o[0]].outgoing))
+                    or (o[1] != TURN_STRAIGHT and nl == 1)
                     or (o[1] == TURN_LEFT and k == 0)
                     or (o[1] == TURN_RIGHT and k == nl - 1)
                 ]
-                if not allowed:
-                    allowed = options
+                if not allowed:  # a curb lane whose road narrows ahead: it merges straight on
+                    allowed = [o for o in options if o[1] == TURN_STRAIGHT] or options
                 for ao, turn in allowed:
                     arm_out = junction.arms[ao]
-                    k_out = k if turn == TURN_STRAIGHT else (0 if turn == TURN_LEFT else nl - 1)
-                    k_out = min(k_out, len(arm_out.outgoing) - 1)
+                    nl_out = len(arm_out.outgoing)
+                    k_out = k if turn == TURN_STRAIGHT else (0 if turn == TURN_LEFT else nl_out - 1)
+                    k_out = min(k_out, nl_out - 1)
                     lane_out = arm_out.outgoing[k_out]
                     line = self._connector_line(
                         self.segments[lane_in].centreline, self.segments[lane_out].centreline

@@ -71,9 +71,18 @@ class LaneGraphMixin:
     def _build_lanes(self):
         p = self.p
         w = p.lane_width_m
-        nl = p.lanes_per_direction
         loop_join = 10.0  # metres before a turning-circle centre where a lane meets the loop
+        # Stop lines clear the widest road's sidewalk at every junction.
         for road in self.roads:
+            for j in (road.start_junction, road.end_junction):
+                if j >= 0:
+                    junction = self.junctions[j]
+                    junction.stop_setback_m = max(
+                        junction.stop_setback_m, road.half_width_m + p.sidewalk_width_m + 1.0
+                    )
+        for road in self.roads:
+            nl = road.lanes_per_direction
+            inner = 0.5 * road.median_width_m
             for forward in (True, False):
                 line = road.centreline if forward else road.centreline.reversed()
                 if road.end_junction < 0:
@@ -82,12 +91,12 @@ class LaneGraphMixin:
                 else:
                     from_j = road.start_junction if forward else road.end_junction
                     to_j = road.end_junction if forward else road.start_junction
-                start_setback = p.stop_setback_m if from_j >= 0 else loop_join
-                end_setback = p.stop_setback_m if to_j >= 0 else loop_join
+                start_setback = self.junctions[from_j].stop_setback_m if from_j >= 0 else loop_join
+                end_setback = self.junctions[to_j].stop_setback_m if to_j >= 0 else loop_join
                 ids = []
                 widen = self._curve_widening(line)
                 for k in range(nl):
-                    lane_line = line.offset(-(k + 0.5) * w - widen)
+                    lane_line = line.offset(-inner - (k + 0.5) * w - widen)
                     lane_line = lane_line.trimmed(start_setback, lane_line.length - end_setback)
                     curb = k == nl - 1
                     seg = self._add_segment(

@@ -1,7 +1,9 @@
 """Parameters of the procedural town: :class:`TownParams` and its derived distances.
 
 Road cross-section, from the centreline outwards on each side: ``lanes_per_direction``
-travel lanes of ``lane_width_m``, a parking strip of ``parking_width_m`` (parked cars stand
+travel lanes of ``lane_width_m`` (on the avenues, the middle grid line of each axis where
+it does not cross the other avenue: ``avenue_lanes_per_direction`` lanes beyond half a
+raised median of ``avenue_median_width_m``), a parking strip of ``parking_width_m`` (parked cars stand
 there, against the curb), the curb (a step of ``curb_height_min_m`` to ``curb_height_max_m``
 in the heightfield, drawn per road side), the sidewalk of ``sidewalk_width_m`` (cross-slope
 ``sidewalk_cross_slope_min`` to ``..._max``, driveway ramps every ``driveway_spacing_m`` on
@@ -26,6 +28,8 @@ class TownParams:
     block_size_m: float = 75.0
     lane_width_m: float = 3.5
     lanes_per_direction: int = 1
+    avenue_lanes_per_direction: int = 2
+    avenue_median_width_m: float = 1.5
     parking_width_m: float = 2.3
     sidewalk_width_m: float = 3.0
     curb_height_min_m: float = 0.08
@@ -52,9 +56,23 @@ class TownParams:
         return self.lanes_per_direction * self.lane_width_m + self.parking_width_m
 
     @property
+    def avenue_half_width_m(self) -> float:
+        """Centreline to curb of an avenue (half the median, travel lanes, parking strip)."""
+        return (
+            0.5 * self.avenue_median_width_m
+            + self.avenue_lanes_per_direction * self.lane_width_m
+            + self.parking_width_m
+        )
+
+    @property
     def stop_setback_m(self) -> float:
-        """Junction centre to stop line, along an arm (the crosswalk lies in between)."""
+        """Junction centre to stop line where only streets meet (the crosswalk between)."""
         return self.half_road_width_m + self.sidewalk_width_m + 1.0
+
+    @property
+    def max_stop_setback_m(self) -> float:
+        """Junction centre to stop line where an avenue meets the junction."""
+        return max(self.half_road_width_m, self.avenue_half_width_m) + self.sidewalk_width_m + 1.0
 
     @property
     def pedestrian_offset_m(self) -> float:
@@ -87,6 +105,16 @@ class TownParams:
             ("blocks_x", self.blocks_x, 2 <= self.blocks_x <= 6),
             ("blocks_y", self.blocks_y, 2 <= self.blocks_y <= 6),
             ("lanes_per_direction", self.lanes_per_direction, self.lanes_per_direction in (1, 2)),
+            (
+                "avenue_lanes_per_direction",
+                self.avenue_lanes_per_direction,
+                self.avenue_lanes_per_direction in (1, 2),
+            ),
+            (
+                "avenue_median_width_m",
+                self.avenue_median_width_m,
+                self.avenue_median_width_m == 0.0 or 1.0 <= self.avenue_median_width_m <= 4.0,
+            ),
             ("lane_width_m", self.lane_width_m, 2.8 <= self.lane_width_m <= 4.5),
             ("parking_width_m", self.parking_width_m, 2.0 <= self.parking_width_m <= 3.0),
             ("sidewalk_width_m", self.sidewalk_width_m, 2.5 <= self.sidewalk_width_m <= 6.0),
@@ -146,7 +174,8 @@ class TownParams:
         for name, value, ok in checks:
             if not ok:
                 raise ValueError(f"{owner}.{name}={value!r} is out of range")
-        min_block = max(self.stop_setback_m + self.curve_radius_m, 2.0 * self.stop_setback_m) + 20.0
+        setback = self.max_stop_setback_m
+        min_block = max(setback + self.curve_radius_m, 2.0 * setback) + 20.0
         if not self.block_size_m >= min_block:
             raise ValueError(
                 f"{owner}.block_size_m={self.block_size_m!r} is too small "

@@ -1,7 +1,6 @@
 """Town-builder step: the pedestrian network (corner nodes, crosswalks, sidewalk edges).
 
-Pedestrian paths run along the sidewalks, ``pedestrian_offset_m`` from the road
-centreline, around every block and around the turning circles; crosswalks join the
+Pedestrian paths run along the sidewalks, 0.55 sidewalk widths beyond the curb, around every block and around the turning circles; crosswalks join the
 corners of a junction over its arms. World frame, metres.
 """
 
@@ -27,20 +26,28 @@ class PedestrianNetworkMixin:
         self.ped_edges.append(edge)
         return edge.index
 
+    def _walk_offset(self, road: int) -> float:
+        """Road centreline to the pedestrian path on its sidewalks (metres)."""
+        return self.roads[road].half_width_m + (
+            self.p.pedestrian_offset_m - self.p.half_road_width_m
+        )
+
     def _build_pedestrian_corners(self):
         """Corner nodes of every junction and the crosswalks over its arms."""
-        c = self.p.pedestrian_offset_m
         for junction in self.junctions:
             arms = junction.arms
             n = len(arms)
             for k in range(n):
                 u1 = arms[k].direction
                 u2 = arms[(k + 1) % n].direction
+                c1 = self._walk_offset(arms[k].road)
+                c2 = self._walk_offset(arms[(k + 1) % n].road)
                 gap = (math.atan2(u2[1], u2[0]) - math.atan2(u1[1], u1[0])) % (2 * math.pi)
                 if abs(gap - math.pi / 2) < 0.1:
-                    xy = junction.position + c * (u1 + u2)
+                    # Where the path beside arm k (c1 left of it) meets the one beside arm k + 1.
+                    xy = junction.position + c2 * u1 + c1 * u2
                 else:
-                    xy = junction.position + c * _rot90(u1)
+                    xy = junction.position + c1 * _rot90(u1)
                 self.corner_nodes[(junction.index, k)] = self._add_ped_node(xy)
                 self.corner_gaps[(junction.index, k)] = gap
             for k in range(n):
@@ -62,7 +69,7 @@ class PedestrianNetworkMixin:
                         k,
                         edge,
                         walk_phase=1 - arms[k].phase,
-                        road_width_m=2.0 * self.p.half_road_width_m,
+                        road_width_m=2.0 * self.roads[arms[k].road].half_width_m,
                     )
                 )
                 arms[k].crosswalk = cw_index
@@ -76,13 +83,17 @@ class PedestrianNetworkMixin:
                 return k
         raise RuntimeError("arm not found")
 
-    def _corner_trim(self, junction: int, corner: int) -> float:
+    def _corner_trim(self, junction: int, corner: int, arm: int) -> float:
+        """Junction centre to a corner node, along the path beside ``arm`` (one of the two
+        arms the corner lies between): the other arm's path offset over tan(gap / 2)."""
+        arms = self.junctions[junction].arms
+        other = (corner + 1) % len(arms) if arm == corner else corner
         gap = self.corner_gaps[(junction, corner)]
-        return self.p.pedestrian_offset_m / math.tan(gap / 2)
+        return self._walk_offset(arms[other].road) / math.tan(gap / 2)
 
     def _build_sidewalks(self):
-        c = self.p.pedestrian_offset_m
         for road in self.roads:
+            c = self._walk_offset(road.index)
             line = road.centreline
             ja = road.start_junction
             ka = self._arm_index(ja, road.index, True)
@@ -96,8 +107,8 @@ class PedestrianNetworkMixin:
                     corner_b = (kb - 1) % nb if side > 0 else kb
                     path = line.offset(side * c)
                     path = path.trimmed(
-                        self._corner_trim(ja, corner_a),
-                        path.length - self._corner_trim(jb, corner_b),
+                        self._corner_trim(ja, corner_a, ka),
+                        path.length - self._corner_trim(jb, corner_b, kb),
                     )
                     self._add_ped_edge(
                         path.points,
@@ -111,8 +122,8 @@ class PedestrianNetworkMixin:
                 centre = road.dead_end_centre
                 ring = self.p.dead_end_disc_radius_m + 0.55 * self.p.sidewalk_width_m
                 along_join = line.length - math.sqrt(ring**2 - c**2)
-                t_right = self._corner_trim(ja, (ka - 1) % na)
-                t_left = self._corner_trim(ja, ka)
+                t_right = self._corner_trim(ja, (ka - 1) % na, ka)
+                t_left = self._corner_trim(ja, ka, ka)
                 start = self.junctions[ja].position
                 phi0 = math.atan2(-c, along_join - line.length)  # in (-pi, -pi/2)
                 phis = np.linspace(phi0, -phi0, 80)

@@ -107,7 +107,9 @@ class StaticPropsMixin:
             None, mast_centre, mast_yaw, reach_m, 0.2, 0.2, z_bottom=z + height - 0.3, obj=obj
         )
         head = np.asarray(xy) + (reach_m - 0.4) * over_road
-        self._box(None, head, yaw, 0.35, 0.35, 1.0, z_bottom=z + height - 1.35, obj=obj)
+        # Over a wide road the ground may rise under the head: keep its clearance.
+        z_head = max(z, self._terrain_z(head[0], head[1]))
+        self._box(None, head, yaw, 0.35, 0.35, 1.0, z_bottom=z_head + height - 1.35, obj=obj)
         self._box(None, xy, yaw, 0.3, 0.3, 0.9, z_bottom=z + 2.2, obj=obj)
 
     def _primitives(self) -> Primitives:

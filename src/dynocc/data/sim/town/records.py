@@ -51,7 +51,7 @@ class LaneSegment:
         centreline: the path, world frame.
         successors: indices of the segments that may follow.
         lane_index: for lanes and connectors, 0 = innermost lane (next to the centre line),
-            ``lanes_per_direction - 1`` = curb lane.
+            ``Road.lanes_per_direction - 1`` = curb lane.
         end_junction: for lanes, the junction whose stop line is this lane's end, else -1.
         start_junction: for lanes, the junction this lane leaves, else -1.
         speed_zones: ``[(s_start, s_end, v_max)]`` curve speed limits along the centreline.
@@ -124,6 +124,7 @@ class Junction:
     ``big_conflicts`` is the wider version for when either vehicle is long (its body
     sweeps beyond its lane in a turn). ``conflict_clear_s[a, b]``: arc length along movement
     ``a`` past which a vehicle's rear no longer conflicts with ``b`` (same for ``big_``).
+    ``stop_setback_m``: junction centre to the stop lines of its arms, from its widest road.
     """
 
     index: int
@@ -135,6 +136,7 @@ class Junction:
     big_conflicts: np.ndarray = field(default_factory=lambda: np.zeros((0, 0), bool))
     conflict_clear_s: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
     big_conflict_clear_s: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    stop_setback_m: float = 0.0
     green_s: tuple[float, float] = (15.0, 15.0)
     yellow_s: float = 3.0
     all_red_s: float = 2.0
@@ -192,13 +194,20 @@ class PedestrianEdge:
 
 @dataclass
 class Road:
-    """A road between two junctions (or from a junction to a dead end)."""
+    """A road between two junctions (or from a junction to a dead end).
+
+    ``lanes_per_direction`` travel lanes each way, separated by a raised median of
+    ``median_width_m`` (0: none) on avenues; ``half_width_m``: centreline to curb (metres).
+    """
 
     index: int
     centreline: Polyline
     start_junction: int
     end_junction: int  # -1 for a dead end
     dead_end_centre: np.ndarray | None = None
+    lanes_per_direction: int = 1
+    median_width_m: float = 0.0
+    half_width_m: float = 0.0
     forward_lanes: list[int] = field(default_factory=list)
     backward_lanes: list[int] = field(default_factory=list)
 

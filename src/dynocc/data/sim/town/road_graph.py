@@ -3,7 +3,8 @@
 The road network is a grid of ``blocks_x x blocks_y`` blocks whose road centrelines lie
 at multiples of ``block_size_m`` (world frame: x east, y north, metres); grid corners
 become curved roads (fillets), a few interior links are removed (so some interior
-junctions are T junctions) and a few dead-end stubs with a turning circle (cul-de-sac)
+junctions are T junctions; the avenue lines, the middle grid line of each axis, keep all
+their links) and a few dead-end stubs with a turning circle (cul-de-sac)
 branch off the outer ring.
 """
 
@@ -34,12 +35,16 @@ class RoadGraphMixin:
         def interior(n):
             return 0 < n[0] < bx and 0 < n[1] < by
 
+        avenue_x, avenue_y = self._avenue_lines()
+
         candidates = sorted(
             {
                 tuple(sorted((a, b)))
                 for a in nodes
                 for b in adjacency[a]
-                if interior(a) and interior(b)
+                if interior(a)
+                and interior(b)
+                and not (a[0] == b[0] == avenue_x or a[1] == b[1] == avenue_y)
             }
         )
         order = self.rng.permutation(len(candidates))
@@ -74,6 +79,12 @@ class RoadGraphMixin:
             stubs[n] = direction
         return nodes, adjacency, stubs
 
+    def _avenue_lines(self) -> tuple[int, int]:
+        """Grid indices of the avenue lines: the vertical line ``x = i * block_size_m`` (an
+        avenue all along) and the horizontal line ``y = j * block_size_m`` (an avenue where it
+        does not meet the vertical one) in the middle of the grid."""
+        return self.p.blocks_x // 2, self.p.blocks_y // 2
+
     def _node_xy(self, n) -> np.ndarray:
         return np.array([n[0] * self.p.block_size_m, n[1] * self.p.block_size_m], dtype=np.float64)
 
@@ -102,12 +113,26 @@ class RoadGraphMixin:
                 centreline = filleted_polyline([self._node_xy(c) for c in chain], p.curve_radius_m)
                 if len(chain) > 2:
                     centreline = Polyline(centreline.resampled(1.0))
-                self.roads.append(
-                    Road(len(self.roads), centreline, junction_id[chain[0]], junction_id[chain[-1]])
+                road = Road(
+                    len(self.roads), centreline, junction_id[chain[0]], junction_id[chain[-1]]
                 )
+                avenue_x, avenue_y = self._avenue_lines()
+                # The vertical avenue runs the whole grid; the horizontal one only the
+                # blocks that do not meet it (no avenue crosses another).
+                vertical = all(c[0] == avenue_x for c in chain)
+                horizontal = all(c[1] == avenue_y and c[0] != avenue_x for c in chain)
+                if vertical or horizontal:
+                    road.lanes_per_direction = p.avenue_lanes_per_direction
+                    road.median_width_m = p.avenue_median_width_m
+                    road.half_width_m = p.avenue_half_width_m
+                else:
+                    road.lanes_per_direction = p.lanes_per_direction
+                    road.half_width_m = p.half_road_width_m
+                self.roads.append(road)
         for n, direction in stubs.items():
             start = self._node_xy(n)
             end = start + p.dead_end_length_m * direction
-            self.roads.append(
-                Road(len(self.roads), Polyline(np.array([start, end])), junction_id[n], -1, end)
-            )
+            road = Road(len(self.roads), Polyline(np.array([start, end])), junction_id[n], -1, end)
+            road.lanes_per_direction = p.lanes_per_direction
+            road.half_width_m = p.half_road_width_m
+            self.roads.append(road)

@@ -34,6 +34,8 @@ def straight_runs(directions: np.ndarray) -> list[tuple[int, int]]:
     return runs
 
 
+FURNITURE_INSET_M = 0.3  # curb to the poles and street trees on the sidewalk
+SIGN_INSET_M = 0.45  # curb to the junction signs and signal poles (a plate is 0.75 m wide)
 LOT_SPACING_M = 0.55  # between neighbouring lots (just over one 0.5 m occupancy cell)
 
 
@@ -184,18 +186,44 @@ class StaticLayoutMixin(FurnitureMixin, FacadeClutterMixin):
                     )
                 pos += gap
 
-    def _corner_buildings(self, junction, building_line: float) -> None:
-        """A building on each right-angled corner of a junction, against both building lines."""
+    def _median_planting(self, road) -> None:
+        """Street trees down an avenue's median (6-8.5 m apart, smaller crowns) standing in a
+        low hedge (0.5-0.9 m); both from 2.5 m past one stop line to 2.5 m before the next."""
+        rng = self.rng
+        line = road.centreline
+        start = self.junctions[road.start_junction].stop_setback_m + 2.5
+        stop = line.length - self.junctions[road.end_junction].stop_setback_m - 2.5
+        d = line.directions[0]
+        yaw = math.atan2(d[1], d[0])
+        if stop > start:
+            hedge_len = stop - start
+            centre = line.points_at(np.array([0.5 * (start + stop)]))[0]
+            width = road.median_width_m - 0.8
+            self._box("hedge", centre, yaw, hedge_len, width, float(rng.uniform(0.5, 0.9)))
+        a = start + float(rng.uniform(0.0, 3.0))
+        while a < stop:
+            xy = line.points_at(np.array([a]))[0]
+            self._tree(xy, crown_scale=0.8)
+            self.furniture.append(xy)
+            a += float(rng.uniform(6.0, 8.5))
+
+    def _corner_buildings(self, junction) -> None:
+        """A building on each right-angled corner of a junction, against both building lines
+        (each road's building line lies ``half_width_m + sidewalk_width_m`` from its centre)."""
         rng = self.rng
         dirs = [np.asarray(arm.direction, float) for arm in junction.arms]
+        lines = [
+            self.roads[arm.road].half_width_m + self.p.sidewalk_width_m for arm in junction.arms
+        ]
         angles = [math.atan2(d[1], d[0]) for d in dirs]
         order = np.argsort(angles)
         for k in range(len(order)):
-            a, b = dirs[order[k]], dirs[order[(k + 1) % len(order)]]
-            turn = (angles[order[(k + 1) % len(order)]] - angles[order[k]]) % (2 * math.pi)
+            ka, kb = order[k], order[(k + 1) % len(order)]
+            a, b = dirs[ka], dirs[kb]
+            turn = (angles[kb] - angles[ka]) % (2 * math.pi)
             if not 0.4 * math.pi < turn < 0.6 * math.pi or rng.random() < 0.15:
                 continue
-            corner = junction.position + building_line * (a + b)
+            corner = junction.position + lines[kb] * a + lines[ka] * b
             yaw = math.atan2(a[1], a[0])
             height = float(rng.uniform(6.0, 22.0))
             for scale in (1.0, 0.7, 0.5):
@@ -238,16 +266,19 @@ class StaticLayoutMixin(FurnitureMixin, FacadeClutterMixin):
         self.standing = []
         self.furniture = []
         self._init_occupancy()
-        hw = p.half_road_width_m
-        building_line = hw + p.sidewalk_width_m
-        corner_clear = hw + p.sidewalk_width_m + 2.0
-
         for junction in self.junctions:
-            self._corner_buildings(junction, building_line)
+            self._corner_buildings(junction)
 
         for road in self.roads:
             line = road.centreline
             ends_at_junction = road.end_junction >= 0
+            building_line = road.half_width_m + p.sidewalk_width_m
+            # Frontage and furniture keep clear of the widest crossing road's sidewalk.
+            start_line = self.junctions[road.start_junction].stop_setback_m - 1.0
+            end_line = (
+                self.junctions[road.end_junction].stop_setback_m - 1.0 if ends_at_junction else 0.0
+            )
+            corner_clear = start_line + 2.0
             for side in (+1, -1):
                 # Straight pieces of this side, away from junction corners.
                 q = line.points
@@ -256,10 +287,8 @@ class StaticLayoutMixin(FurnitureMixin, FacadeClutterMixin):
                     piece_len = s[k + 1] - s[i]
                     if piece_len < 10.0:
                         continue
-                    a0 = s[i] + (building_line if i == 0 else 0.0)
-                    a1 = s[k + 1] - (
-                        building_line if (k == len(q) - 2 and ends_at_junction) else 0.0
-                    )
+                    a0 = s[i] + (start_line if i == 0 else 0.0)
+                    a1 = s[k + 1] - (end_line if (k == len(q) - 2 and ends_at_junction) else 0.0)
                     if k == len(q) - 2 and not ends_at_junction:
                         a1 = s[k + 1] - p.dead_end_disc_radius_m - p.sidewalk_width_m
                     if a1 - a0 < 6.0:
@@ -277,11 +306,11 @@ class StaticLayoutMixin(FurnitureMixin, FacadeClutterMixin):
                 # Street furniture on the curb side of the sidewalk.
                 lights = rng.random() < 0.8 and (side > 0) == (road.index % 2 == 0)
                 trees = rng.random() < 0.97
-                far_clear = corner_clear if ends_at_junction else p.dead_end_disc_radius_m + 2.0
+                far_clear = end_line + 2.0 if ends_at_junction else p.dead_end_disc_radius_m + 2.0
                 usable = line.length - corner_clear - far_clear
                 if usable < 5.0:
                     continue
-                side_line = line.offset(side * p.furniture_offset_m)
+                side_line = line.offset(side * (road.half_width_m + FURNITURE_INSET_M))
                 scale = side_line.length / line.length
                 if lights:
                     a = corner_clear + float(rng.uniform(2, 10))
@@ -306,15 +335,25 @@ class StaticLayoutMixin(FurnitureMixin, FacadeClutterMixin):
         for road in self.roads:
             if road.dead_end_centre is not None:
                 self._dead_end_ring(road)
+            if road.median_width_m > 0.0:
+                self._median_planting(road)
 
         # Signs and traffic lights at the junction approaches (right side of incoming traffic).
         for junction in self.junctions:
             for arm in junction.arms:
                 u = arm.direction
                 left = _rot90(u)
-                xy = junction.position + (p.stop_setback_m + 0.5) * u + p.furniture_offset_m * left
+                hw = self.roads[arm.road].half_width_m
+                xy = junction.position + (junction.stop_setback_m + 0.5) * u
+                xy = xy + (hw + SIGN_INSET_M) * left
                 if junction.control == CONTROL_SIGNAL:
-                    reach = hw - 0.5 * p.lane_width_m + 0.3
+                    # The head hangs over the innermost lane.
+                    reach = (
+                        hw
+                        - 0.5 * self.roads[arm.road].median_width_m
+                        - 0.5 * p.lane_width_m
+                        + SIGN_INSET_M
+                    )
                     self._traffic_light(xy, u, -left, reach)
                     self.furniture.append(xy)
                 elif arm.stop_sign:

@@ -11,7 +11,7 @@ import math
 import numpy as np
 
 from dynocc.data.sim.scene import Heightfield
-from dynocc.data.sim.town.curbs import BLEND_M
+from dynocc.data.sim.town.curbs import BLEND_M, MEDIAN_END_GAP_M
 
 
 class TerrainShape:
@@ -81,15 +81,17 @@ class TerrainShape:
 class TerrainMixin:
     """Town-builder step: samples the terrain over the road network's extent.
 
-    Sets ``heightfield`` (curbs, sidewalks, ramps and islands shaped by
-    :class:`~dynocc.data.sim.town.curbs.CurbMixin`, with its surface map), ``terrain_shape``, ``bounds``, ``road_dist`` (distance of every
-    sample to the nearest road centreline, used to place structures) and ``grid_axes``.
+    Sets ``heightfield`` (curbs, sidewalks, ramps, islands and medians shaped by
+    :class:`~dynocc.data.sim.town.curbs.CurbMixin`, with its surface map), ``terrain_shape``,
+    ``bounds``, ``road_dist`` (distance of every sample to the nearest road centreline,
+    less how much wider than a street that road is, so the curb lies at
+    ``half_road_width_m`` on every road; used to place structures) and ``grid_axes``.
     """
 
     def _terrain(self):
         p = self.p
         res = p.heightfield_resolution_m
-        hw = p.half_road_width_m
+        hw = max(r.half_width_m for r in self.roads)
         cut = hw + p.sidewalk_width_m + 1.0 + BLEND_M  # curb blending reaches this far
         all_pts = [r.centreline.points for r in self.roads]
         pts = np.concatenate(all_pts)
@@ -106,15 +108,19 @@ class TerrainMixin:
         # Distance from every sample to the nearest road centreline (capped), and discs.
         road_dist = np.full((nx, ny), np.inf, dtype=np.float32)
         road_side = np.zeros((nx, ny), dtype=np.int32)  # 2 * road + (1 left of travel, 0 right)
+        median = np.zeros((nx, ny), dtype=bool)  # raised medians of the avenues
         pieces = []
         for road in self.roads:
             q = road.centreline.points
-            for a, b in zip(q[:-1], q[1:]):
-                pieces.append((a, b, 0.0, road.index))
+            wider = road.half_width_m - p.half_road_width_m
+            for a, b, s0 in zip(q[:-1], q[1:], road.centreline.s[:-1]):
+                pieces.append((a, b, wider, road.index, float(s0)))
             if road.dead_end_centre is not None:
                 c = road.dead_end_centre
-                pieces.append((c, c, p.dead_end_disc_radius_m - hw, road.index))
-        for a, b, extra, road_index in pieces:
+                pieces.append(
+                    (c, c, p.dead_end_disc_radius_m - p.half_road_width_m, road.index, 0.0)
+                )
+        for a, b, extra, road_index, s0 in pieces:
             lo = np.minimum(a, b) - cut - extra
             hi = np.maximum(a, b) + cut + extra
             i0 = max(0, int((lo[0] - xmin) / res))
@@ -131,11 +137,25 @@ class TerrainMixin:
                 t = np.clip((gx * ab[0] + gy * ab[1]) / denom, 0.0, 1.0)
             else:
                 t = 0.0
-            d = (np.sqrt((gx - t * ab[0]) ** 2 + (gy - t * ab[1]) ** 2) - extra).astype(np.float32)
+            true_d = np.sqrt((gx - t * ab[0]) ** 2 + (gy - t * ab[1]) ** 2)
+            d = (true_d - extra).astype(np.float32)
             left = (ab[0] * gy - ab[1] * gx) > 0
             closer = d < road_dist[i0:i1, j0:j1]
             road_dist[i0:i1, j0:j1][closer] = d[closer]
             road_side[i0:i1, j0:j1][closer] = (2 * road_index + left.astype(np.int32))[closer]
+            road = self.roads[road_index]
+            if road.median_width_m > 0.0 and a is not b:
+                # The median runs between the stop lines, a little short of them.
+                s = s0 + t * math.sqrt(denom)
+                lo_s = self.junctions[road.start_junction].stop_setback_m + MEDIAN_END_GAP_M
+                hi_s = road.centreline.length - lo_s
+                if road.end_junction >= 0:
+                    hi_s = road.centreline.length - (
+                        self.junctions[road.end_junction].stop_setback_m + MEDIAN_END_GAP_M
+                    )
+                on = (true_d <= 0.5 * road.median_width_m) & (s >= lo_s) & (s <= hi_s)
+                window = median[i0:i1, j0:j1]
+                window[closer] = on[closer]
 
         # Smooth ground: a plane of random direction plus a few long cosine bumps.
         slope_dir = self.rng.uniform(0, 2 * math.pi)
@@ -153,7 +173,7 @@ class TerrainMixin:
         shape = TerrainShape(gradient, wave_vectors, phases, amplitudes, 0.0)
         shape.z_offset = -float(shape.height(centre[0], centre[1]))
         heights = shape.grid(xs, ys)
-        heights, surface = self._shape_ground(xs, ys, heights, road_dist, road_side)
+        heights, surface = self._shape_ground(xs, ys, heights, road_dist, road_side, median)
         self.heightfield = Heightfield(np.array([xmin, ymin]), res, heights, surface)
         self.terrain_shape = shape
         self.bounds = (float(xmin), float(ymin), float(xs[-1]), float(ys[-1]))
