@@ -126,7 +126,7 @@ def test_the_ego_drives_on_the_road():
         assert np.all(labels == Surface.ROAD), (world.time_s, labels)
 
 
-INDEX = 5  # a segment with traffic moving near the ego in its first second
+INDEX = 6  # a segment with traffic moving near the ego in its first second
 SHORT = ["data.sim.frames_per_segment=10", "data.sim.world.warmup_s=10"]
 
 
@@ -269,9 +269,10 @@ def test_avenues_have_two_lanes_per_direction_and_a_raised_median(town):
     assert len(avenues) >= 4 and axes == {0, 1}  # one avenue along each axis
     assert all(r.lanes_per_direction == 1 for r in town.roads if r.median_width_m == 0.0)
     hf = town.heightfield
-    w = TOWN.lane_width_m
+    w = TOWN.avenue_lane_width_m
     for road in avenues:
         assert road.lanes_per_direction == 2 and road.median_width_m == TOWN.avenue_median_width_m
+        assert road.lane_width_m == w
         assert road.half_width_m == pytest.approx(TOWN.avenue_half_width_m)
         line = road.centreline
         mid = np.array([line.length / 2])
@@ -336,7 +337,7 @@ def test_a_median_s_returns_are_labelled_and_removed_as_ground(town):
     t = line.tangents_at(mid)[0]
     n = np.array([-t[1], t[0]])
     # The sensor's vehicle frame: x along the road, y to the left, over the right inner lane.
-    origin = line.points_at(mid)[0] - (0.5 * road.median_width_m + 0.5 * TOWN.lane_width_m) * n
+    origin = line.points_at(mid)[0] - (0.5 * road.median_width_m + 0.5 * road.lane_width_m) * n
 
     def to_world(x, y):
         x, y = np.asarray(x, float), np.asarray(y, float)
@@ -353,7 +354,7 @@ def test_a_median_s_returns_are_labelled_and_removed_as_ground(town):
     wx, wy = to_world(x, y)
     labels = hf.surface_at(wx, wy)
     ground = segment_ground_mrf(cloud.points)
-    centre_y = 0.5 * road.median_width_m + 0.5 * TOWN.lane_width_m
+    centre_y = 0.5 * road.median_width_m + 0.5 * road.lane_width_m
     on_median = (np.abs(y - centre_y) < 0.5 * road.median_width_m - 0.15) & (np.abs(x) < 20.0)
     assert on_median.sum() > 300
     assert np.mean(labels[on_median] == Surface.SIDEWALK) > 0.95

@@ -45,8 +45,8 @@ class WorldConfig:
     Town: ``blocks_x x blocks_y`` blocks of ``block_size_m`` (centreline to centreline),
     ``lanes_per_direction`` (1 or 2) lanes of ``lane_width_m`` (the avenues, the middle grid
     line of each axis, the horizontal one only where it does not cross the vertical one:
-    ``avenue_lanes_per_direction`` lanes each side of a raised median of
-    ``avenue_median_width_m``, 0 for none), a parking strip of
+    ``avenue_lanes_per_direction`` lanes of ``avenue_lane_width_m`` each side of a raised
+    median of ``avenue_median_width_m``, 0 for none), a parking strip of
     ``parking_width_m`` at each curb, sidewalks of ``sidewalk_width_m`` behind curbs of
     ``curb_height_min_m`` to ``curb_height_max_m`` (per road side), sidewalk cross-slopes of
     ``sidewalk_cross_slope_min`` to ``..._max``, driveway ramps every ``driveway_spacing_m``
@@ -91,6 +91,7 @@ class WorldConfig:
     lanes_per_direction: int = 1
     avenue_lanes_per_direction: int = 2
     avenue_median_width_m: float = 1.5
+    avenue_lane_width_m: float = 3.2
     parking_width_m: float = 2.3
     curve_radius_m: float = 25.0
     num_dead_ends: int = 2

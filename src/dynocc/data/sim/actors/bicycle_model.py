@@ -46,7 +46,7 @@ class BicycleModelMixin:
         if a.park_lane >= 0 and a.route[0] == a.park_lane:
             # Drift into the parking strip over the last PARK_RAMP_M before the spot.
             t = min(1.0, max(0.0, 1.0 - (a.park_s - 1.5 - a.s - look) / PARK_RAMP_M))
-            lateral += self.town.params.parking_offset_m * t * t * (3.0 - 2.0 * t)
+            lateral += self.town.parking_offset_m(a.park_lane) * t * t * (3.0 - 2.0 * t)
         tx = px + lateral * dy - a.x
         ty = py - lateral * dx - a.y
         c, s = math.cos(a.yaw), math.sin(a.yaw)

@@ -82,7 +82,7 @@ class ParkingMixin:
         agent.x, agent.y, agent.yaw = p.x, p.y, p.yaw
         agent.route = [p.lane]
         agent.s = p.s_center - (p.length / 2 - p.rear_overhang)
-        agent.merge_offset = self.town.params.parking_offset_m
+        agent.merge_offset = self.town.parking_offset_m(p.lane)
         agent.merge_u = 0.0
         self._extend_route(agent)
         self.agents.append(agent)

@@ -34,7 +34,7 @@ from dynocc.data.sim.actors.vehicle_types import (
 # they catch up and follow it), and a share
 # of the others on lanes near the ego (lane midpoint within the radius, metres).
 EGO_FOLLOWERS = 3
-NEAR_EGO_SHARE = 0.35
+NEAR_EGO_SHARE = 0.5
 NEAR_EGO_RADIUS_M = 70.0
 
 
@@ -61,9 +61,9 @@ class PlacementMixin:
                     pos += dims[0] + float(rng.uniform(0.4, 1.2))
         count = min(count, len(spots))  # a town with fewer spots fills every one
         chosen = sorted(rng.choice(len(spots), size=count, replace=False).tolist())
-        offset = self.town.params.parking_offset_m
         for k in chosen:
             lane, s_center, kind, (length, width, height, ro, wb) = spots[k]
+            offset = self.town.parking_offset_m(lane)
             line = self.segments[lane].centreline
             px, py, dx, dy = line.pose_at(s_center)
             yaw = math.atan2(dy, dx)
@@ -100,7 +100,7 @@ class PlacementMixin:
                 choices = pool if attempt < tries // 2 else lanes
                 seg = choices[int(rng.integers(len(choices)))]
                 lo = max(agent.rear_overhang + 2.0, s_min)
-                hi = seg.length - agent.front_ext - 16.0
+                hi = seg.length - agent.front_ext - 12.0
                 if choices is pool:
                     hi = min(hi, s_max)
                 if hi <= lo:

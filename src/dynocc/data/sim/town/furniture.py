@@ -38,8 +38,11 @@ class FurnitureMixin:
         widths = np.array([d[3] for d in self.driveways])
         return bool(np.any(np.linalg.norm(curbs - xy, axis=1) < 0.5 * widths + clearance_m))
 
-    def _street_furniture(self, side_line, side, start_m, stop_m, scale):
-        """Fill ``side_line`` (the curb-side furniture line) from ``start_m`` to ``stop_m``."""
+    def _street_furniture(self, side_line, side, start_m, stop_m, scale, busy: bool = False):
+        """Fill ``side_line`` (the curb-side furniture line) from ``start_m`` to ``stop_m``
+        (arc lengths along the road's centreline; ``scale``: side line over centreline
+        length); ``busy`` (an avenue's sidewalk): items closer together."""
+        gap_m = (0.5, 2.5) if busy else (1.0, 4.0)
         rng = self.rng
         names = [m[0] for m in FURNITURE_MIX]
         weights = np.array([m[1] for m in FURNITURE_MIX])
@@ -59,7 +62,7 @@ class FurnitureMixin:
                 if all(np.linalg.norm(xy - f) > half + 1.0 for f in self.furniture[-30:]):
                     self._furniture_item(kind, xy, tangent, outward)
                     self.furniture.append(xy)
-            a += 2 * half + float(rng.uniform(1.0, 4.0))
+            a += 2 * half + float(rng.uniform(*gap_m))
 
     def _furniture_item(self, kind, xy, along, outward):
         rng = self.rng
@@ -73,6 +76,9 @@ class FurnitureMixin:
             obj = self._box(kind, centre, yaw, 1.8, 0.55, 0.45)
             back = centre + 0.25 * outward
             self._box(None, back, yaw, 1.8, 0.08, 0.45, z_bottom=z + 0.45, obj=obj)
+        elif kind == "bollard":  # a single one, as on a median's nose
+            obj = self._new_static(kind, (xy[0], xy[1], z + 0.45), (0.25, 0.25, 0.9), yaw)
+            self.cylinders.append((np.array(xy, float), 0.12, (z - 0.1, z + 0.9), obj))
         elif kind == "bollards":
             count = int(rng.integers(3, 6))
             obj = self._new_static(kind, (xy[0], xy[1], z + 0.45), (1.5 * count, 0.25, 0.9), yaw)
@@ -85,8 +91,14 @@ class FurnitureMixin:
             obj = self._new_static(kind, (xy[0], xy[1], z + height / 2), (0.6, 0.1, height), yaw)
             self.cylinders.append((np.array(xy, float), 0.04, (z - 0.1, z + height), obj))
             if kind == "sign_post":
-                plate_yaw = yaw + math.pi / 2 * float(rng.integers(0, 2))
-                self._box(None, xy, plate_yaw, 0.05, 0.6, 0.6, z_bottom=z + height - 0.6, obj=obj)
+                # Facing the traffic (across the curb) or the sidewalk; a plate across the
+                # curb hangs off the post's sidewalk side, so it stays clear of the road.
+                facing_traffic = int(rng.integers(0, 2)) == 0
+                plate_yaw = yaw + (0.0 if facing_traffic else math.pi / 2)
+                plate_xy = xy + (0.15 * outward if facing_traffic else 0.0)
+                self._box(
+                    None, plate_xy, plate_yaw, 0.05, 0.6, 0.6, z_bottom=z + height - 0.6, obj=obj
+                )
             else:
                 self._box(None, xy, yaw, 0.2, 0.2, 0.35, z_bottom=z + 1.0, obj=obj)
         elif kind == "bike_stand":

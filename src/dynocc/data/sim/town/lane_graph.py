@@ -44,14 +44,17 @@ class LaneGraphMixin:
             k = j + 1
         return zones
 
-    def _parking_stretches(self, line: Polyline, end_margin_m: float) -> list[tuple[float, float]]:
-        """Straight stretches of a curb lane, away from junctions and curves."""
+    def _parking_stretches(
+        self, line: Polyline, end_margin_m: float, start_margin_m: float = 6.0
+    ) -> list[tuple[float, float]]:
+        """Straight stretches of a curb lane, away from junctions (``start_margin_m`` after
+        the lane's start, ``end_margin_m`` before its end) and curves."""
         kappa = line.curvature()
         bends = [float(line.s[i]) for i in range(1, len(kappa) - 1) if kappa[i] > 1e-3]
         breaks = [0.0] + bends + [line.length]
         stretches = []
         for a, b in zip(breaks[:-1], breaks[1:]):
-            a0 = a + (5.0 if a > 0 else 6.0)  # long vehicles turning in swing wide
+            a0 = a + (5.0 if a > 0 else start_margin_m)  # long vehicles turning in swing wide
             b0 = b - (5.0 if b < line.length else end_margin_m)
             if b0 - a0 > 6.0:
                 stretches.append((a0, b0))
@@ -83,6 +86,7 @@ class LaneGraphMixin:
         for road in self.roads:
             nl = road.lanes_per_direction
             inner = 0.5 * road.median_width_m
+            lane_w = road.lane_width_m
             for forward in (True, False):
                 line = road.centreline if forward else road.centreline.reversed()
                 if road.end_junction < 0:
@@ -92,11 +96,14 @@ class LaneGraphMixin:
                     from_j = road.start_junction if forward else road.end_junction
                     to_j = road.end_junction if forward else road.start_junction
                 start_setback = self.junctions[from_j].stop_setback_m if from_j >= 0 else loop_join
+                # Out of a junction with an avenue, long vehicles finish their turn later.
+                wide = from_j >= 0 and start_setback > p.stop_setback_m + 0.01
+                start_margin = 9.0 if wide else 6.0
                 end_setback = self.junctions[to_j].stop_setback_m if to_j >= 0 else loop_join
                 ids = []
                 widen = self._curve_widening(line)
                 for k in range(nl):
-                    lane_line = line.offset(-inner - (k + 0.5) * w - widen)
+                    lane_line = line.offset(-inner - (k + 0.5) * lane_w - widen)
                     lane_line = lane_line.trimmed(start_setback, lane_line.length - end_setback)
                     curb = k == nl - 1
                     seg = self._add_segment(
@@ -107,7 +114,9 @@ class LaneGraphMixin:
                         end_junction=to_j,
                         start_junction=from_j,
                         speed_zones=self._speed_zones(lane_line),
-                        parking=self._parking_stretches(lane_line, 4.0 if to_j >= 0 else 12.0)
+                        parking=self._parking_stretches(
+                            lane_line, 4.0 if to_j >= 0 else 12.0, start_margin
+                        )
                         if curb
                         else [],
                         leads_to_dead_end=to_j < 0,

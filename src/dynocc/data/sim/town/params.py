@@ -2,8 +2,8 @@
 
 Road cross-section, from the centreline outwards on each side: ``lanes_per_direction``
 travel lanes of ``lane_width_m`` (on the avenues, the middle grid line of each axis where
-it does not cross the other avenue: ``avenue_lanes_per_direction`` lanes beyond half a
-raised median of ``avenue_median_width_m``), a parking strip of ``parking_width_m`` (parked cars stand
+it does not cross the other avenue: ``avenue_lanes_per_direction`` lanes of
+``avenue_lane_width_m`` beyond half a raised median of ``avenue_median_width_m``), a parking strip of ``parking_width_m`` (parked cars stand
 there, against the curb), the curb (a step of ``curb_height_min_m`` to ``curb_height_max_m``
 in the heightfield, drawn per road side), the sidewalk of ``sidewalk_width_m`` (cross-slope
 ``sidewalk_cross_slope_min`` to ``..._max``, driveway ramps every ``driveway_spacing_m`` on
@@ -30,6 +30,7 @@ class TownParams:
     lanes_per_direction: int = 1
     avenue_lanes_per_direction: int = 2
     avenue_median_width_m: float = 1.5
+    avenue_lane_width_m: float = 3.2
     parking_width_m: float = 2.3
     sidewalk_width_m: float = 3.0
     curb_height_min_m: float = 0.08
@@ -60,7 +61,7 @@ class TownParams:
         """Centreline to curb of an avenue (half the median, travel lanes, parking strip)."""
         return (
             0.5 * self.avenue_median_width_m
-            + self.avenue_lanes_per_direction * self.lane_width_m
+            + self.avenue_lanes_per_direction * self.avenue_lane_width_m
             + self.parking_width_m
         )
 
@@ -116,6 +117,11 @@ class TownParams:
                 self.avenue_median_width_m == 0.0 or 1.0 <= self.avenue_median_width_m <= 4.0,
             ),
             ("lane_width_m", self.lane_width_m, 2.8 <= self.lane_width_m <= 4.5),
+            (
+                "avenue_lane_width_m",
+                self.avenue_lane_width_m,
+                2.8 <= self.avenue_lane_width_m <= 4.5,
+            ),
             ("parking_width_m", self.parking_width_m, 2.0 <= self.parking_width_m <= 3.0),
             ("sidewalk_width_m", self.sidewalk_width_m, 2.5 <= self.sidewalk_width_m <= 6.0),
             ("curb_height_min_m", self.curb_height_min_m, 0.0 <= self.curb_height_min_m <= 0.3),

@@ -73,14 +73,20 @@ class StaticPropsMixin:
         )
         self.spheres.append((crown_centre, crown, obj))
 
-    def _street_light(self, xy, toward_road: np.ndarray):
+    def _street_light(self, xy, toward_road: np.ndarray, pole: bool = True):
+        """A street light at ``xy`` with its arm over ``toward_road``; ``pole=False`` adds
+        only a second arm to the light last added there (a double-armed median light)."""
         z = self._terrain_z(xy[0], xy[1])
-        height = float(self.rng.uniform(6.5, 8.0))
         yaw = math.atan2(toward_road[1], toward_road[0])
-        obj = self._new_static(
-            "street_light", np.array([xy[0], xy[1], z + height / 2]), (0.2, 0.2, height), yaw
-        )
-        self.cylinders.append((np.array(xy, dtype=float), 0.1, (z - 0.2, z + height), obj))
+        if pole:
+            height = float(self.rng.uniform(6.5, 8.0))
+            obj = self._new_static(
+                "street_light", np.array([xy[0], xy[1], z + height / 2]), (0.2, 0.2, height), yaw
+            )
+            self.cylinders.append((np.array(xy, dtype=float), 0.1, (z - 0.2, z + height), obj))
+        else:
+            obj = len(self.static_objects) - 1
+            height = float(self.static_objects[obj].size[2])
         arm_centre = np.asarray(xy) + 0.9 * toward_road
         self._box(None, arm_centre, yaw, 1.9, 0.25, 0.18, z_bottom=z + height - 0.25, obj=obj)
 

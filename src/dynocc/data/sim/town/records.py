@@ -197,7 +197,8 @@ class Road:
     """A road between two junctions (or from a junction to a dead end).
 
     ``lanes_per_direction`` travel lanes each way, separated by a raised median of
-    ``median_width_m`` (0: none) on avenues; ``half_width_m``: centreline to curb (metres).
+    ``median_width_m`` (0: none) on avenues, each lane ``lane_width_m`` wide;
+    ``half_width_m``: centreline to curb (metres).
     """
 
     index: int
@@ -207,6 +208,7 @@ class Road:
     dead_end_centre: np.ndarray | None = None
     lanes_per_direction: int = 1
     median_width_m: float = 0.0
+    lane_width_m: float = 3.5
     half_width_m: float = 0.0
     forward_lanes: list[int] = field(default_factory=list)
     backward_lanes: list[int] = field(default_factory=list)
@@ -247,6 +249,12 @@ class Town:
     static_primitives: Primitives
     static_objects: list[SceneObject]
     furniture_xy: np.ndarray
+
+    def parking_offset_m(self, lane: int) -> float:
+        """Centre of curb lane segment ``lane`` to its parking strip's centre, to the right
+        of travel (metres)."""
+        road = self.roads[self.segments[lane].road]
+        return 0.5 * road.lane_width_m + 0.5 * self.params.parking_width_m
 
     def lane_segments(self) -> list[LaneSegment]:
         return [seg for seg in self.segments if seg.kind == "lane"]

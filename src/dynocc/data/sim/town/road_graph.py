@@ -124,9 +124,11 @@ class RoadGraphMixin:
                 if vertical or horizontal:
                     road.lanes_per_direction = p.avenue_lanes_per_direction
                     road.median_width_m = p.avenue_median_width_m
+                    road.lane_width_m = p.avenue_lane_width_m
                     road.half_width_m = p.avenue_half_width_m
                 else:
                     road.lanes_per_direction = p.lanes_per_direction
+                    road.lane_width_m = p.lane_width_m
                     road.half_width_m = p.half_road_width_m
                 self.roads.append(road)
         for n, direction in stubs.items():
@@ -134,5 +136,6 @@ class RoadGraphMixin:
             end = start + p.dead_end_length_m * direction
             road = Road(len(self.roads), Polyline(np.array([start, end])), junction_id[n], -1, end)
             road.lanes_per_direction = p.lanes_per_direction
+            road.lane_width_m = p.lane_width_m
             road.half_width_m = p.half_road_width_m
             self.roads.append(road)

@@ -3,9 +3,11 @@
 A building on every right-angled junction corner; building lines filled with lots
 (buildings with a mix of setbacks, front-yard fences and hedges, walls, trees, standing
 spots for idle pedestrians; clutter against the facades on the building line,
-:mod:`~dynocc.data.sim.town.facade_clutter`) on a coarse occupancy grid so nothing overlaps; a ring of
-buildings round each turning circle; street trees, street lights and street furniture
-(:mod:`~dynocc.data.sim.town.furniture`) on the curb side of the sidewalks; signs and
+:mod:`~dynocc.data.sim.town.facade_clutter`; denser along the avenues) on a coarse
+occupancy grid so nothing overlaps, also across the far side of T junctions and round
+the curves; a ring of buildings round each turning circle; street trees, street lights
+and street furniture (:mod:`~dynocc.data.sim.town.furniture`) on the curb side of the
+sidewalks; trees, a hedge, lights and nose posts on the avenues' medians; signs and
 traffic lights at the junction approaches. World frame, metres.
 """
 
@@ -93,9 +95,12 @@ class StaticLayoutMixin(FurnitureMixin, FacadeClutterMixin):
         self.occupied[i, j] = True
         return True
 
-    def _frontage(self, origin, along, outward, length):
-        """Fill one road side's building line (from ``origin`` along ``along``) with lots."""
+    def _frontage(self, origin, along, outward, length, dense: bool = False):
+        """Fill one road side's building line (from ``origin`` along ``along``) with lots;
+        ``dense`` (an avenue's frontage): more buildings, more of them flush with the
+        sidewalk, fewer gaps between lots."""
         rng = self.rng
+        building_share, flush_share, gap_share = (0.95, 0.85, 0.04) if dense else (0.9, 0.7, 0.08)
         yaw = math.atan2(along[1], along[0])
         pos = float(rng.uniform(0.0, 1.5))
         while pos < length - 4.0:
@@ -105,7 +110,7 @@ class StaticLayoutMixin(FurnitureMixin, FacadeClutterMixin):
             if width < 4.0:
                 break
             front = origin + (pos + width / 2) * along
-            if r < 0.9:
+            if r < building_share:
                 depth = float(rng.uniform(8.0, 18.0))
                 h = rng.random()
                 height = float(
@@ -118,7 +123,7 @@ class StaticLayoutMixin(FurnitureMixin, FacadeClutterMixin):
                 u = rng.random()
                 setback = (
                     0.0
-                    if u < 0.7
+                    if u < flush_share
                     else float(rng.uniform(0.4, 2.0))
                     if u < 0.92
                     else float(rng.uniform(2.5, 6.0))
@@ -160,14 +165,14 @@ class StaticLayoutMixin(FurnitureMixin, FacadeClutterMixin):
                         self._box(
                             "hedge", hedge_c, yaw, width * 0.9, 0.9, float(rng.uniform(0.8, 1.4))
                         )
-            elif r < 0.94:
+            elif r < building_share + 0.04:
                 centre = front + 0.2 * outward
                 if self._try_occupy(centre, yaw, width, 0.3):
                     self._box("wall", centre, yaw, width, 0.3, float(rng.uniform(1.4, 2.6)))
                     tree_xy = front + float(rng.uniform(3.0, 6.0)) * outward
                     if rng.random() < 0.6 and self._try_occupy(tree_xy, 0.0, 0.8, 0.8):
                         self._tree(tree_xy)
-            elif r < 0.98:
+            elif r < building_share + 0.08:
                 hedge_w = float(rng.uniform(0.7, 1.2))
                 centre = front + (0.2 + hedge_w / 2) * outward
                 if self._try_occupy(centre, yaw, width, hedge_w):
@@ -177,7 +182,7 @@ class StaticLayoutMixin(FurnitureMixin, FacadeClutterMixin):
                 if self._try_occupy(tree_xy, 0.0, 0.8, 0.8):
                     self._tree(tree_xy)
             pos += width + LOT_SPACING_M
-            if rng.random() < 0.08:
+            if rng.random() < gap_share:
                 gap = float(rng.uniform(1.0, 7.0))
                 spot = origin + (pos + gap / 2) * along + 1.2 * outward
                 if gap >= 3.0 and self._try_occupy(spot, yaw, 1.0, 1.0):
@@ -187,13 +192,20 @@ class StaticLayoutMixin(FurnitureMixin, FacadeClutterMixin):
                 pos += gap
 
     def _median_planting(self, road) -> None:
-        """Street trees down an avenue's median (6-8.5 m apart, smaller crowns) standing in a
-        low hedge (0.5-0.9 m); both from 2.5 m past one stop line to 2.5 m before the next."""
+        """An avenue's median: street trees (5-7 m apart, slightly smaller crowns) standing in
+        a low hedge (0.5-0.9 m), both from 2.5 m past one stop line to 2.5 m before the next,
+        with a double-armed street light every 4 to 5 trees, midway between two of them;
+        at each nose, a keep-right sign post and a bollard in front of it."""
         rng = self.rng
         line = road.centreline
-        start = self.junctions[road.start_junction].stop_setback_m + 2.5
-        stop = line.length - self.junctions[road.end_junction].stop_setback_m - 2.5
+        setbacks = (
+            self.junctions[road.start_junction].stop_setback_m,
+            self.junctions[road.end_junction].stop_setback_m,
+        )
+        start = setbacks[0] + 2.5
+        stop = line.length - setbacks[1] - 2.5
         d = line.directions[0]
+        left = _rot90(d)
         yaw = math.atan2(d[1], d[0])
         if stop > start:
             hedge_len = stop - start
@@ -201,11 +213,25 @@ class StaticLayoutMixin(FurnitureMixin, FacadeClutterMixin):
             width = road.median_width_m - 0.8
             self._box("hedge", centre, yaw, hedge_len, width, float(rng.uniform(0.5, 0.9)))
         a = start + float(rng.uniform(0.0, 3.0))
+        trees_to_light = int(rng.integers(1, 4))
         while a < stop:
             xy = line.points_at(np.array([a]))[0]
-            self._tree(xy, crown_scale=0.8)
+            self._tree(xy, crown_scale=0.85)
             self.furniture.append(xy)
-            a += float(rng.uniform(6.0, 8.5))
+            step = float(rng.uniform(5.0, 7.0))
+            trees_to_light -= 1
+            if trees_to_light == 0 and a + step < stop:
+                light_xy = line.points_at(np.array([a + 0.5 * step]))[0]
+                self._street_light(light_xy, left)
+                self._street_light(light_xy, -left, pole=False)
+                self.furniture.append(light_xy)
+                trees_to_light = int(rng.integers(4, 6))
+            a += step
+        for nose_s, facing in ((setbacks[0] + 0.9, -d), (line.length - setbacks[1] - 0.9, d)):
+            nose = line.points_at(np.array([nose_s]))[0]
+            self._furniture_item("sign_post", nose - 0.4 * facing, left, facing)
+            self._furniture_item("bollard", nose, left, facing)
+            self.furniture.append(nose)
 
     def _corner_buildings(self, junction) -> None:
         """A building on each right-angled corner of a junction, against both building lines
@@ -221,7 +247,7 @@ class StaticLayoutMixin(FurnitureMixin, FacadeClutterMixin):
             ka, kb = order[k], order[(k + 1) % len(order)]
             a, b = dirs[ka], dirs[kb]
             turn = (angles[kb] - angles[ka]) % (2 * math.pi)
-            if not 0.4 * math.pi < turn < 0.6 * math.pi or rng.random() < 0.15:
+            if not 0.4 * math.pi < turn < 0.6 * math.pi or rng.random() < 0.05:
                 continue
             corner = junction.position + lines[kb] * a + lines[ka] * b
             yaw = math.atan2(a[1], a[0])
@@ -233,6 +259,65 @@ class StaticLayoutMixin(FurnitureMixin, FacadeClutterMixin):
                 if self._try_occupy(centre, yaw, w, d):
                     self._box("building", centre, yaw, w, d, height)
                     break
+
+    def _across_the_stem(self, junction) -> None:
+        """At a T junction, the building line and the street trees opposite the stem run on
+        through the junction (no road leaves on that side)."""
+        dirs = [np.asarray(arm.direction, float) for arm in junction.arms]
+        if len(dirs) != 3:
+            return
+        for k in range(3):
+            a, b = dirs[(k + 1) % 3], dirs[(k + 2) % 3]
+            if float(a @ b) < -0.99:  # arms k+1 and k+2 are the through road
+                stem = dirs[k]
+                through = (junction.arms[(k + 1) % 3].road, junction.arms[(k + 2) % 3].road)
+                break
+        else:
+            return
+        hw = max(self.roads[r].half_width_m for r in through)
+        dense = any(self.roads[r].median_width_m > 0.0 for r in through)
+        along = _rot90(stem)  # the far side's outward direction (-stem) is left of it
+        reach = junction.stop_setback_m - 1.0  # where the through roads' own frontage stops
+        building_line = hw + self.p.sidewalk_width_m
+        origin = junction.position - building_line * stem - reach * along
+        self._frontage(origin, along, -stem, 2.0 * reach, dense)
+        a = -reach + 1.5 + float(self.rng.uniform(0.0, 2.0))
+        while a < reach - 1.5:
+            xy = junction.position - (hw + FURNITURE_INSET_M) * stem + a * along
+            self._tree(xy)
+            self.furniture.append(xy)
+            a += float(self.rng.uniform(4.0, 6.5))
+
+    def _curve_frontage(self, road, side: int, building_line: float) -> None:
+        """Buildings (7-12 m wide, 8-14 m deep) along one side of a road's curves, where the
+        straight-run frontage does not reach: front corners on the curved building line."""
+        line = road.centreline
+        curved = line.curvature() > 1e-3
+        if not curved.any():
+            return
+        rng = self.rng
+        edge = line.offset(side * building_line)
+        scale = edge.length / line.length
+        bends = np.flatnonzero(np.diff(np.concatenate([[0], curved.astype(np.int8), [0]])))
+        for first, last in zip(bends[::2], bends[1::2] - 1):
+            a = float(line.s[max(first - 1, 0)])
+            stop = float(line.s[min(last + 1, len(line.s) - 1)])
+            while a < stop:
+                width = float(rng.uniform(7.0, 12.0))
+                depth = float(rng.uniform(8.0, 14.0))
+                ends = edge.points_at(np.array([a, a + width / scale]) * scale)
+                along = ends[1] - ends[0]
+                chord = float(np.hypot(along[0], along[1]))
+                if chord < 4.0:
+                    break
+                along /= chord
+                outward = side * _rot90(along)
+                centre = 0.5 * (ends[0] + ends[1]) + (0.3 + 0.5 * depth) * outward
+                yaw = math.atan2(along[1], along[0])
+                if self._try_occupy(centre, yaw, chord, depth):
+                    height = float(rng.uniform(5.0, 14.0))
+                    self._box("building", centre, yaw, chord, depth, height)
+                a += width / scale + LOT_SPACING_M
 
     def _dead_end_ring(self, road):
         """Buildings around a dead end's turning circle, all round but the entrance."""
@@ -268,11 +353,13 @@ class StaticLayoutMixin(FurnitureMixin, FacadeClutterMixin):
         self._init_occupancy()
         for junction in self.junctions:
             self._corner_buildings(junction)
+            self._across_the_stem(junction)
 
         for road in self.roads:
             line = road.centreline
             ends_at_junction = road.end_junction >= 0
             building_line = road.half_width_m + p.sidewalk_width_m
+            avenue = road.median_width_m > 0.0
             # Frontage and furniture keep clear of the widest crossing road's sidewalk.
             start_line = self.junctions[road.start_junction].stop_setback_m - 1.0
             end_line = (
@@ -297,11 +384,13 @@ class StaticLayoutMixin(FurnitureMixin, FacadeClutterMixin):
                     normal = _rot90(d) * side
                     origin = q[i] + (a0 - s[i]) * d + building_line * normal
                     if side > 0:
-                        self._frontage(origin, d, normal, a1 - a0)
+                        self._frontage(origin, d, normal, a1 - a0, avenue)
                     else:
                         # Walk the right side in the opposite direction so "outward" is left of travel.
                         end = q[i] + (a1 - s[i]) * d + building_line * normal
-                        self._frontage(end, -d, normal, a1 - a0)
+                        self._frontage(end, -d, normal, a1 - a0, avenue)
+
+                self._curve_frontage(road, side, building_line)
 
                 # Street furniture on the curb side of the sidewalk.
                 lights = rng.random() < 0.8 and (side > 0) == (road.index % 2 == 0)
@@ -327,9 +416,9 @@ class StaticLayoutMixin(FurnitureMixin, FacadeClutterMixin):
                         if all(np.linalg.norm(xy - f) > 2.0 for f in self.furniture[-60:]):
                             self._tree(xy)
                             self.furniture.append(xy)
-                        a += float(rng.uniform(4.5, 7.5))
+                        a += float(rng.uniform(3.5, 5.5) if avenue else rng.uniform(4.0, 6.5))
                 self._street_furniture(
-                    side_line, side, corner_clear, line.length - far_clear, scale
+                    side_line, side, corner_clear, line.length - far_clear, scale, avenue
                 )
 
         for road in self.roads:
@@ -351,7 +440,7 @@ class StaticLayoutMixin(FurnitureMixin, FacadeClutterMixin):
                     reach = (
                         hw
                         - 0.5 * self.roads[arm.road].median_width_m
-                        - 0.5 * p.lane_width_m
+                        - 0.5 * self.roads[arm.road].lane_width_m
                         + SIGN_INSET_M
                     )
                     self._traffic_light(xy, u, -left, reach)

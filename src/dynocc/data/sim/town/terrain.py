@@ -109,18 +109,22 @@ class TerrainMixin:
         road_dist = np.full((nx, ny), np.inf, dtype=np.float32)
         road_side = np.zeros((nx, ny), dtype=np.int32)  # 2 * road + (1 left of travel, 0 right)
         median = np.zeros((nx, ny), dtype=bool)  # raised medians of the avenues
+        # A road ends square at a junction centre (no round cap there): the roads meeting
+        # there pave the junction, and a wider road's cap would bulge across the far side
+        # of a T junction.
         pieces = []
         for road in self.roads:
             q = road.centreline.points
             wider = road.half_width_m - p.half_road_width_m
-            for a, b, s0 in zip(q[:-1], q[1:], road.centreline.s[:-1]):
-                pieces.append((a, b, wider, road.index, float(s0)))
+            last = len(q) - 2
+            for k, (a, b, s0) in enumerate(zip(q[:-1], q[1:], road.centreline.s[:-1])):
+                square = (k == 0 and road.start_junction >= 0, k == last and road.end_junction >= 0)
+                pieces.append((a, b, wider, road.index, float(s0), square))
             if road.dead_end_centre is not None:
                 c = road.dead_end_centre
-                pieces.append(
-                    (c, c, p.dead_end_disc_radius_m - p.half_road_width_m, road.index, 0.0)
-                )
-        for a, b, extra, road_index, s0 in pieces:
+                extra = p.dead_end_disc_radius_m - p.half_road_width_m
+                pieces.append((c, c, extra, road.index, 0.0, (False, False)))
+        for a, b, extra, road_index, s0, square in pieces:
             lo = np.minimum(a, b) - cut - extra
             hi = np.maximum(a, b) + cut + extra
             i0 = max(0, int((lo[0] - xmin) / res))
@@ -134,10 +138,15 @@ class TerrainMixin:
             ab = b - a
             denom = float(ab @ ab)
             if denom > 0:
-                t = np.clip((gx * ab[0] + gy * ab[1]) / denom, 0.0, 1.0)
+                t_line = (gx * ab[0] + gy * ab[1]) / denom
+                t = np.clip(t_line, 0.0, 1.0)
             else:
-                t = 0.0
+                t_line = t = 0.0
             true_d = np.sqrt((gx - t * ab[0]) ** 2 + (gy - t * ab[1]) ** 2)
+            if square[0]:
+                true_d = np.where(t_line < 0.0, np.inf, true_d)
+            if square[1]:
+                true_d = np.where(t_line > 1.0, np.inf, true_d)
             d = (true_d - extra).astype(np.float32)
             left = (ab[0] * gy - ab[1] * gx) > 0
             closer = d < road_dist[i0:i1, j0:j1]
