@@ -21,9 +21,9 @@ data:
       blocks_y: 3
       block_size_m: 75.0
       lanes_per_direction: 1
-      avenue_lanes_per_direction: 2   # the middle road of each axis is an avenue
-      avenue_median_width_m: 1.5      # with a raised median (0: none)
-      avenue_lane_width_m: 3.2        # avenue lanes are narrower than a street's
+      avenue_lanes_per_direction: 2
+      avenue_median_width_m: 1.5
+      avenue_lane_width_m: 3.2
       lane_width_m: 3.5
       parking_width_m: 2.3
       sidewalk_width_m: 3.0
