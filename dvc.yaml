@@ -224,6 +224,7 @@ stages:
         - src/dynocc/baselines.py
         - src/dynocc/object_baselines.py
         - src/dynocc/object_tracks.py
+        - src/dynocc/motion_prior.py
         - src/dynocc/grids
         - data/grids
         - data/masks
@@ -288,6 +289,7 @@ stages:
       - src/dynocc/baselines.py
       - src/dynocc/object_baselines.py
       - src/dynocc/object_tracks.py
+      - src/dynocc/motion_prior.py
       - src/dynocc/grids
       - src/dynocc/metrics
       - src/dynocc/report

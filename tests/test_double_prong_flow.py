@@ -15,8 +15,8 @@ from dynocc.grids.raytrace import ego_footprint_mask
 from dynocc.lit.evaluation import BaselineModule
 from dynocc.lit.families.double_prong_flow import flow_loss
 from dynocc.lit.predictor import PredictorModule
-from dynocc.models.double_prong_flow import splat_forward
-from dynocc.motion_prior import tracker_velocity_prior
+from dynocc.models.double_prong_flow import object_mean, splat_forward
+from dynocc.motion_prior import tracker_prior_and_objects, tracker_velocity_prior
 
 SMALL = {"channels": [4, 4, 8, 8], "dilations": [2], "refine_channels": 2}
 RES = 1.0 / 3.0
@@ -526,3 +526,58 @@ def test_with_a_turning_ego_the_flow_turns_into_each_future_frames_axes(pose_sou
             atol=1e-5,
         )
         assert not np.allclose(truth, -u), "the frame did turn"
+
+
+def test_object_mean_gives_each_object_the_mean_of_its_cells_and_leaves_the_rest():
+    velocity = torch.zeros(2, 2, 4, 5)
+    velocity[0, 0] = torch.arange(20, dtype=torch.float32).view(4, 5)
+    velocity[0, 1] = -1.0
+    velocity[1] = 3.0
+    objects = torch.zeros(2, 4, 5, dtype=torch.long)
+    objects[0, 0, :2] = 1  # values 0, 1 -> mean 0.5
+    objects[0, 2:, 3:] = 2  # values 13, 14, 18, 19 -> mean 16
+    objects[1, 1, 1] = 1  # a one-cell object keeps its velocity
+    got = object_mean(velocity.requires_grad_(), objects)
+    expected = velocity.detach().clone()
+    expected[0, 0, 0, :2] = 0.5
+    expected[0, 0, 2:, 3:] = 16.0
+    torch.testing.assert_close(got.detach(), expected)
+    # each of an object's n cells passes 1 / n of the object's gradient on
+    got[0, 0, 2, 3].backward()
+    grad = torch.zeros(4, 5)
+    grad[2:, 3:] = 0.25
+    torch.testing.assert_close(velocity.grad[0, 0], grad)
+    assert (velocity.grad[1] == 0).all() and (velocity.grad[0, 1] == 0).all()
+
+
+def test_the_tracker_numbers_each_tracks_cells_beside_the_prior():
+    batch = _moving_box_batch(speed=2)
+    second = batch["mask"].clone()
+    for t in range(8):  # a second box, still, rows 20-22, columns 20-22
+        second[:, t, 0, 20:23, 20:23] = 1.0
+    prior, objects = tracker_prior_and_objects(batch["masses"], second, batch["poses"], 5, RES)
+    box = batch["mask"][:, 4, 0] > 0.5
+    assert objects.shape == (2, 32, 32) and objects.dtype == torch.int64
+    numbers = [set(objects[b][box[b]].tolist()) for b in range(2)]
+    assert all(len(n) == 1 and 0 not in n for n in numbers)
+    still = objects[:, 20:23, 20:23]
+    assert (still > 0).all() and (still != objects[:, 10:11, 10:11]).all()
+    assert (objects[:, 0:5, 25:30] == 0).all()
+    np.testing.assert_allclose(prior[:, 1][box].numpy(), -2.0, atol=1e-5)
+    np.testing.assert_allclose(prior[:, :, 20:23, 20:23].numpy(), 0.0, atol=1e-5)
+
+
+def test_the_untrained_rigid_model_is_the_copy_too():
+    _, _, batch = _random_window(seed=5)
+    outputs = []
+    for rigid in (False, True):
+        module = PredictorModule(
+            "double_prong_flow",
+            {**SMALL, "rigid_objects": rigid},
+            observed=4,
+            ego_motion="compensated",
+            mask_source="gt",
+        ).eval()
+        with torch.no_grad():
+            outputs.append(module.predict_future(batch).numpy())
+    np.testing.assert_array_equal(outputs[1], outputs[0])

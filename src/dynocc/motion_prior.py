@@ -7,7 +7,8 @@ baseline) on each window and paints every track's velocity on the cells it cover
 last observed frame, in the unit and axes of the motion head's velocity
 (:mod:`dynocc.models.double_prong_flow`): cells per frame, ``(v_x, v_y)`` along the last
 observed frame's vehicle axes (x forward, y left). Every other cell gets 0. The prior is an
-input, never differentiated (numpy per window).
+input, never differentiated (numpy per window). :func:`tracker_prior_and_objects` also
+returns each cell's track number, what moving a tracked object rigidly needs.
 """
 
 from __future__ import annotations
@@ -44,8 +45,26 @@ def tracker_velocity_prior(
 
     Returns ``(B, 2, H, W)`` float32 on ``masses``' device, no gradient: ``v * frame_period_s
     / resolution_m`` (cells per frame, ``(v_x, v_y)``) of each track on its cells of frame
-    ``k - 1``, 0 elsewhere (cells seen in one frame only, background).
+    ``k - 1``, 0 elsewhere (cells seen in one frame only, background). See
+    :func:`tracker_prior_and_objects` for the tracks' cells as well.
     """
+    return tracker_prior_and_objects(
+        masses, mask, poses, observed, resolution_m, gate_m, frame_period_s
+    )[0]
+
+
+def tracker_prior_and_objects(
+    masses: torch.Tensor,
+    mask: torch.Tensor,
+    poses: torch.Tensor,
+    observed: int,
+    resolution_m: float,
+    gate_m: float = ASSOCIATION_GATE_M,
+    frame_period_s: float = FRAME_PERIOD_S,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(prior, objects)``: the prior of :func:`tracker_velocity_prior` (same arguments)
+    and ``objects (B, H, W)`` int64, each cell's track of frame ``k - 1`` numbered ``1 ..
+    n`` within its window (the order of the tracker's list), 0 on cells of no track."""
     k = int(observed)
     batch, _, _, height, width = masses.shape
     if height != width:
@@ -54,14 +73,17 @@ def tracker_velocity_prior(
     seen = (mask[:, :k, 0].detach().float() > 0.5).cpu().numpy()
     seen_poses = poses[:, :k].detach().cpu().numpy().astype(np.float64)
     prior = np.zeros((batch, 2, height, width), dtype=np.float32)
+    objects = np.zeros((batch, height, width), dtype=np.int64)
     to_cells = float(frame_period_s) / float(resolution_m)
     for window in range(batch):
         tracks = object_tracks_from_masks(
             seen[window], seen_poses[window], spec, gate_m, frame_period_s
         )
-        for track in tracks:
+        for number, track in enumerate(tracks, start=1):
             prior[window, :, track.cells] = track.velocity_mps * to_cells  # (n, 2)
-    return torch.from_numpy(prior).to(masses.device)
+            objects[window, track.cells] = number
+    device = masses.device
+    return torch.from_numpy(prior).to(device), torch.from_numpy(objects).to(device)
 
 
-__all__ = ["tracker_velocity_prior"]
+__all__ = ["tracker_prior_and_objects", "tracker_velocity_prior"]

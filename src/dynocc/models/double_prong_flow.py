@@ -14,9 +14,13 @@ the two by Dempster's rule.
 A velocity prior ``P (B, 2, H, W)`` (same unit and axes; the object tracker's velocities,
 :func:`dynocc.motion_prior.tracker_velocity_prior`) is two more input channels and enters
 the velocity as ``v = g P + head(features)``, with ``g (B, 1, H, W)`` a per-cell gate (a
-1 x 1 convolution of the features, the trust in the tracker). With the velocity head's and
-the gate's weights and biases at zero ``v = 0`` and every step's splat is ``D`` itself, so
-an untrained model returns the last observed frame: the constant-velocity ego copy.
+1 x 1 convolution of the features, the trust in the tracker). On the tracker's objects (the
+cells each track covers in frame ``k - 1``) the velocity can be averaged over each object so
+that it moves rigidly (``rigid_objects``, :func:`object_mean`), as the tracker's own
+baseline moves it. With the
+velocity head's and the gate's weights and biases at zero ``v = 0`` and every step's splat
+is ``D`` itself, so an untrained model returns the last observed frame: the
+constant-velocity ego copy.
 
 The forecast's motion (what the flow metric scores) is the velocity the move carries into
 each cell, :func:`carried_velocity`: 0 where nothing moved in.
@@ -107,6 +111,30 @@ def carried_velocity(occupied: torch.Tensor, velocity: torch.Tensor, steps: int)
     return torch.where(weight >= ARRIVED_FROM, mean, torch.zeros((), dtype=mean.dtype))
 
 
+def object_mean(velocity: torch.Tensor, objects: torch.Tensor) -> torch.Tensor:
+    """``(B, 2, H, W)`` float32: ``velocity (B, 2, H, W)`` with every object's cells set to
+    the mean of ``velocity`` over them (the object moves rigidly); ``objects (B, H, W)``
+    int, each cell's object number within its window (> 0), 0 where the cell belongs to
+    none (those cells keep their velocity). Differentiable in ``velocity`` (each cell of
+    an object gets ``1 / n`` of the object's gradient)."""
+    batch, _, height, width = velocity.shape
+    if objects.shape != (batch, height, width):
+        raise ValueError(
+            f"objects must be (B, H, W) = {(batch, height, width)}, got {tuple(objects.shape)}"
+        )
+    velocity = velocity.float()
+    objects = objects.to(velocity.device).long()
+    count = int(objects.max()) + 1 if objects.numel() else 1
+    # one slot per (window, object); slot 0 of each window collects the cells of no object
+    slots = (objects + count * torch.arange(batch, device=objects.device).view(-1, 1, 1)).view(-1)
+    per_cell = velocity.permute(0, 2, 3, 1).reshape(-1, 2)
+    sums = per_cell.new_zeros(batch * count, 2).index_add(0, slots, per_cell)
+    sizes = per_cell.new_zeros(batch * count).index_add(0, slots, per_cell.new_ones(slots.shape))
+    means = (sums / sizes.clamp(min=1.0)[:, None])[slots]
+    means = means.reshape(batch, height, width, 2).permute(0, 3, 1, 2)
+    return torch.where(objects[:, None] > 0, means, velocity)
+
+
 def _conv(in_channels: int, out_channels: int, stride: int = 1, dilation: int = 1) -> nn.Module:
     return nn.Sequential(
         nn.Conv2d(in_channels, out_channels, 3, stride, padding=dilation, dilation=dilation),
@@ -136,6 +164,9 @@ class DoubleProngFlow(nn.Module):
             to the grid and joined with the full-resolution ones.
         refine_channels: full-resolution features of the refinement (a zero-initialised
             2 x 2 mixing of each moved step's masses plus an offset linear in the horizon).
+        rigid_objects: every tracked object (``objects`` of :meth:`motion`) moves with one
+            velocity, the mean of ``g P + head`` over its cells (:func:`object_mean`);
+            other cells keep their own.
 
     The receptive field of the velocity at 1/8 with dilations (2, 4) spans well over the 12
     cells a 10 m/s car covers across 5 observed frames at 1/3 m: the reach per step is not
@@ -148,12 +179,14 @@ class DoubleProngFlow(nn.Module):
         channels: Sequence[int] = (16, 24, 32, 32),
         dilations: Sequence[int] = (2, 4),
         refine_channels: int = 8,
+        rigid_objects: bool = False,
     ):
         super().__init__()
         if observed < 2:
             raise ValueError(f"observed must be >= 2 (motion needs two frames), got {observed}")
         full, half, quarter, eighth = (int(c) for c in channels)
         self.observed = int(observed)
+        self.rigid_objects = bool(rigid_objects)
         self.stem = _conv(4 * self.observed + 1, full)
         self.down = nn.Sequential(
             _conv(full, half, stride=2), _conv(half, quarter, stride=2), _conv(quarter, eighth, 2)
@@ -187,13 +220,16 @@ class DoubleProngFlow(nn.Module):
         mask: torch.Tensor,
         observed: int,
         prior: torch.Tensor | None = None,
+        objects: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """``(features, velocity)``: the full-resolution features ``(B, channels[0], H, W)``
         and the float32 velocity ``(B, 2, H, W)`` (cells per frame), ``g prior +
         head(features)``, from frames ``0 .. observed - 1`` of ``masses (B, T, 2, H, W)``
         and ``mask (B, T, 1, H, W)`` and the velocity ``prior (B, 2, H, W)`` (cells per
         frame; None: zero); what :meth:`forward` moves the layer with (a flow-only loss
-        needs nothing more)."""
+        needs nothing more). ``objects (B, H, W)`` int, the tracker's object number of each
+        cell (0: none; None: no objects), is where ``rigid_objects`` applies (see the class
+        doc)."""
         k = int(observed)
         if k != self.observed:
             raise ValueError(f"the network was built for {self.observed} observed frames, got {k}")
@@ -207,7 +243,10 @@ class DoubleProngFlow(nn.Module):
         coarse = F.interpolate(coarse, size=(height, width), mode="bilinear", align_corners=False)
         features = self.fuse(torch.cat([stem, coarse], dim=1))
         gate = self.prior_gate(features).float()
-        return features, gate * prior + self.velocity_head(features).float()
+        velocity = gate * prior + self.velocity_head(features).float()
+        if self.rigid_objects and objects is not None:
+            velocity = object_mean(velocity, objects)
+        return features, velocity
 
     def forward(
         self,
@@ -216,11 +255,13 @@ class DoubleProngFlow(nn.Module):
         observed: int,
         steps: int,
         prior: torch.Tensor | None = None,
+        objects: torch.Tensor | None = None,
     ) -> dict[str, torch.Tensor]:
         """Predict ``steps`` future frames from frames ``0 .. observed - 1`` of ``masses (B,
         T, 2, H, W)`` and ``mask (B, T, 1, H, W)`` (the mask that selects the dynamic layer;
         frames ``>= observed`` are never read) and the velocity ``prior (B, 2, H, W)``
-        (cells per frame; None: zero).
+        (cells per frame; None: zero) with the tracker's ``objects (B, H, W)`` (see
+        :meth:`motion`).
 
         Returns:
             ``velocity (B, 2, H, W)``: float32 ``(v_x, v_y)``, cells per frame.
@@ -233,7 +274,7 @@ class DoubleProngFlow(nn.Module):
             raise ValueError(f"the network was built for {self.observed} observed frames, got {k}")
         seen_masses, seen_mask = masses[:, :k], mask[:, :k].to(masses.dtype)
         batch, _, _, height, width = seen_masses.shape
-        features, velocity = self.motion(masses, mask, k, prior)
+        features, velocity = self.motion(masses, mask, k, prior, objects)
         layer = (seen_masses[:, -1] * seen_mask[:, -1]).float()
         step = torch.arange(1, steps + 1, device=masses.device, dtype=torch.float32)
         shift = step.view(1, steps, 1, 1, 1) * velocity_to_shift(velocity)[:, None]
@@ -261,6 +302,7 @@ __all__ = [
     "ARRIVED_FROM",
     "DoubleProngFlow",
     "carried_velocity",
+    "object_mean",
     "splat_forward",
     "velocity_to_shift",
 ]

@@ -49,7 +49,7 @@ from dynocc.metrics.occupancy import OCCUPIED_FROM, occupancy_probability
 from dynocc.models import build
 from dynocc.models.double_prong import dempster_fuse, valid_masses
 from dynocc.models.double_prong_flow import carried_velocity
-from dynocc.motion_prior import tracker_velocity_prior
+from dynocc.motion_prior import tracker_prior_and_objects
 from dynocc.registry import register
 
 #: Weight of the flow loss on the dynamic layer's cells whose true flow is zero.
@@ -124,23 +124,24 @@ class DoubleProngFlowFamily(PredictorFamily):
             mask = mask * (~batch["footprint"]).to(mask.dtype)
         return mask
 
-    def velocity_prior(self, batch: Batch, mask: torch.Tensor) -> torch.Tensor:
-        """``(B, 2, H, W)``: the object tracker's velocities (cells per frame) on the last
-        observed cells of ``mask`` (:func:`dynocc.motion_prior.tracker_velocity_prior`).
+    def velocity_prior(self, batch: Batch, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(prior (B, 2, H, W), objects (B, H, W))``: the object tracker's velocities
+        (cells per frame) on the last observed cells of ``mask`` and each cell's track
+        number (0: none) (:func:`dynocc.motion_prior.tracker_prior_and_objects`).
         The network batch's frames are all in the last observed frame's vehicle frame, so
         that frame's pose stands for every frame's."""
         k = int(self.hparams.observed)
         poses = batch["poses"][:, k - 1 : k].expand(-1, k, -1, -1)
         resolution = float(self.hparams.resolution_m)
-        return tracker_velocity_prior(batch["masses"], mask, poses, k, resolution)
+        return tracker_prior_and_objects(batch["masses"], mask, poses, k, resolution)
 
     def prongs(self, module, batch: Batch, steps: int) -> dict[str, torch.Tensor]:
         """The network's outputs plus ``static``, ``fused (B, steps, 2, H, W)`` and the
         tracker's velocity ``prior (B, 2, H, W)``."""
         k = int(self.hparams.observed)
         masses, mask = batch["masses"], self.dynamic_mask(batch)
-        prior = self.velocity_prior(batch, mask)
-        out = module.model(masses, mask, observed=k, steps=steps, prior=prior)
+        prior, objects = self.velocity_prior(batch, mask)
+        out = module.model(masses, mask, observed=k, steps=steps, prior=prior, objects=objects)
         arrived = out["moved"][:, :, 0]  # (B, F, H, W)
         left = (out["layer"][:, None, 0] - arrived).clamp(min=0.0)
         static_window = masses[:, :k] * (1.0 - mask[:, :k].to(masses.dtype))
@@ -192,8 +193,8 @@ class DoubleProngFlowFamily(PredictorFamily):
         if weight_occupancy == 0.0 and "flow" in batch:
             # flow only: the velocity is all the loss reads (no move, fusion or occupancy)
             mask = self.dynamic_mask(batch)
-            prior = self.velocity_prior(batch, mask)
-            _, velocity = module.model.motion(masses, mask, k, prior)
+            prior, objects = self.velocity_prior(batch, mask)
+            _, velocity = module.model.motion(masses, mask, k, prior, objects)
             out = {"velocity": velocity, "mask": mask}
         else:
             out = self.prongs(module, batch, steps)
