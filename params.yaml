@@ -253,6 +253,7 @@ predictor:
       - 2
       - 4
       refine_channels: 8
+      rigid_objects: true
   training:
     double_prong:
       precision: bf16-mixed
