@@ -26,8 +26,11 @@ demo: $(STAMP)
 	@sed -n '/^<!-- headline:begin/,/^<!-- headline:end/p' README.md | sed '1d;$$d'
 	@echo "(the whole report: reports/results.md; every metric: dvc metrics show)"
 
+# The suite on PYTEST_WORKERS processes (pytest-xdist), one test file per worker at a time
+# (module fixtures are built once); PYTEST_WORKERS=0 runs it in this process.
+PYTEST_WORKERS ?= 2
 test: $(STAMP)
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -n $(PYTEST_WORKERS) --dist loadfile
 
 params: $(STAMP)
 	$(PY) -m dynocc.config.compose --write

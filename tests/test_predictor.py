@@ -381,6 +381,31 @@ def test_bf16_mixed_training_learns_like_fp32(store):
     assert losses["bf16-mixed"][1] == pytest.approx(losses["32-true"][1], rel=0.1)
 
 
+def test_bf16_mixed_validation_scores_as_fp32_does(store):
+    """A validation pass under bf16-mixed (what a training epoch ends with) gives the
+    validation MSE of fp32 to bf16's precision; its example figure's arrays are read from
+    bf16 forecasts (the implicit double prong predicts in bf16)."""
+    from dynocc.lit.precision import cpu_supports_bf16
+
+    if not cpu_supports_bf16():
+        pytest.skip("this CPU has no native bf16")
+    batch = first_batch(store)
+    loader = torch.utils.data.DataLoader(_Fixed(batch), batch_size=len(batch["start"]))
+    scores = {}
+    for precision in ("32-true", "bf16-mixed"):
+        torch.manual_seed(0)
+        module = PredictorModule("double_prong", TINY["double_prong"], mode=1, observed=OBSERVED)
+        trainer = L.Trainer(
+            precision=precision,
+            accelerator="cpu",
+            logger=False,
+            enable_progress_bar=False,
+            enable_model_summary=False,
+        )
+        (scores[precision],) = trainer.validate(module, loader, verbose=False)
+    assert scores["bf16-mixed"]["val/mse"] == pytest.approx(scores["32-true"]["val/mse"], rel=0.05)
+
+
 @pytest.mark.parametrize("name", ["double_prong", "prednet"])
 def test_prediction_error_square_is_the_squared_version_of_the_mode2_loss(store, name):
     """``prediction_error="square"``: mode 2's loss of the double prong (fused and dynamic

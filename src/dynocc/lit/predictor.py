@@ -427,9 +427,9 @@ class PredictorModule(ForecastModule):
             future, flow = self.predict_future(batch), None
         if stage == "val" and self._example is None:
             self._example = {
-                "observed": batch["masses"][0, k - 1].detach().cpu().numpy(),
-                "truth": batch["masses"][0, k:].detach().cpu().numpy(),
-                "predicted": future[0].detach().cpu().numpy(),
+                "observed": batch["masses"][0, k - 1].detach().float().cpu().numpy(),
+                "truth": batch["masses"][0, k:].detach().float().cpu().numpy(),
+                "predicted": future[0].detach().float().cpu().numpy(),
             }
         return self._forecast_metrics(batch, future, stage, extra={"loss": loss}, flow=flow)
 
