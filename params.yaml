@@ -137,8 +137,8 @@ segmenter:
   ablation_group: ''
   resume: false
 segmenter_ablation:
-  max_epochs: 4
-  max_frames_per_split: 50
+  max_epochs: 5
+  max_frames_per_split: 100
   width: 0.125
   lr: 0.005
   select_on: iou_mean
