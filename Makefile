@@ -27,10 +27,14 @@ demo: $(STAMP)
 	@echo "(the whole report: reports/results.md; every metric: dvc metrics show)"
 
 # The suite on PYTEST_WORKERS processes (pytest-xdist), one test file per worker at a time
-# (module fixtures are built once); PYTEST_WORKERS=0 runs it in this process.
+# (module fixtures are built once); PYTEST_WORKERS=0 runs it in this process. The tests that
+# raise SIGINT / SIGTERM in their own process run after it in this one (a signal would take
+# an xdist worker down).
 PYTEST_WORKERS ?= 2
+SIGNAL_TESTS := tests/test_mlflow_faults.py
 test: $(STAMP)
-	$(PY) -m pytest -q -n $(PYTEST_WORKERS) --dist loadfile
+	$(PY) -m pytest -q -n $(PYTEST_WORKERS) --dist loadfile --ignore=$(SIGNAL_TESTS)
+	$(PY) -m pytest -q $(SIGNAL_TESTS)
 
 params: $(STAMP)
 	$(PY) -m dynocc.config.compose --write
