@@ -75,6 +75,7 @@ trainer:
   deterministic: true
   num_threads: 2
   log_every_n_steps: 10
+  num_sanity_val_steps: 0
 seed: 0
 grid:
   size_cells: 128
@@ -119,7 +120,7 @@ segmenter:
   width: 0.125
   dropout: 0.2
   batch_size: 8
-  max_epochs: 10
+  max_epochs: 8
   lr: 0.005
   momentum: 0.9
   weight_decay: 0.0001
@@ -147,10 +148,6 @@ masks:
   checkpoint: models/segmenter/best.ckpt
   batch_size: 16
 predictors:
-  double_prong_predicted:
-    family: double_prong
-    mask_source: predicted
-    ego_motion: implicit
   double_prong_predicted_ego:
     family: double_prong
     mask_source: predicted
@@ -277,7 +274,6 @@ predictor:
         lr: 0.0005
 evaluate:
   models:
-  - double_prong_predicted
   - double_prong_predicted_ego
   - prednet_ego
   - predrnnpp_ego
@@ -312,7 +308,6 @@ evaluate:
       cv_border: constant_velocity_last_frame_border
       cv_vacated: constant_velocity_last_frame_border_vacated
       cv_last: constant_velocity_last_frame
-      dp: double_prong_predicted
       last: last_frame
     is:
       dpf_ego: double_prong_flow_ego

@@ -52,15 +52,24 @@ def test_the_paper_experiment_adds_the_implicit_rows_to_the_table():
     default = set(composed_params()["predictors"])
     paper = set(composed_params(["experiment=paper"])["predictors"])
     assert default < paper
-    implicit = {"double_prong_gt", "double_prong_none", "predrnnpp", "mim", "prednet"}
+    implicit = {
+        "double_prong_predicted",
+        "double_prong_gt",
+        "double_prong_none",
+        "predrnnpp",
+        "mim",
+        "prednet",
+    }
     paper_ablation = {"double_prong_gt_ego", "double_prong_none_ego"}
     assert implicit | paper_ablation == paper - default
 
 
-def test_the_long_run_adds_the_paper_familys_mask_ablation_and_the_implicit_prednet():
+def test_the_long_run_adds_the_paper_familys_mask_ablation_and_the_implicit_rows():
     default = set(composed_params()["predictors"])
     long_run = set(composed_params(["experiment=cpu_long"])["predictors"])
-    assert {"double_prong_gt_ego", "double_prong_none_ego", "prednet"} == long_run - default
+    implicit = {"double_prong_predicted", "prednet"}
+    assert {"double_prong_gt_ego", "double_prong_none_ego"} | implicit == long_run - default
+    assert all(composed_params()["predictors"][n]["ego_motion"] == "compensated" for n in default)
     assert {"double_prong_flow_gt_ego", "double_prong_flow_none_ego"} <= default
 
 

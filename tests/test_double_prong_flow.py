@@ -581,3 +581,33 @@ def test_the_untrained_rigid_model_is_the_copy_too():
         with torch.no_grad():
             outputs.append(module.predict_future(batch).numpy())
     np.testing.assert_array_equal(outputs[1], outputs[0])
+
+
+def test_a_repeated_window_is_tracked_once_and_a_changed_one_again(monkeypatch):
+    import dynocc.motion_prior as motion_prior
+
+    calls = []
+    track = motion_prior.object_tracks_from_masks
+
+    def counted(*args, **kwargs):
+        calls.append(1)
+        return track(*args, **kwargs)
+
+    monkeypatch.setattr(motion_prior, "object_tracks_from_masks", counted)
+    monkeypatch.setattr(motion_prior, "_track_memo", type(motion_prior._track_memo)())
+    batch = _moving_box_batch(speed=2)  # two windows of the same box
+    args = (batch["masses"], batch["mask"], batch["poses"], 5, RES)
+    first = tracker_prior_and_objects(*args)
+    assert len(calls) == 1  # the second window is the first one's twin
+    torch.testing.assert_close(first[0][1], first[0][0], rtol=0, atol=0)
+    again = tracker_prior_and_objects(*args)
+    assert len(calls) == 1
+    for a, b in zip(first, again):
+        torch.testing.assert_close(a, b, rtol=0, atol=0)
+    moved = batch["mask"].clone()
+    moved[1] = torch.roll(moved[1], shifts=3, dims=-1)  # the second window's box elsewhere
+    prior, objects = tracker_prior_and_objects(batch["masses"], moved, batch["poses"], 5, RES)
+    assert len(calls) == 2  # only the changed window was tracked again
+    torch.testing.assert_close(prior[0], first[0][0], rtol=0, atol=0)
+    assert not torch.equal(objects[1], first[1][1])
+    np.testing.assert_allclose(prior[1, 1][moved[1, 4, 0] > 0.5].numpy(), -2.0, atol=1e-5)

@@ -22,6 +22,6 @@ report_path: ${paths.reports}/results.md         # the generated report
 # {metric: {column: table row}}; metrics: a metric's short name (mse | dyn_mse | is | msiou |
 # msiou_1s | mmse | occ_auc | occ_siou | epe) or latency_ms; a null value is left out
 headline:
-  mse: {dpf_ego: double_prong_flow_ego, dp_ego: double_prong_predicted_ego, cv_border: constant_velocity_last_frame_border, cv_vacated: constant_velocity_last_frame_border_vacated, cv_last: constant_velocity_last_frame, dp: double_prong_predicted, last: last_frame}
+  mse: {dpf_ego: double_prong_flow_ego, dp_ego: double_prong_predicted_ego, cv_border: constant_velocity_last_frame_border, cv_vacated: constant_velocity_last_frame_border_vacated, cv_last: constant_velocity_last_frame, last: last_frame}
   is: {dpf_ego: double_prong_flow_ego, dp_ego: double_prong_predicted_ego, cv_border: constant_velocity_last_frame_border, cv_vacated: constant_velocity_last_frame_border_vacated, cv_last: constant_velocity_last_frame}
   msiou_1s: {dpf_ego: double_prong_flow_ego, cv_objects: constant_velocity_objects, cv_objects_labelled: constant_velocity_objects_labelled, cv_last: constant_velocity_last_frame}

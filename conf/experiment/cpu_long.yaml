@@ -17,8 +17,9 @@ predictor:
     double_prong_flow: {channels: [16, 32, 48, 48], dilations: [2, 4], refine_channels: 8}
   training:
     double_prong_flow: {mode1: {max_epochs: 14, lr: 0.002}, mode2: {max_epochs: 2, lr: 0.0005}}
-# the default table plus the paper family's mask-source ablation and the implicit PredNet
+# the default table plus the paper family's mask-source ablation and the implicit rows
 predictors:
+  double_prong_predicted: {family: double_prong, mask_source: predicted, ego_motion: implicit}
   double_prong_gt_ego: {family: double_prong, mask_source: gt, ego_motion: compensated}
   double_prong_none_ego: {family: double_prong, mask_source: none, ego_motion: compensated}
   prednet: {family: prednet, mask_source: none, ego_motion: implicit}

@@ -44,6 +44,7 @@ predictor:
 # Every family in both settings: the default table (conf/predictors/default.yaml) plus the
 # rows it leaves out (the paper family's mask-source ablation, the implicit rows).
 predictors:
+  double_prong_predicted: {family: double_prong, mask_source: predicted, ego_motion: implicit}
   double_prong_gt_ego: {family: double_prong, mask_source: gt, ego_motion: compensated}
   double_prong_none_ego: {family: double_prong, mask_source: none, ego_motion: compensated}
   prednet: {family: prednet, mask_source: none, ego_motion: implicit}

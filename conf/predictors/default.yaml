@@ -6,9 +6,9 @@
 # <name>_planned). The dvc.yaml foreach stage `train_predictor` runs one entry each;
 # `evaluate` runs them all. The mask-source ablation runs on the family whose masks decide
 # what moves (double_prong_flow); the paper family's (double_prong_gt_ego,
-# double_prong_none_ego) and the implicit PredNet (prednet) are in experiment=cpu_long and
-# experiment=paper, to keep the demo within its 20 minutes.
-double_prong_predicted: {family: double_prong, mask_source: predicted, ego_motion: implicit}
+# double_prong_none_ego) and the implicit rows (the paper's own setting,
+# double_prong_predicted, and prednet) are in experiment=cpu_long and experiment=paper, to
+# keep the demo within its 20 minutes.
 double_prong_predicted_ego: {family: double_prong, mask_source: predicted, ego_motion: compensated}
 prednet_ego: {family: prednet, mask_source: none, ego_motion: compensated}
 predrnnpp_ego: {family: predrnnpp, mask_source: none, ego_motion: compensated}

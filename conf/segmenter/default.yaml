@@ -5,7 +5,7 @@ rgm_offsets: [5]                  # RGM offsets fed to the network, frames (5: 0
 width: 0.125                      # channel multiplier (1.0: the paper's 6.7 M-parameter network)
 dropout: 0.2                      # dropout probability
 batch_size: 8                     # grids per step
-max_epochs: 10                    # the paper: 60 (conf/experiment/paper.yaml)
+max_epochs: 8                     # the paper: 60 (conf/experiment/paper.yaml)
 lr: 0.005                         # SGD learning rate (LiDAR-MOS and experiment=paper: 0.01)
 momentum: 0.9                     # SGD momentum
 weight_decay: 0.0001              # SGD L2 weight decay

@@ -7,3 +7,4 @@ precision: 16-mixed
 deterministic: false
 num_threads: 4
 log_every_n_steps: 50
+num_sanity_val_steps: 2

@@ -9,9 +9,17 @@ last observed frame, in the unit and axes of the motion head's velocity
 observed frame's vehicle axes (x forward, y left). Every other cell gets 0. The prior is an
 input, never differentiated (numpy per window). :func:`tracker_prior_and_objects` also
 returns each cell's track number, what moving a tracked object rigidly needs.
+
+A training run reads the same few windows for many epochs, so each window's tracks are
+remembered, keyed by a digest of exactly what the tracker reads (the observed frames' mask
+cells and poses, the grid, the gate and the frame period): a repeated window gets the same
+arrays without tracking again (:data:`TRACK_MEMO_WINDOWS` windows at most).
 """
 
 from __future__ import annotations
+
+import hashlib
+from collections import OrderedDict
 
 import numpy as np
 import torch
@@ -19,6 +27,48 @@ import torch
 from dynocc.grids import GridSpec
 from dynocc.metrics.occupancy import FRAME_PERIOD_S
 from dynocc.object_tracks import ASSOCIATION_GATE_M, object_tracks_from_masks
+
+#: Windows whose ``(prior, objects)`` are remembered (least recently used dropped first):
+#: about 200 KiB each on a 128 x 128 grid.
+TRACK_MEMO_WINDOWS = 1024
+_track_memo: OrderedDict[bytes, tuple[np.ndarray, np.ndarray]] = OrderedDict()
+
+
+def _window_tracks(
+    seen: np.ndarray,
+    seen_poses: np.ndarray,
+    spec: GridSpec,
+    gate_m: float,
+    frame_period_s: float,
+    to_cells: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """One window's ``prior (2, H, W)`` float32 and ``objects (H, W)`` int32 (see
+    :func:`tracker_prior_and_objects`), from the memo when these exact inputs were seen."""
+    digest = hashlib.blake2b(digest_size=16)
+    for part in (
+        seen,
+        seen_poses,
+        np.array([spec.size, spec.resolution_m, gate_m, frame_period_s]),
+    ):
+        digest.update(np.ascontiguousarray(part).tobytes())
+    digest.update(str(seen.shape).encode())
+    key = digest.digest()
+    hit = _track_memo.get(key)
+    if hit is not None:
+        _track_memo.move_to_end(key)
+        return hit
+    height, width = seen.shape[-2:]
+    prior = np.zeros((2, height, width), dtype=np.float32)
+    objects = np.zeros((height, width), dtype=np.int32)
+    for number, track in enumerate(
+        object_tracks_from_masks(seen, seen_poses, spec, gate_m, frame_period_s), start=1
+    ):
+        prior[:, track.cells] = (track.velocity_mps * to_cells)[:, None]  # (2, n)
+        objects[track.cells] = number
+    _track_memo[key] = (prior, objects)
+    while len(_track_memo) > TRACK_MEMO_WINDOWS:
+        _track_memo.popitem(last=False)
+    return prior, objects
 
 
 def tracker_velocity_prior(
@@ -76,12 +126,14 @@ def tracker_prior_and_objects(
     objects = np.zeros((batch, height, width), dtype=np.int64)
     to_cells = float(frame_period_s) / float(resolution_m)
     for window in range(batch):
-        tracks = object_tracks_from_masks(
-            seen[window], seen_poses[window], spec, gate_m, frame_period_s
+        prior[window], objects[window] = _window_tracks(
+            seen[window],
+            seen_poses[window],
+            spec,
+            float(gate_m),
+            float(frame_period_s),
+            to_cells,
         )
-        for number, track in enumerate(tracks, start=1):
-            prior[window, :, track.cells] = track.velocity_mps * to_cells  # (n, 2)
-            objects[window, track.cells] = number
     device = masses.device
     return torch.from_numpy(prior).to(device), torch.from_numpy(objects).to(device)
 

@@ -38,8 +38,15 @@ class TrainerConfig:
     deterministic: bool = MISSING
     num_threads: int = MISSING
     log_every_n_steps: int = MISSING
+    num_sanity_val_steps: int = MISSING
 
     def validate(self) -> None:
+        _require(
+            self.num_sanity_val_steps >= 0,
+            "trainer.num_sanity_val_steps",
+            self.num_sanity_val_steps,
+            ">= 0",
+        )
         _require(self.devices >= 1, "trainer.devices", self.devices, ">= 1")
         _require(self.num_nodes >= 1, "trainer.num_nodes", self.num_nodes, ">= 1")
         _require(self.num_threads >= 1, "trainer.num_threads", self.num_threads, ">= 1")

@@ -84,6 +84,7 @@ def make_trainer(
         precision=resolve_precision(cfg.trainer.precision, cfg.trainer.accelerator),
         deterministic=cfg.trainer.deterministic,
         log_every_n_steps=cfg.trainer.log_every_n_steps,
+        num_sanity_val_steps=cfg.trainer.num_sanity_val_steps,
         max_epochs=max_epochs,
         logger=logger,
         callbacks=callbacks,

@@ -170,7 +170,7 @@ def predictor_datamodule(
         ego_x_m=tuple(cfg.grid.ego_footprint_x_m),
         ego_y_m=tuple(cfg.grid.ego_footprint_y_m),
         motion=bool(getattr(family_class(pred.family), "needs_motion", False)),
-        cache_windows=bool(getattr(family_class(pred.family), "caches_windows", False)),
+        cache_windows=True,
     )
 
 

@@ -96,8 +96,6 @@ class DoubleProngFlowFamily(PredictorFamily):
     reads_masks = True
     #: The training windows carry ``flow``, ``object_id`` and ``motion_labels``.
     needs_motion = True
-    #: Many epochs over few whole-grid windows: the training split warps each window once.
-    caches_windows = True
 
     def __init__(self, hparams: Any) -> None:
         super().__init__(hparams)
