@@ -132,12 +132,12 @@ stages:
           cache: false
 
   # The RGM time-offset ablation: one segmenter per variant under the equal budget of
-  # segmenter_ablation (passed explicitly below), then one table and bar plot.
+  # segmenter_ablation (passed explicitly below), then one table and bar plot. A variant
+  # is one line here and one metrics file in the table's deps (e.g. k2: {offsets: "[2]"}).
   train_segmenter_ablation:
     foreach:
       none: {offsets: "[]"}
       k1: {offsets: "[1]"}
-      k2: {offsets: "[2]"}
       k5: {offsets: "[5]"}
       k1-2-5: {offsets: "[1,2,5]"}
     do:
@@ -184,7 +184,6 @@ stages:
       - src/dynocc/stages/segmenter_ablation.py
       - metrics/segmenter_ablation/none.json
       - metrics/segmenter_ablation/k1.json
-      - metrics/segmenter_ablation/k2.json
       - metrics/segmenter_ablation/k5.json
       - metrics/segmenter_ablation/k1-2-5.json
     metrics:

@@ -81,7 +81,8 @@ def test_the_tiny_experiment_runs_every_stage_of_the_dvc_pipeline(tmp_path):
     rows = json.loads((root / "metrics" / "eval.json").read_text())
     assert set(params["predictors"]) <= set(rows), "a predictor has no row in metrics/eval.json"
     assert all(isinstance(rows[name]["mse"], float) for name in params["predictors"])
-    for key in ("none", "k1", "k2", "k5", "k1-2-5"):
+    variants = yaml.safe_load((root / "dvc.yaml").read_text())["stages"]
+    for key in variants["train_segmenter_ablation"]["foreach"]:
         assert (root / "models" / "segmenter_ablation" / key / "best.ckpt").is_file()
 
     # A value the schema refuses fails in check_config, before DVC removes any stage's outputs.

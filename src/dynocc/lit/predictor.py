@@ -149,6 +149,8 @@ class PredictorModule(ForecastModule):
         representation: dict | None = None,
     ):
         super().__init__()
+        #: Validation and test steps also score the mode's training loss (``evaluate``: off).
+        self.score_training_loss = True
         if family_name not in family_names():
             raise ValueError(f"family_name must be one of {family_names()}, got {family_name!r}")
         if mode not in (1, 2):
@@ -419,7 +421,11 @@ class PredictorModule(ForecastModule):
         return loss
 
     def _evaluate(self, batch: dict, stage: str) -> dict[str, torch.Tensor]:
-        loss, _ = self.compute_loss(batch, training=False)
+        # the training loss on held-out windows (val/loss, test/loss); `evaluate` scores the
+        # forecast only and turns it off (score_training_loss), which saves a forward pass
+        extra = {}
+        if self.score_training_loss:
+            extra["loss"] = self.compute_loss(batch, training=False)[0]
         k = int(self.hparams.observed)
         if stage == "test":  # the test split also scores the forecast's motion (flow_epe)
             future, flow = self.forecast_with_flow(batch)
@@ -431,7 +437,7 @@ class PredictorModule(ForecastModule):
                 "truth": batch["masses"][0, k:].detach().float().cpu().numpy(),
                 "predicted": future[0].detach().float().cpu().numpy(),
             }
-        return self._forecast_metrics(batch, future, stage, extra={"loss": loss}, flow=flow)
+        return self._forecast_metrics(batch, future, stage, extra=extra, flow=flow)
 
     def validation_step(self, batch: dict, batch_idx: int) -> dict[str, torch.Tensor]:
         return self._evaluate(batch, "val")

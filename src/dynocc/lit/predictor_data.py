@@ -293,7 +293,7 @@ class PredictorDataModule(SplitDataModule):
     ``max_eval_windows``); ``train_stride`` None gives 1 for train. ``reference_frame``:
     the ``fixed_*`` tensors of a compensated model (see :class:`SequenceDataset`).
     ``motion``: every split's items also carry the motion ground truth (evaluation).
-    ``cache_windows``: the training split caches its windows' warps (:class:`SequenceDataset`).
+    ``cache_windows``: every split caches its windows' warps (:class:`SequenceDataset`).
     """
 
     def __init__(
@@ -356,7 +356,7 @@ class PredictorDataModule(SplitDataModule):
                 ego_x_m=self.ego_x_m,
                 ego_y_m=self.ego_y_m,
                 motion=self.motion,
-                cache_windows=self.cache_windows and train,
+                cache_windows=self.cache_windows,
             )
         return self.datasets[split]
 

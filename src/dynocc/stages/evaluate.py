@@ -328,6 +328,8 @@ def run(
             if pose_source is not None:
                 module.future_pose_source = pose_source
             module.use_metrics(metric_options)
+            if isinstance(module, PredictorModule):
+                module.score_training_loss = False  # the forecast's metrics only
             datamodule = datamodule_for(mask_source)
             trainer.test(module, datamodule=datamodule, verbose=False)
             latency = _latency_ms(module, _first_item(datamodule), ev.latency_repeats)
