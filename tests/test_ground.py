@@ -259,8 +259,9 @@ def simulated_frames(azimuth_steps: int = 1024, frames: int = 2):
 @pytest.mark.xfail(
     strict=True,
     reason="known regression: on the first frame of segment 0 of the town with avenues the MRF's "
-    "ground precision is 0.86 (recall 0.986), against 0.981 over all demo frames; "
-    "reports/findings.md, 'The town with avenues, rigid objects and the demo's budget'",
+    "ground precision is 0.86 (recall 0.986), against 0.981 over all demo frames: the "
+    "median's hedge and cars beside the ego seed a lifted plane; reports/findings.md, "
+    "'The demo's budget, and ground removal on one frame'",
 )
 def test_on_a_simulated_frame():
     """The real simulator's frames, whose per-point ground labels are exact."""
