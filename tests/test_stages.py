@@ -435,7 +435,6 @@ def test_evaluate_writes_table_curves_report_and_figures(evaluated, checkout):
             "cv_border": saved["constant_velocity_last_frame_border"]["mse"],
             "cv_vacated": saved["constant_velocity_last_frame_border_vacated"]["mse"],
             "cv_last": saved["constant_velocity_last_frame"]["mse"],
-            "dp": saved["double_prong_predicted"]["mse"],
             "last": saved["last_frame"]["mse"],
         },
         "is": {
