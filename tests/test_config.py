@@ -130,7 +130,7 @@ def test_the_schema_holds_no_values():
         ("data.sim.frames_per_segment=0", "data.sim.frames_per_segment"),
         ("data.source=nuscenes", "data.source"),
         ("grid.resolution_m=abc", "grid.resolution_m"),
-        ("+evaluate.headline.iou={dp: double_prong_predicted}", "evaluate.headline"),
+        ("+evaluate.headline.iou={dp_ego: double_prong_predicted_ego}", "evaluate.headline"),
         ("predictor.outside_fill=mirror", "predictor.outside_fill"),
         ("evaluate.baselines=[last_frame_border]", "evaluate.baselines"),
         ("evaluate.baselines=[last_frame_vacated]", "evaluate.baselines"),

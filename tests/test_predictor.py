@@ -443,3 +443,32 @@ def test_prediction_error_square_is_the_squared_version_of_the_mode2_loss(store,
     assert losses["square"] < losses["abs"]  # errors of masses in [0, 1]
     with pytest.raises(ValueError, match="prediction_error must be one of"):
         PredictorModule(name, TINY[name], prediction_error="huber")
+
+
+def test_evaluation_without_the_training_loss_scores_the_same_forecast(store):
+    """``score_training_loss = False`` (what ``evaluate`` sets) drops ``test/loss`` and its
+    forward pass, and leaves every forecast metric as it was."""
+    torch.manual_seed(0)
+    module = PredictorModule("prednet", TINY["prednet"], mode=2, observed=OBSERVED).eval()
+    dm = PredictorDataModule(store, window=T, batch_size=1)
+    calls, summaries, logged = [], [], []
+    compute_loss = module.compute_loss
+
+    def counted(*args, **kwargs):
+        calls.append(1)
+        return compute_loss(*args, **kwargs)
+
+    module.compute_loss = counted
+    for score in (True, False):
+        module.score_training_loss = score
+        trainer = L.Trainer(
+            accelerator="cpu", logger=False, enable_progress_bar=False, enable_model_summary=False
+        )
+        (tested,) = trainer.test(module, datamodule=dm, verbose=False)
+        summaries.append(module.test_summary)
+        logged.append(set(tested))
+    assert len(calls) == 2  # one loss per test window, in the first run only
+    assert "test/loss" in logged[0] and "test/loss" not in logged[1]
+    assert logged[0] - {"test/loss"} == logged[1]
+    for key, value in summaries[0].items():
+        np.testing.assert_array_equal(summaries[1][key], value)

@@ -23,3 +23,7 @@ predictors:
   double_prong_gt_ego: {family: double_prong, mask_source: gt, ego_motion: compensated}
   double_prong_none_ego: {family: double_prong, mask_source: none, ego_motion: compensated}
   prednet: {family: prednet, mask_source: none, ego_motion: implicit}
+# the implicit double prong's MSE beside the compensated rows in metrics/headline.json
+evaluate:
+  headline:
+    mse: {dp: double_prong_predicted}

@@ -52,3 +52,7 @@ predictors:
   double_prong_none: {family: double_prong, mask_source: none, ego_motion: implicit}
   predrnnpp: {family: predrnnpp, mask_source: none, ego_motion: implicit}
   mim: {family: mim, mask_source: none, ego_motion: implicit}
+# the implicit double prong's MSE beside the compensated rows in metrics/headline.json
+evaluate:
+  headline:
+    mse: {dp: double_prong_predicted}
