@@ -137,6 +137,7 @@ segmenter:
   variant: main
   ablation_group: ''
   resume: false
+  precision: null
 segmenter_ablation:
   max_epochs: 5
   max_frames_per_split: 100
@@ -210,9 +211,11 @@ predictor:
   mode1:
     max_epochs: 2
     lr: 0.003
+    full_weight: null
   mode2:
     max_epochs: 1
     lr: 0.0003
+    full_weight: null
   networks:
     double_prong:
       static_stack:
@@ -270,8 +273,9 @@ predictor:
         max_epochs: 4
         lr: 0.002
       mode2:
-        max_epochs: 0
+        max_epochs: 2
         lr: 0.0005
+        full_weight: 1.0
 evaluate:
   models:
   - double_prong_predicted_ego

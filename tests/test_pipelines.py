@@ -1,4 +1,9 @@
-"""The thin Hydra apps in pipelines/: run by hand, as a multirun sweep, and as DVC runs them."""
+"""The thin Hydra apps in pipelines/: run by hand, as a multirun sweep, and as DVC runs them.
+
+The commands run through a warm interpreter (:mod:`warm_python`): a process of their own with
+their own command line, exit status and output, with the imports done once for the module;
+a missing input runs a cold ``python`` of its own, from the start.
+"""
 
 from __future__ import annotations
 
@@ -7,8 +12,10 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 import yaml
 from mlflow.tracking import MlflowClient
+from warm_python import WarmPython
 
 from dynocc.config.compose import composed_params
 from dynocc.mlflow_runs import PARENT_TAG, tracking_uri
@@ -16,10 +23,17 @@ from dynocc.mlflow_runs import PARENT_TAG, tracking_uri
 REPO_ROOT = Path(__file__).resolve().parents[1]
 
 
-def _run(args: list[str], cwd: Path) -> subprocess.CompletedProcess:
+@pytest.fixture(scope="module")
+def python(tmp_path_factory):
+    """``python`` with the stages' imports done once for this module's commands."""
+    with WarmPython(tmp_path_factory.mktemp("warm"), dict(os.environ)) as warm:
+        yield warm
+
+
+def _run(python: WarmPython, args: list[str], cwd: Path) -> subprocess.CompletedProcess:
     env = {k: v for k, v in os.environ.items() if not k.startswith("DVC_")}
-    return subprocess.run(
-        [sys.executable, str(REPO_ROOT / "pipelines" / "simulate.py"), *args],
+    return python.run(
+        [str(REPO_ROOT / "pipelines" / "simulate.py"), *args],
         cwd=cwd,
         env=env,
         capture_output=True,
@@ -28,9 +42,9 @@ def _run(args: list[str], cwd: Path) -> subprocess.CompletedProcess:
     )
 
 
-def test_multirun_sweep_is_one_parent_with_a_child_per_job(workdir, tiny_sim_overrides):
+def test_multirun_sweep_is_one_parent_with_a_child_per_job(python, workdir, tiny_sim_overrides):
     overrides = [o for o in tiny_sim_overrides if not o.startswith("data.sim.num_segments")]
-    result = _run(["-m", "seed=0,1", "data.sim.num_segments=1", *overrides], workdir)
+    result = _run(python, ["-m", "seed=0,1", "data.sim.num_segments=1", *overrides], workdir)
     assert result.returncode == 0, result.stderr[-3000:]
     assert (workdir / "outputs" / "multirun").is_dir(), "Hydra's own output goes to outputs/"
     client = MlflowClient(tracking_uri(workdir))
@@ -55,7 +69,7 @@ def test_multirun_sweep_is_one_parent_with_a_child_per_job(workdir, tiny_sim_ove
     assert not (workdir / "data").exists()
 
 
-def test_dvc_style_invocation_runs_exactly_params_yaml(workdir, tiny_sim_overrides):
+def test_dvc_style_invocation_runs_exactly_params_yaml(python, workdir, tiny_sim_overrides):
     params = composed_params(tiny_sim_overrides)
     (workdir / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
     hydra_args = [
@@ -68,7 +82,7 @@ def test_dvc_style_invocation_runs_exactly_params_yaml(workdir, tiny_sim_overrid
         "hydra/job_logging=stdout",
         "hydra/hydra_logging=none",
     ]
-    result = _run(hydra_args, workdir)
+    result = _run(python, hydra_args, workdir)
     assert result.returncode == 0, result.stderr[-3000:]
     assert not (workdir / "outputs").exists() and not (workdir / ".hydra").exists()
     client = MlflowClient(tracking_uri(workdir))
@@ -76,17 +90,17 @@ def test_dvc_style_invocation_runs_exactly_params_yaml(workdir, tiny_sim_overrid
     assert run.data.params["data.sim.lidar.azimuth_steps"] == "256"
 
 
-def test_bad_override_exits_with_a_message_naming_the_key(workdir):
-    result = _run(["grid.resolution_m=-1"], workdir)
+def test_bad_override_exits_with_a_message_naming_the_key(python, workdir):
+    result = _run(python, ["grid.resolution_m=-1"], workdir)
     assert result.returncode == 2
     assert "grid.resolution_m must be > 0, got -1" in result.stderr
-    result = _run(["+data.sim.lidar.num_lasers=3"], workdir)
+    result = _run(python, ["+data.sim.lidar.num_lasers=3"], workdir)
     assert result.returncode == 2
     assert "data.sim.lidar.num_lasers" in result.stderr
 
 
-def test_a_misspelt_key_is_named_with_the_closest_valid_one(workdir):
-    result = _run(["simulat.num_workers=2"], workdir)
+def test_a_misspelt_key_is_named_with_the_closest_valid_one(python, workdir):
+    result = _run(python, ["simulat.num_workers=2"], workdir)
     assert result.returncode == 2
     assert result.stderr.strip().splitlines() == [
         "dynocc: configuration error: simulat.num_workers is not a configuration key "

@@ -21,6 +21,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from warm_python import STAGE_MODULES, WarmPython
 
 from dynocc.config import validate_config
 from dynocc.config.compose import compose_conf
@@ -354,6 +355,17 @@ def test_a_replay_with_no_timed_sweep_says_so(tmp_path, stand_in, capsys):
 REPO_ROOT = Path(__file__).resolve().parents[1]
 
 
+@pytest.fixture(scope="module")
+def python(tmp_path_factory):
+    """``python`` with the replay's imports done once for the command-line tests (each
+    command still a process of its own: its command line, environment, status and stderr)."""
+    environ = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
+    environ["PYTHONPATH"] = str(REPO_ROOT / "src")
+    modules = (*STAGE_MODULES, "dynocc.runtime.replay")
+    with WarmPython(tmp_path_factory.mktemp("warm"), environ, modules) as warm:
+        yield warm
+
+
 @pytest.mark.parametrize(
     "override, status, line",
     [
@@ -362,27 +374,23 @@ REPO_ROOT = Path(__file__).resolve().parents[1]
     ],
 )
 def test_the_command_line_refuses_in_one_line_with_its_exit_status(
-    tmp_path, override, status, line
+    python, tmp_path, override, status, line
 ):
     """``python pipelines/stream.py`` on a headless machine (no DISPLAY) with a GIF path
     through a file, or a live viewer: the status and one line on stderr, before the models
     load (``stream.models_dir`` does not exist: loading them would fail otherwise)."""
-    import subprocess
-    import sys
-
     if override.startswith("stream.viewer"):
         pytest.importorskip("rerun", reason="the viewer extra (rerun-sdk) is not installed")
     (tmp_path / "plain").write_text("a file")
     environ = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
     environ["PYTHONPATH"] = str(REPO_ROOT / "src")
     command = [
-        sys.executable,
         str(REPO_ROOT / "pipelines" / "stream.py"),
         "tracking.enabled=false",
         f"stream.models_dir={tmp_path / 'no-models'}",
         override,
     ]
-    done = subprocess.run(
+    done = python.run(
         command, cwd=tmp_path, env=environ, capture_output=True, text=True, timeout=120
     )
     assert done.returncode == status, done.stderr

@@ -2,7 +2,10 @@
 
 A scratch copy of the checkout's files (what git tracks or would track, no outputs) gets the
 tiny composition as its ``params.yaml`` and runs ``dvc repro`` with the stages' own commands,
-so the test sees what a person with a fresh clone sees. About three minutes on 2 cores.
+so the test sees what a person with a fresh clone sees. The stages' ``python`` is a warm
+interpreter (:mod:`warm_python`): each stage still runs in a process of its own, forked from
+one that imported torch, Lightning, MLflow and the stage modules of the scratch copy once,
+instead of paying those imports in each of the pipeline's stages.
 """
 
 from __future__ import annotations
@@ -15,6 +18,7 @@ import sys
 from pathlib import Path
 
 import yaml
+from warm_python import WarmPython
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -60,6 +64,12 @@ def test_the_tiny_experiment_runs_every_stage_of_the_dvc_pipeline(tmp_path):
     }
     for name in ("DVC_ROOT", "DVC_EXP_NAME", "DVC_EXP_BASELINE_REV"):
         env.pop(name, None)
+    with WarmPython(tmp_path / "warm", env) as python:
+        env["PATH"] = f"{python.bin}{os.pathsep}{env['PATH']}"
+        _repro_and_check(root, env)
+
+
+def _repro_and_check(root: Path, env: dict[str, str]) -> None:
     compose = [sys.executable, "-m", "dynocc.config.compose", "--write"]
     compose += ["--params", str(root / "params.yaml"), "experiment=tiny", "tracking.enabled=false"]
     subprocess.run(compose, cwd=root, env=env, check=True)

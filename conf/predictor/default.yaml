@@ -31,8 +31,8 @@ ss_start: 1.0                     # RNN baselines, mode 2: scheduled sampling fr
 ss_steps: null                    # ... down to 0 over this many steps; null: the whole mode-2 run
 num_workers: 0                    # data-loader worker processes (0: in the training process)
 resume: false                     # continue each mode from <checkpoint_root>/<name>/resume_mode<m>.ckpt (written every epoch) if it exists
-mode1: {max_epochs: 2, lr: 0.003}   # Adam; the paper: lr 1e-4 (conf/experiment/paper.yaml)
-mode2: {max_epochs: 1, lr: 0.0003}  # the paper: lr 1e-5
+mode1: {max_epochs: 2, lr: 0.003, full_weight: null}   # Adam; the paper: lr 1e-4 (conf/experiment/paper.yaml); full_weight: this mode's, null: the one above
+mode2: {max_epochs: 1, lr: 0.0003, full_weight: null}  # the paper: lr 1e-5
 networks:                         # each family's network keyword arguments: CPU demo sizes (the paper's: conf/experiment/paper.yaml)
   double_prong: {static_stack: [2, 16, 32], dynamic_stack: [2, 16]}
   prednet: {stack_sizes: [2, 16, 32]}
@@ -44,11 +44,11 @@ training:                         # per family, the keys above it trains with in
   prednet: {precision: bf16-mixed}
   predrnnpp: {precision: bf16-mixed}
   mim: {precision: bf16-mixed}
-  double_prong_flow:              # whole 128 x 128 grids (the motion must fit in the view), the flow loss alone (full_weight: the occupancy term's weight; 0.1 slowed the motion down and raised the MSE on the demo), bf16; 4 epochs: ~250 steps
+  double_prong_flow:              # whole 128 x 128 grids (the motion must fit in the view), bf16; mode 1: the flow loss alone (full_weight 0; 4 epochs, ~250 steps), mode 2: the flow loss + the occupancy cross-entropy over 15 frames (2 epochs, ~125 steps)
     train_crop_cells: null
     max_windows: null
     full_weight: 0.0
-    dynamic_weight: 20.0
+    dynamic_weight: 20.0              # the occupancy term's moving cells weighted 1 + 20 (5 blurred them on the demo)
     precision: bf16-mixed
     mode1: {max_epochs: 4, lr: 0.002}
-    mode2: {max_epochs: 0, lr: 0.0005}   # a lower-lr continuation lost test motion on the demo
+    mode2: {max_epochs: 2, lr: 0.0005, full_weight: 1.0}   # flow-only, this continuation lost test motion on the demo; with the occupancy term it gained

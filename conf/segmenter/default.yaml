@@ -22,3 +22,4 @@ metrics_path: ${paths.metrics}/segmenter.json    # test metrics
 variant: main                     # the run's name (the ablation stage sets one per variant)
 ablation_group: ""                # the ablation a variant belongs to (MLflow parent run); "": none
 resume: false                     # continue from <checkpoint_dir>/last.ckpt if it exists
+precision: null                   # Lightning precision of training; null: trainer.precision (masks are inferred in 32 bits)

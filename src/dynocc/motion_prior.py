@@ -65,6 +65,8 @@ def _window_tracks(
     ):
         prior[:, track.cells] = (track.velocity_mps * to_cells)[:, None]  # (2, n)
         objects[track.cells] = number
+    for remembered in (prior, objects):
+        remembered.setflags(write=False)  # the memo's own copy: a caller cannot change it
     _track_memo[key] = (prior, objects)
     while len(_track_memo) > TRACK_MEMO_WINDOWS:
         _track_memo.popitem(last=False)

@@ -54,6 +54,8 @@ class TrainerConfig:
 
 # Validation metrics (over occupied cells) the segmenter's best checkpoint can be chosen on.
 SEGMENTER_SELECTION = ("iou_dynamic", "iou_mean")
+# Lightning precisions the segmenter may train in instead of trainer.precision.
+SEGMENTER_PRECISIONS = ("32-true", "bf16-mixed", "16-mixed")
 
 
 @dataclass
@@ -82,6 +84,7 @@ class SegmenterConfig:
     variant: str = MISSING
     ablation_group: str = MISSING
     resume: bool = MISSING
+    precision: str | None = MISSING
 
     def validate(self) -> None:
         offsets = list(self.rgm_offsets)
@@ -102,6 +105,12 @@ class SegmenterConfig:
             "segmenter.threshold_dilation",
             self.threshold_dilation,
             ">= 0",
+        )
+        _require(
+            self.precision in (None, *SEGMENTER_PRECISIONS),
+            "segmenter.precision",
+            self.precision,
+            f"null (trainer.precision) or one of {list(SEGMENTER_PRECISIONS)}",
         )
 
 
@@ -144,10 +153,12 @@ class MasksConfig:
 
 @dataclass
 class PredictorModeConfig:
-    """The budget and learning rate of one training mode of the predictors."""
+    """The budget and learning rate of one training mode of the predictors, and the weight
+    of the family's ``full_weight`` term in that mode (None: ``predictor.full_weight``)."""
 
     max_epochs: int = MISSING
     lr: float = MISSING
+    full_weight: float | None = MISSING
 
 
 @dataclass
@@ -327,6 +338,12 @@ class PredictorConfig:
             sub = getattr(self, mode)
             _require(sub.max_epochs >= 0, f"predictor.{mode}.max_epochs", sub.max_epochs, ">= 0")
             _require(sub.lr > 0, f"predictor.{mode}.lr", sub.lr, "> 0")
+            _require(
+                sub.full_weight is None or sub.full_weight >= 0,
+                f"predictor.{mode}.full_weight",
+                sub.full_weight,
+                "null or >= 0",
+            )
         _require(
             self.mode1.max_epochs >= 1, "predictor.mode1.max_epochs", self.mode1.max_epochs, ">= 1"
         )

@@ -72,11 +72,13 @@ class SequenceDataset(Dataset):
         resolution_m: grid resolution of those warps, metres per cell.
         ego_x_m, ego_y_m: the ego footprint (vehicle frame, metres) of ``fixed_footprint``.
         motion: add ``sgm``, ``flow``, ``object_id`` and ``motion_labels`` to every item.
-        cache_windows: keep every segment in memory and each window's ``fixed_*`` tensors
-            after their first warp (masks as bool, exact), up to ``cache_bytes`` in all: a
-            model that trains for many epochs on few windows then warps each once. The
-            items are the same as without the cache.
-        cache_bytes: the cache's limit, bytes (windows beyond it are warped on every read).
+        cache_windows: keep the segments in memory (least recently used evicted beyond
+            ``cache_bytes``) and each window's ``fixed_*`` tensors after their first warp
+            (masks as bool, exact), up to ``cache_bytes`` more: a model that trains for many
+            epochs on few windows then reads and warps each once. The items are the same as
+            without the cache.
+        cache_bytes: each of the two caches' limit, bytes (segments beyond it are read
+            again, windows beyond it warped again, on every read).
     """
 
     def __init__(
@@ -141,8 +143,11 @@ class SequenceDataset(Dataset):
         self.cache_bytes = int(cache_bytes)
         self._fixed_cache: dict[int, dict[str, torch.Tensor]] = {}
         self._fixed_cache_bytes = 0
-        capacity = None if self.cache_windows else cache_size
-        self._segments = SegmentCache(self._load_segment, capacity=capacity)
+        self._segments = SegmentCache(
+            self._load_segment,
+            capacity=None if self.cache_windows else cache_size,
+            max_bytes=self.cache_bytes if self.cache_windows else None,
+        )
 
     def __len__(self) -> int:
         return len(self.index)

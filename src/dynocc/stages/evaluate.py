@@ -107,7 +107,7 @@ def vacated_baseline_masses(cfg: DictConfig) -> tuple[float, float]:
     ``predictor`` section, :meth:`dynocc.lit.predictor_data.SequenceDataset.vacated_footprint_masses`),
     so that the baseline starts where such a model starts and learns nothing more."""
     pred = cfg.predictor
-    datamodule = predictor_datamodule(cfg, "none", int(pred.observed) - 1)
+    datamodule = predictor_datamodule(cfg, "none", int(pred.observed) - 1, cache_windows=False)
     dataset = datamodule.dataset("train")
     if len(dataset) == 0:
         raise ConfigError(

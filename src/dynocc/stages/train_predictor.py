@@ -145,12 +145,16 @@ def build_datamodule(cfg: DictConfig) -> PredictorDataModule:
 
 
 def predictor_datamodule(
-    cfg: DictConfig, source: str | None, reference_frame: int | None
+    cfg: DictConfig,
+    source: str | None,
+    reference_frame: int | None,
+    cache_windows: bool = True,
 ) -> PredictorDataModule:
     """The windows of the ``predictor`` section (store, split, seeded subset, crops), with
     the masks of ``source`` and the ``fixed_*`` tensors in the vehicle frame of window
     frame ``reference_frame`` (None: none); no input checks (:func:`build_datamodule`
-    does them). ``evaluate`` reads the same training windows for its vacated baselines."""
+    does them). ``evaluate`` reads the same training windows for its vacated baselines,
+    once, so without ``cache_windows`` (the cache pays off over epochs)."""
     pred = cfg.predictor
     return PredictorDataModule(
         pred.store_dir,
@@ -170,7 +174,7 @@ def predictor_datamodule(
         ego_x_m=tuple(cfg.grid.ego_footprint_x_m),
         ego_y_m=tuple(cfg.grid.ego_footprint_y_m),
         motion=bool(getattr(family_class(pred.family), "needs_motion", False)),
-        cache_windows=True,
+        cache_windows=cache_windows,
     )
 
 
@@ -199,7 +203,7 @@ def build_module(
         observed=pred.observed,
         lr=settings.lr,
         dynamic_weight=pred.dynamic_weight,
-        full_weight=pred.full_weight,
+        full_weight=pred.full_weight if settings.full_weight is None else settings.full_weight,
         prediction_error=pred.prediction_error,
         occupied_weight=pred.occupied_weight,
         ss_start=pred.ss_start,

@@ -30,6 +30,7 @@ from dynocc import io
 from dynocc.config import validate_config
 from dynocc.lit.artifacts import update_hyperparameters
 from dynocc.lit.checkpoints import module_from_checkpoint, read_checkpoint
+from dynocc.lit.precision import resolve_precision
 from dynocc.lit.resume import check_resumable, resume_callbacks
 from dynocc.lit.segmenter import SegmenterModule, calibrate_threshold
 from dynocc.lit.segmenter_data import SegmenterDataModule
@@ -155,7 +156,15 @@ def run(
             enable_version_counter=False,
         )
         callbacks = [best, *resume_callbacks(checkpoint_dir, RESUME_NAME, fingerprint)]
-        trainer = make_trainer(cfg, max_epochs, mlflow_logger(tracker, cfg), callbacks)
+        trainer = make_trainer(
+            cfg,
+            max_epochs,
+            mlflow_logger(tracker, cfg),
+            callbacks,
+            precision=resolve_precision(
+                seg.precision or cfg.trainer.precision, cfg.trainer.accelerator
+            ),
+        )
         trainer.fit(
             module,
             datamodule=datamodule,

@@ -87,14 +87,29 @@ def frames_with_valid_rgm(
 class SegmentCache(Generic[Value]):
     """Segments loaded on first use and kept per process, least recently used evicted.
 
-    ``load(segment) -> value``; ``capacity`` None keeps every segment. Pickling (a
-    DataLoader worker's copy of the dataset) drops the contents, so each worker reads its own.
+    ``load(segment) -> value``; ``capacity`` None keeps every segment; ``max_bytes`` (None:
+    no limit) evicts the least recently used segments while the kept ones hold more than
+    that many bytes of arrays (:func:`value_nbytes`; the newest segment is always kept).
+    Pickling (a DataLoader worker's copy of the dataset) drops the contents, so each worker
+    reads its own.
     """
 
-    def __init__(self, load: Callable[[int], Value], capacity: int | None = None):
+    def __init__(
+        self,
+        load: Callable[[int], Value],
+        capacity: int | None = None,
+        max_bytes: int | None = None,
+    ):
         self.load = load
         self.capacity = None if capacity is None else max(1, int(capacity))
+        self.max_bytes = None if max_bytes is None else int(max_bytes)
         self._values: OrderedDict[int, Value] = OrderedDict()
+        self._sizes: dict[int, int] = {}
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes of arrays the kept segments hold."""
+        return sum(self._sizes.values())
 
     def __getitem__(self, segment: int) -> Value:
         if segment in self._values:
@@ -102,8 +117,13 @@ class SegmentCache(Generic[Value]):
             return self._values[segment]
         value = self.load(segment)
         self._values[segment] = value
-        while self.capacity is not None and len(self._values) > self.capacity:
-            self._values.popitem(last=False)
+        self._sizes[segment] = value_nbytes(value) if self.max_bytes is not None else 0
+        while len(self._values) > 1 and (
+            (self.capacity is not None and len(self._values) > self.capacity)
+            or (self.max_bytes is not None and self.nbytes > self.max_bytes)
+        ):
+            oldest, _ = self._values.popitem(last=False)
+            del self._sizes[oldest]
         return value
 
     def __len__(self) -> int:
@@ -112,7 +132,22 @@ class SegmentCache(Generic[Value]):
     def __getstate__(self) -> dict[str, Any]:
         state = self.__dict__.copy()
         state["_values"] = OrderedDict()
+        state["_sizes"] = {}
         return state
+
+
+def value_nbytes(value: Any) -> int:
+    """Bytes of the numpy arrays and torch tensors in ``value`` (nested dicts, lists and
+    tuples followed; anything else counts 0)."""
+    if isinstance(value, np.ndarray):
+        return int(value.nbytes)
+    if hasattr(value, "element_size") and hasattr(value, "numel"):  # a torch tensor
+        return int(value.element_size() * value.numel())
+    if isinstance(value, dict):
+        return sum(value_nbytes(item) for item in value.values())
+    if isinstance(value, (list, tuple)):
+        return sum(value_nbytes(item) for item in value)
+    return 0
 
 
 __all__ = [
@@ -123,4 +158,5 @@ __all__ = [
     "read_arrays",
     "seeded_subset",
     "split_segments",
+    "value_nbytes",
 ]
