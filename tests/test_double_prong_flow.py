@@ -359,6 +359,7 @@ def test_cached_windows_are_the_uncached_items_with_crops_and_a_byte_limit(tmp_p
         whole = cached.item(0, crop=False)
         assert torch.equal(whole["fixed_masses"], plain.item(0, crop=False)["fixed_masses"])
     assert len(cached._fixed_cache) == len(plain) and not limited._fixed_cache
+    assert limited._segments.max_bytes == 1 and plain._segments.max_bytes is None
     assert cached._fixed_cache[0]["mask"].dtype == torch.bool
     whole["fixed_masses"].add_(1.0)  # a caller's in-place change does not reach the cache
     assert torch.equal(
@@ -611,3 +612,7 @@ def test_a_repeated_window_is_tracked_once_and_a_changed_one_again(monkeypatch):
     torch.testing.assert_close(prior[0], first[0][0], rtol=0, atol=0)
     assert not torch.equal(objects[1], first[1][1])
     np.testing.assert_allclose(prior[1, 1][moved[1, 4, 0] > 0.5].numpy(), -2.0, atol=1e-5)
+    prior.add_(1.0)  # a caller's change to its batch does not reach the remembered window
+    remembered = list(motion_prior._track_memo.values())
+    assert remembered and all(not a.flags.writeable for pair in remembered for a in pair)
+    torch.testing.assert_close(tracker_prior_and_objects(*args)[0], first[0], rtol=0, atol=0)

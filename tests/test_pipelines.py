@@ -2,7 +2,7 @@
 
 The commands run through a warm interpreter (:mod:`warm_python`): a process of their own with
 their own command line, exit status and output, with the imports done once for the module;
-a missing input runs a cold ``python`` of its own, from the start.
+the missing-input test runs a cold ``python`` of its own, from the start.
 """
 
 from __future__ import annotations

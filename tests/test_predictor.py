@@ -354,8 +354,11 @@ def test_bf16_falls_back_to_fp32_on_a_cpu_without_it(monkeypatch):
     assert precision.resolve_precision("bf16-mixed") == "32-true"
     assert precision.resolve_precision("bf16-mixed", accelerator="gpu") == "bf16-mixed"
     assert precision.resolve_precision("32-true") == "32-true"
+    assert precision.resolve_precision("16-mixed") == "32-true", "float16 on a CPU is bf16"
+    assert precision.resolve_precision("16-mixed", accelerator="gpu") == "16-mixed"
     monkeypatch.setattr(precision, "cpu_supports_bf16", lambda: True)
     assert precision.resolve_precision("bf16-mixed") == "bf16-mixed"
+    assert precision.resolve_precision("16-mixed") == "bf16-mixed"
 
 
 def test_bf16_mixed_training_learns_like_fp32(store):

@@ -24,11 +24,14 @@ import importlib
 import json
 import os
 import runpy
+import select
 import shlex
+import signal
 import socket
 import struct
 import subprocess
 import sys
+import threading
 import traceback
 
 # What the stages import: torch, Lightning, MLflow, Hydra and every stage module.
@@ -93,6 +96,7 @@ def _child(request: dict, fds: list[int]) -> None:
         except BaseException:
             traceback.print_exc()
             code = 1
+        threading._shutdown()  # as the interpreter does: join non-daemon threads first
         atexit._run_exitfuncs()
     finally:
         for stream in (sys.stdout, sys.stderr):
@@ -103,8 +107,36 @@ def _child(request: dict, fds: list[int]) -> None:
         os._exit(code)
 
 
+_running: list[int] = []  # the command's pid while one runs
+
+
+def _kill_running(*_) -> None:
+    """Kill the running command's process group (SIGTERM to the server, then exit)."""
+    for pid in _running:
+        try:
+            os.killpg(pid, signal.SIGKILL)
+        except OSError:
+            pass
+    os._exit(0)
+
+
+def _wait_for(pid: int, conn: socket.socket) -> int:
+    """The command's exit status; if the caller hangs up first (killed, timed out), the
+    command's process group is killed and -SIGKILL returned."""
+    while True:
+        done, status = os.waitpid(pid, os.WNOHANG)
+        if done:
+            return os.waitstatus_to_exitcode(status)
+        readable, _, _ = select.select([conn], [], [], 0.2)
+        if readable and not conn.recv(1, socket.MSG_PEEK):  # end of stream: a hang-up
+            os.killpg(pid, signal.SIGKILL)
+            os.waitpid(pid, 0)
+            return -signal.SIGKILL
+
+
 def serve(sock_path: str, modules: list[str]) -> None:
     """Import ``modules``, then run each request that arrives on ``sock_path``, one at a time."""
+    signal.signal(signal.SIGTERM, _kill_running)
     for name in modules:
         importlib.import_module(name)
     listener = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
@@ -119,14 +151,20 @@ def serve(sock_path: str, modules: list[str]) -> None:
             request = json.loads(_recv_exact(conn, size))
             pid = os.fork()
             if pid == 0:
+                signal.signal(signal.SIGTERM, signal.SIG_DFL)
+                os.setsid()  # a process group of its own, killed whole with the caller
                 listener.close()
                 conn.close()
                 _child(request, fds)
+            _running[:] = [pid]
             for fd in fds:
                 os.close(fd)
-            _, status = os.waitpid(pid, 0)
-            code = os.waitstatus_to_exitcode(status)
-            conn.sendall(struct.pack("!i", code if code >= 0 else 128 - code))
+            code = _wait_for(pid, conn)
+            _running.clear()
+            try:
+                conn.sendall(struct.pack("!i", code if code >= 0 else 128 - code))
+            except OSError:
+                pass  # the caller is gone
 
 
 def client(sock_path: str, argv: list[str]) -> int:
@@ -180,8 +218,12 @@ class WarmPython:
         return subprocess.run([os.path.join(self.bin, "python"), *argv], **kwargs)
 
     def close(self) -> None:
-        self._server.kill()
-        self._server.wait()
+        self._server.terminate()  # the server kills a command still running, then exits
+        try:
+            self._server.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            self._server.kill()
+            self._server.wait()
         self._server.stdout.close()
         if os.path.exists(self.socket):
             os.unlink(self.socket)

@@ -320,13 +320,15 @@ def demo_settings(family: str, config: Path | str) -> tuple[dict, dict]:
 
 def module_overrides(training: dict, mode: int) -> dict:
     """The :func:`train_on_synthetic` keyword arguments of a family's ``training`` keys
-    (:func:`demo_settings`) for ``mode``: its loss weights, ``precision`` and the mode's
-    ``lr``; the data keys (crops, window counts) do not apply to synthetic scenes."""
+    (:func:`demo_settings`) for ``mode``: its loss weights (the mode's ``full_weight`` where
+    it sets one), ``precision`` and the mode's ``lr``; the data keys (crops, window counts) do not apply to synthetic scenes."""
     keys = ("full_weight", "dynamic_weight", "prediction_error", "occupied_weight", "precision")
     out = {key: training[key] for key in keys if key in training}
-    lr = (training.get(f"mode{mode}") or {}).get("lr")
-    if lr is not None:
-        out["lr"] = float(lr)
+    settings = training.get(f"mode{mode}") or {}
+    if settings.get("lr") is not None:
+        out["lr"] = float(settings["lr"])
+    if settings.get("full_weight") is not None:  # the mode's own weight replaces the section's
+        out["full_weight"] = float(settings["full_weight"])
     return out
 
 

@@ -45,14 +45,18 @@ def cpu_supports_bf16() -> bool:
 
 
 def resolve_precision(precision: str, accelerator: str = "cpu") -> str:
-    """The precision to run: ``precision``, except a bf16 one on a CPU without native bf16,
-    which becomes ``"32-true"`` (logged)."""
+    """The precision to run: ``precision``, except on a CPU a float16 one, which becomes
+    ``"bf16-mixed"`` (as Lightning would run it), and a bf16 one without native bf16, which
+    becomes ``"32-true"`` (both logged)."""
     precision = str(precision)
     on_cpu = accelerator == "cpu"
     if accelerator == "auto":
         import torch
 
         on_cpu = not torch.cuda.is_available()
+    if on_cpu and precision.startswith("16"):  # Lightning would run it as bf16 on a CPU
+        log.warning("precision %s on a CPU: %s instead", precision, "bf16-mixed")
+        precision = "bf16-mixed"
     if on_cpu and precision.startswith("bf16") and not cpu_supports_bf16():
         log.warning(
             "trainer.precision=%s: this CPU has no native bf16; training in 32-true", precision

@@ -30,7 +30,7 @@ from dynocc import io
 from dynocc.config import validate_config
 from dynocc.lit.artifacts import update_hyperparameters
 from dynocc.lit.checkpoints import module_from_checkpoint, read_checkpoint
-from dynocc.lit.precision import resolve_precision
+from dynocc.lit.precision import EVALUATION_PRECISION, resolve_precision
 from dynocc.lit.resume import check_resumable, resume_callbacks
 from dynocc.lit.segmenter import SegmenterModule, calibrate_threshold
 from dynocc.lit.segmenter_data import SegmenterDataModule
@@ -173,13 +173,26 @@ def run(
         )
         best_path = Path(best.best_model_path or resume)
         module = module_from_checkpoint(SegmenterModule, best_path)
-        argmax_metrics = _test(trainer, module, datamodule)
+        # tested and calibrated in the precision generate_masks infers in
+        evaluator = (
+            trainer
+            if trainer.precision == EVALUATION_PRECISION
+            else make_trainer(
+                cfg,
+                1,
+                trainer.logger,
+                [],
+                enable_progress_bar=False,
+                precision=EVALUATION_PRECISION,
+            )
+        )
+        argmax_metrics = _test(evaluator, module, datamodule)
         threshold, val_iou = 0.5, None
         if seg.calibrate_threshold:
-            threshold, val_iou = calibrate_threshold(trainer, module, datamodule.val_dataloader())
+            threshold, val_iou = calibrate_threshold(evaluator, module, datamodule.val_dataloader())
             log.info("decision threshold %.3f (validation dynamic IoU %.4f)", threshold, val_iou)
         module.hparams.decision_threshold = threshold
-        metrics = _test(trainer, module, datamodule) if threshold != 0.5 else argmax_metrics
+        metrics = _test(evaluator, module, datamodule) if threshold != 0.5 else argmax_metrics
         # recorded in the checkpoint, so generate_masks applies the same threshold
         update_hyperparameters(best_path, decision_threshold=float(threshold))
         baseline = (
