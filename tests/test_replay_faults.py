@@ -367,18 +367,28 @@ def python(tmp_path_factory):
 
 
 @pytest.mark.parametrize(
-    "override, status, line",
+    "override, status, line, cold",
     [
-        ("stream.gif=plain/replay.gif", 5, "dynocc: output error: stream.gif: cannot write "),
-        ("stream.viewer=true", 2, "dynocc: configuration error: stream.viewer=true needs a"),
+        (
+            "stream.gif=plain/replay.gif",
+            5,
+            "dynocc: output error: stream.gif: cannot write ",
+            False,
+        ),
+        ("stream.viewer=true", 2, "dynocc: configuration error: stream.viewer=true needs a", False),
+        # a cold interpreter too: what it prints while importing reaches stderr as well
+        ("stream.gif=plain/replay.gif", 5, "dynocc: output error: stream.gif: cannot write ", True),
     ],
 )
 def test_the_command_line_refuses_in_one_line_with_its_exit_status(
-    python, tmp_path, override, status, line
+    python, tmp_path, override, status, line, cold
 ):
     """``python pipelines/stream.py`` on a headless machine (no DISPLAY) with a GIF path
     through a file, or a live viewer: the status and one line on stderr, before the models
     load (``stream.models_dir`` does not exist: loading them would fail otherwise)."""
+    import subprocess
+    import sys
+
     if override.startswith("stream.viewer"):
         pytest.importorskip("rerun", reason="the viewer extra (rerun-sdk) is not installed")
     (tmp_path / "plain").write_text("a file")
@@ -390,9 +400,8 @@ def test_the_command_line_refuses_in_one_line_with_its_exit_status(
         f"stream.models_dir={tmp_path / 'no-models'}",
         override,
     ]
-    done = python.run(
-        command, cwd=tmp_path, env=environ, capture_output=True, text=True, timeout=120
-    )
+    run = (lambda argv, **kw: subprocess.run([sys.executable, *argv], **kw)) if cold else python.run
+    done = run(command, cwd=tmp_path, env=environ, capture_output=True, text=True, timeout=120)
     assert done.returncode == status, done.stderr
     assert done.stderr.strip().splitlines() == [done.stderr.strip()]  # one line
     assert done.stderr.startswith(line)
