@@ -254,6 +254,7 @@ predictor:
       - 4
       refine_channels: 8
       rigid_objects: true
+      mask_growth_cells: 2
   training:
     double_prong:
       precision: bf16-mixed

@@ -616,3 +616,60 @@ def test_a_repeated_window_is_tracked_once_and_a_changed_one_again(monkeypatch):
     remembered = list(motion_prior._track_memo.values())
     assert remembered and all(not a.flags.writeable for pair in remembered for a in pair)
     torch.testing.assert_close(tracker_prior_and_objects(*args)[0], first[0], rtol=0, atol=0)
+
+
+def test_grow_mask_follows_occupied_cells_only_and_stops_after_its_cells():
+    from dynocc.models.double_prong_flow import grow_mask
+
+    occupied = torch.zeros(1, 1, 7, 12)
+    occupied[0, 0, 3, 0:6] = 1.0  # a bar of six cells ...
+    occupied[0, 0, 3, 7:12] = 1.0  # ... a free cell, then another bar
+    occupied[0, 0, 0, 0:3] = 1.0  # occupied, but only diagonal-free-diagonal from the bar
+    mask = torch.zeros_like(occupied)
+    mask[0, 0, 3, 0] = 1.0
+    assert grow_mask(mask, occupied, 0) is mask
+    for cells in (1, 2, 4):
+        grown = grow_mask(mask, occupied, cells)[0, 0]
+        expected = torch.zeros(7, 12)
+        expected[3, : min(cells, 5) + 1] = 1.0  # along the bar, one cell per step
+        torch.testing.assert_close(grown, expected)
+    # never across the free gap (column 6), never onto the row-0 cells two rows away
+    grown = grow_mask(mask, occupied, 20)[0, 0]
+    assert grown[3, :6].eq(1).all() and grown[3, 6:].eq(0).all() and grown[0].eq(0).all()
+    # a soft mask: grown cells take the neighbour's value and no cell falls
+    soft = mask * 0.7
+    soft[0, 0, 3, 4] = 0.9
+    grown = grow_mask(soft, occupied, 1)[0, 0]
+    assert torch.all(grown >= soft[0, 0])
+    torch.testing.assert_close(grown[3, :6], torch.tensor([0.7, 0.7, 0.0, 0.9, 0.9, 0.9]))
+    with pytest.raises(ValueError, match="cells must be >= 0"):
+        grow_mask(mask, occupied, -1)
+
+
+def test_the_family_moves_a_partly_masked_box_whole_with_a_grown_mask():
+    """Half of a moving box is masked: with growth the whole box is in the dynamic layer
+    (and so moves), without it only the masked half does."""
+    batch = _moving_box_batch(speed=2)
+    batch["mask"][:, :, :, :, :] = 0.0
+    for t in range(8):  # only the box's first two columns of every frame are marked
+        batch["mask"][:, t, 0, 10:14, 2 + 2 * t : 4 + 2 * t] = 1.0
+    layers = {}
+    for growth in (0, 3):
+        module = PredictorModule(
+            "double_prong_flow",
+            {**SMALL, "mask_growth_cells": growth},
+            observed=5,
+            ego_motion="compensated",
+            mask_source="gt",
+        ).eval()
+        with torch.no_grad():
+            out = module.family.prongs(module, batch, steps=2)
+        layers[growth] = out["layer"][:, 0]
+    box = batch["true_mask"][:, 4, 0] > 0.5
+    assert (layers[0][box] > 0).float().mean() == pytest.approx(0.4)  # 2 of 5 columns
+    assert (layers[3][box] > 0).all()
+    assert (layers[3][~box] == 0).all()  # free ground around the box never joins
+    with pytest.raises(ValueError, match="mask_growth_cells"):
+        PredictorModule(
+            "double_prong_flow", {**SMALL, "mask_growth_cells": -1}, ego_motion="compensated"
+        )

@@ -135,6 +135,29 @@ def object_mean(velocity: torch.Tensor, objects: torch.Tensor) -> torch.Tensor:
     return torch.where(objects[:, None] > 0, means, velocity)
 
 
+def grow_mask(mask: torch.Tensor, occupied: torch.Tensor, cells: int) -> torch.Tensor:
+    """``mask (..., H, W)`` (0 / 1 or soft) grown ``cells`` times by one cell (8-neighbour
+    max) through ``occupied (..., H, W)`` cells only, a geodesic dilation: an object the
+    segmenter marked in part becomes dynamic up to ``cells`` cells further along its own
+    occupied cells, never across a free gap. ``cells`` 0 returns ``mask``; grown cells take
+    the neighbour's value, so the result is never below ``mask``. Not differentiated."""
+    if cells < 0:
+        raise ValueError(f"cells must be >= 0, got {cells}")
+    if cells == 0:
+        return mask
+    if mask.shape != occupied.shape:
+        raise ValueError(
+            f"mask and occupied must have one shape, got {tuple(mask.shape)} and "
+            f"{tuple(occupied.shape)}"
+        )
+    shape = mask.shape
+    grown = mask.detach().float().reshape(-1, 1, *shape[-2:])
+    inside = occupied.detach().float().reshape(-1, 1, *shape[-2:])
+    for _ in range(int(cells)):
+        grown = torch.maximum(grown, F.max_pool2d(grown, 3, stride=1, padding=1) * inside)
+    return grown.reshape(shape).to(mask.dtype)
+
+
 def _conv(in_channels: int, out_channels: int, stride: int = 1, dilation: int = 1) -> nn.Module:
     return nn.Sequential(
         nn.Conv2d(in_channels, out_channels, 3, stride, padding=dilation, dilation=dilation),
@@ -167,6 +190,9 @@ class DoubleProngFlow(nn.Module):
         rigid_objects: every tracked object (``objects`` of :meth:`motion`) moves with one
             velocity, the mean of ``g P + head`` over its cells (:func:`object_mean`);
             other cells keep their own.
+        mask_growth_cells: the dynamic mask the family splits the frames with is grown this
+            many cells through each frame's occupied cells (:func:`grow_mask`; 0: the mask
+            as given), so that an object the segmenter marked in part moves whole.
 
     The receptive field of the velocity at 1/8 with dilations (2, 4) spans well over the 12
     cells a 10 m/s car covers across 5 observed frames at 1/3 m: the reach per step is not
@@ -180,6 +206,7 @@ class DoubleProngFlow(nn.Module):
         dilations: Sequence[int] = (2, 4),
         refine_channels: int = 8,
         rigid_objects: bool = False,
+        mask_growth_cells: int = 0,
     ):
         super().__init__()
         if observed < 2:
@@ -187,6 +214,9 @@ class DoubleProngFlow(nn.Module):
         full, half, quarter, eighth = (int(c) for c in channels)
         self.observed = int(observed)
         self.rigid_objects = bool(rigid_objects)
+        if int(mask_growth_cells) < 0:
+            raise ValueError(f"mask_growth_cells must be >= 0, got {mask_growth_cells}")
+        self.mask_growth_cells = int(mask_growth_cells)
         self.stem = _conv(4 * self.observed + 1, full)
         self.down = nn.Sequential(
             _conv(full, half, stride=2), _conv(half, quarter, stride=2), _conv(quarter, eighth, 2)
@@ -302,6 +332,7 @@ __all__ = [
     "ARRIVED_FROM",
     "DoubleProngFlow",
     "carried_velocity",
+    "grow_mask",
     "object_mean",
     "splat_forward",
     "velocity_to_shift",

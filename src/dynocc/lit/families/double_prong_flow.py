@@ -48,7 +48,7 @@ from dynocc.lit.families._base import Batch, LossParts, PredictorFamily, loss_ce
 from dynocc.metrics.occupancy import OCCUPIED_FROM, occupancy_probability
 from dynocc.models import build
 from dynocc.models.double_prong import dempster_fuse, valid_masses
-from dynocc.models.double_prong_flow import carried_velocity
+from dynocc.models.double_prong_flow import carried_velocity, grow_mask
 from dynocc.motion_prior import tracker_prior_and_objects
 from dynocc.registry import register
 
@@ -110,14 +110,19 @@ class DoubleProngFlowFamily(PredictorFamily):
             "predictor_network", self.network, observed=int(self.hparams.observed), **kwargs
         )
 
-    def dynamic_mask(self, batch: Batch) -> torch.Tensor:
-        """``(B, T, 1, H, W)``: the batch's mask, or its occupied cells under ``none``; never
-        the ego's own footprint (``batch["footprint"]`` where the batch has it: those cells
-        are the learned footprint's, and the output warp moves the ego)."""
+    def dynamic_mask(self, batch: Batch, network=None) -> torch.Tensor:
+        """``(B, T, 1, H, W)``: the batch's mask, grown through occupied cells by the
+        ``network``'s ``mask_growth_cells`` (:func:`dynocc.models.double_prong_flow.grow_mask`),
+        or its occupied cells under ``none``; never the ego's own footprint
+        (``batch["footprint"]`` where the batch has it: those cells are the learned
+        footprint's, and the output warp moves the ego)."""
         if self.hparams.get("mask_source") == "none":
             mask = occupied_cells(batch["masses"])
         else:
             mask = batch["mask"].to(batch["masses"].dtype)
+            growth = int(getattr(network, "mask_growth_cells", 0))
+            if growth:
+                mask = grow_mask(mask, occupied_cells(batch["masses"]), growth)
         if batch.get("footprint") is not None:
             mask = mask * (~batch["footprint"]).to(mask.dtype)
         return mask
@@ -137,7 +142,7 @@ class DoubleProngFlowFamily(PredictorFamily):
         """The network's outputs plus ``static``, ``fused (B, steps, 2, H, W)`` and the
         tracker's velocity ``prior (B, 2, H, W)``."""
         k = int(self.hparams.observed)
-        masses, mask = batch["masses"], self.dynamic_mask(batch)
+        masses, mask = batch["masses"], self.dynamic_mask(batch, module.model)
         prior, objects = self.velocity_prior(batch, mask)
         out = module.model(masses, mask, observed=k, steps=steps, prior=prior, objects=objects)
         arrived = out["moved"][:, :, 0]  # (B, F, H, W)
@@ -190,7 +195,7 @@ class DoubleProngFlowFamily(PredictorFamily):
         weight_occupancy = float(self.hparams.full_weight)
         if weight_occupancy == 0.0 and "flow" in batch:
             # flow only: the velocity is all the loss reads (no move, fusion or occupancy)
-            mask = self.dynamic_mask(batch)
+            mask = self.dynamic_mask(batch, module.model)
             prior, objects = self.velocity_prior(batch, mask)
             _, velocity = module.model.motion(masses, mask, k, prior, objects)
             out = {"velocity": velocity, "mask": mask}
