@@ -624,7 +624,7 @@ def test_grow_mask_follows_occupied_cells_only_and_stops_after_its_cells():
     occupied = torch.zeros(1, 1, 7, 12)
     occupied[0, 0, 3, 0:6] = 1.0  # a bar of six cells ...
     occupied[0, 0, 3, 7:12] = 1.0  # ... a free cell, then another bar
-    occupied[0, 0, 0, 0:3] = 1.0  # occupied, but only diagonal-free-diagonal from the bar
+    occupied[0, 0, 0, 0:3] = 1.0  # occupied, but two free rows away from the bar
     mask = torch.zeros_like(occupied)
     mask[0, 0, 3, 0] = 1.0
     assert grow_mask(mask, occupied, 0) is mask
@@ -633,9 +633,21 @@ def test_grow_mask_follows_occupied_cells_only_and_stops_after_its_cells():
         expected = torch.zeros(7, 12)
         expected[3, : min(cells, 5) + 1] = 1.0  # along the bar, one cell per step
         torch.testing.assert_close(grown, expected)
-    # never across the free gap (column 6), never onto the row-0 cells two rows away
+    # never across the free gap (column 6), never onto the row-0 cells beyond two free rows
     grown = grow_mask(mask, occupied, 20)[0, 0]
     assert grown[3, :6].eq(1).all() and grown[3, 6:].eq(0).all() and grown[0].eq(0).all()
+    # a marked free cell keeps its value but seeds nothing: the bars beside it stay unmarked
+    free_seed = torch.zeros_like(mask)
+    free_seed[0, 0, 3, 6] = 1.0
+    grown = grow_mask(free_seed, occupied, 3)
+    torch.testing.assert_close(grown, free_seed)
+    # 8-neighbour steps: a diagonal chain of occupied cells is followed, one cell a step
+    diagonal = torch.eye(6).view(1, 1, 6, 6)
+    seed = torch.zeros_like(diagonal)
+    seed[0, 0, 0, 0] = 1.0
+    torch.testing.assert_close(
+        grow_mask(seed, diagonal, 2)[0, 0].diagonal(), torch.tensor([1.0, 1, 1, 0, 0, 0])
+    )
     # a soft mask: grown cells take the neighbour's value and no cell falls
     soft = mask * 0.7
     soft[0, 0, 3, 4] = 0.9
@@ -646,14 +658,25 @@ def test_grow_mask_follows_occupied_cells_only_and_stops_after_its_cells():
         grow_mask(mask, occupied, -1)
 
 
-def test_the_family_moves_a_partly_masked_box_whole_with_a_grown_mask():
-    """Half of a moving box is masked: with growth the whole box is in the dynamic layer
-    (and so moves), without it only the masked half does."""
+def test_the_family_moves_a_partly_masked_box_whole_with_a_grown_mask(monkeypatch):
+    """Part of a moving box is masked: with growth the whole box is in the dynamic layer
+    (and so moves), without it only the masked part does; the flow-only loss weights the
+    same grown layer."""
+    import dynocc.lit.families.double_prong_flow as family_module
+
+    weighted = []
+
+    def recording_flow_loss(velocity, flow, labelled, layer_cells, resolution_m):
+        weighted.append(layer_cells[:, 0].clone())
+        return family_module_flow_loss(velocity, flow, labelled, layer_cells, resolution_m)
+
+    family_module_flow_loss = family_module.flow_loss
+    monkeypatch.setattr(family_module, "flow_loss", recording_flow_loss)
     batch = _moving_box_batch(speed=2)
     batch["mask"][:, :, :, :, :] = 0.0
     for t in range(8):  # only the box's first two columns of every frame are marked
         batch["mask"][:, t, 0, 10:14, 2 + 2 * t : 4 + 2 * t] = 1.0
-    layers = {}
+    layers, masks = {}, {}
     for growth in (0, 3):
         module = PredictorModule(
             "double_prong_flow",
@@ -661,14 +684,19 @@ def test_the_family_moves_a_partly_masked_box_whole_with_a_grown_mask():
             observed=5,
             ego_motion="compensated",
             mask_source="gt",
+            full_weight=0.0,
         ).eval()
         with torch.no_grad():
             out = module.family.prongs(module, batch, steps=2)
-        layers[growth] = out["layer"][:, 0]
+            _, parts = module.family.losses(module, batch, None)  # full_weight 0: flow only
+        layers[growth], masks[growth] = out["layer"][:, 0], out["mask"][:, 4, 0]
+        assert "occupancy" not in parts and torch.isfinite(parts["flow"])
+        torch.testing.assert_close(weighted[-1], masks[growth])  # the box is all occupied
     box = batch["true_mask"][:, 4, 0] > 0.5
     assert (layers[0][box] > 0).float().mean() == pytest.approx(0.4)  # 2 of 5 columns
     assert (layers[3][box] > 0).all()
-    assert (layers[3][~box] == 0).all()  # free ground around the box never joins
+    assert (masks[3][box] == 1).all()
+    assert (masks[3][~box] == 0).all()  # the free ground around the box never joins
     with pytest.raises(ValueError, match="mask_growth_cells"):
         PredictorModule(
             "double_prong_flow", {**SMALL, "mask_growth_cells": -1}, ego_motion="compensated"

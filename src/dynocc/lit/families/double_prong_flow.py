@@ -4,7 +4,8 @@ static layer, Dempster's rule fuses them. See ``docs/method.md``, "Double prong 
 explicit motion". Compensated ego motion only (the motion is predicted in the fixed frame).
 
 Prongs, for each future step ``s = 1 .. F`` (fixed frame of the last observed frame k - 1):
-    * dynamic: the network's ``dynamic[s]``, the layer ``D = masses[k-1] * M[k-1]`` moved
+    * dynamic: the network's ``dynamic[s]``, the layer ``D = masses[k-1] * M[k-1]`` (``M``
+      the mask grown through occupied cells, :meth:`DoubleProngFlowFamily.dynamic_mask`) moved
       by ``s v`` and refined;
     * static: ``S' = ResidualMassHead(D, S)`` (the module's head, with its learned footprint;
       once per window) over the static layer ``S = masses[k-1] * (1 - M[k-1])``; then, with
@@ -110,22 +111,24 @@ class DoubleProngFlowFamily(PredictorFamily):
             "predictor_network", self.network, observed=int(self.hparams.observed), **kwargs
         )
 
-    def dynamic_mask(self, batch: Batch, network=None) -> torch.Tensor:
+    def dynamic_mask(self, batch: Batch, network) -> torch.Tensor:
         """``(B, T, 1, H, W)``: the batch's mask, grown through occupied cells by the
         ``network``'s ``mask_growth_cells`` (:func:`dynocc.models.double_prong_flow.grow_mask`),
         or its occupied cells under ``none``; never the ego's own footprint
         (``batch["footprint"]`` where the batch has it: those cells are the learned
-        footprint's, and the output warp moves the ego)."""
-        if self.hparams.get("mask_source") == "none":
-            mask = occupied_cells(batch["masses"])
-        else:
-            mask = batch["mask"].to(batch["masses"].dtype)
-            growth = int(getattr(network, "mask_growth_cells", 0))
-            if growth:
-                mask = grow_mask(mask, occupied_cells(batch["masses"]), growth)
+        footprint's, and the output warp moves the ego), which neither seeds nor relays
+        the growth."""
+        occupied = occupied_cells(batch["masses"])
+        outside_ego = None
         if batch.get("footprint") is not None:
-            mask = mask * (~batch["footprint"]).to(mask.dtype)
-        return mask
+            outside_ego = (~batch["footprint"]).to(occupied.dtype)
+            occupied = occupied * outside_ego
+        if self.hparams.get("mask_source") == "none":
+            return occupied
+        mask = batch["mask"].to(batch["masses"].dtype)
+        if outside_ego is not None:
+            mask = mask * outside_ego
+        return grow_mask(mask, occupied, int(network.mask_growth_cells))
 
     def velocity_prior(self, batch: Batch, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``(prior (B, 2, H, W), objects (B, H, W))``: the object tracker's velocities
