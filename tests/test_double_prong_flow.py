@@ -636,11 +636,13 @@ def test_grow_mask_follows_occupied_cells_only_and_stops_after_its_cells():
     # never across the free gap (column 6), never onto the row-0 cells beyond two free rows
     grown = grow_mask(mask, occupied, 20)[0, 0]
     assert grown[3, :6].eq(1).all() and grown[3, 6:].eq(0).all() and grown[0].eq(0).all()
-    # a marked free cell keeps its value but seeds nothing: the bars beside it stay unmarked
+    # a marked free cell seeds the occupied cells beside it; unmarked free cells stay free
     free_seed = torch.zeros_like(mask)
     free_seed[0, 0, 3, 6] = 1.0
-    grown = grow_mask(free_seed, occupied, 3)
-    torch.testing.assert_close(grown, free_seed)
+    grown = grow_mask(free_seed, occupied, 2)[0, 0]
+    expected = torch.zeros(7, 12)
+    expected[3, 4:9] = 1.0  # two cells along each bar, the seed itself kept
+    torch.testing.assert_close(grown, expected)
     # 8-neighbour steps: a diagonal chain of occupied cells is followed, one cell a step
     diagonal = torch.eye(6).view(1, 1, 6, 6)
     seed = torch.zeros_like(diagonal)

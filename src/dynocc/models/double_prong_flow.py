@@ -137,12 +137,12 @@ def object_mean(velocity: torch.Tensor, objects: torch.Tensor) -> torch.Tensor:
 
 def grow_mask(mask: torch.Tensor, occupied: torch.Tensor, cells: int) -> torch.Tensor:
     """``mask (..., H, W)`` (0 / 1 or soft) grown ``cells`` times by one cell (8-neighbour
-    max) from occupied cells to occupied cells (``occupied (..., H, W)``, 0 / 1), a
-    geodesic dilation: an object the segmenter marked in part becomes dynamic up to
-    ``cells`` cells further along its own occupied cells. A marked cell that is not
-    occupied keeps its value but seeds nothing, so the growth never crosses a free cell.
-    ``cells`` 0 returns ``mask``; grown cells take the neighbour's value, so the result is
-    never below ``mask``. Not differentiated."""
+    max) onto ``occupied (..., H, W)`` (0 / 1) cells only, a geodesic dilation: an object
+    the segmenter marked in part becomes dynamic up to ``cells`` cells further along its
+    own occupied cells. Every marked cell seeds, occupied or not (the segmenter also marks
+    an object's partly occupied edge cells), but no unmarked free cell is ever marked, so
+    the growth never crosses one. ``cells`` 0 returns ``mask``; grown cells take the
+    neighbour's value, so the result is never below ``mask``. Not differentiated."""
     if cells < 0:
         raise ValueError(f"cells must be >= 0, got {cells}")
     if cells == 0:
@@ -156,8 +156,7 @@ def grow_mask(mask: torch.Tensor, occupied: torch.Tensor, cells: int) -> torch.T
     grown = mask.detach().float().reshape(-1, 1, *shape[-2:])
     inside = occupied.detach().float().reshape(-1, 1, *shape[-2:])
     for _ in range(int(cells)):
-        reached = F.max_pool2d(grown * inside, 3, stride=1, padding=1) * inside
-        grown = torch.maximum(grown, reached)
+        grown = torch.maximum(grown, F.max_pool2d(grown, 3, stride=1, padding=1) * inside)
     return grown.reshape(shape).to(mask.dtype)
 
 
