@@ -255,6 +255,7 @@ predictor:
       refine_channels: 8
       rigid_objects: true
       mask_growth_cells: 2
+      velocity_prior: registered
   training:
     double_prong:
       precision: bf16-mixed

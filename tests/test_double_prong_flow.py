@@ -184,8 +184,10 @@ def test_a_flow_only_loss_computes_the_velocity_alone_and_gives_the_same_flow_te
         module.model.zero_grad()
         parts["flow"].backward()
         grads[weight] = module.model.stem[0].weight.grad.clone()
-    assert set(losses[0.0]) == {"flow"} and set(losses[0.5]) == {"flow", "occupancy"}
+    assert set(losses[0.0]) == {"flow", "trust"}
+    assert set(losses[0.5]) == {"flow", "trust", "occupancy"}
     assert torch.equal(losses[0.0]["flow"], losses[0.5]["flow"])
+    assert torch.equal(losses[0.0]["trust"], losses[0.5]["trust"])
     assert torch.allclose(grads[0.0], grads[0.5]) and grads[0.0].abs().sum() > 0
 
 

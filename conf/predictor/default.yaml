@@ -38,7 +38,7 @@ networks:                         # each family's network keyword arguments: CPU
   prednet: {stack_sizes: [2, 16, 32]}
   predrnnpp: {num_hidden: [16, 16], filter_size: 5, patch_size: 4}
   mim: {num_hidden: [16, 16, 16], filter_size: 5, patch_size: 4}
-  double_prong_flow: {channels: [16, 24, 32, 32], dilations: [2, 4], refine_channels: 8, rigid_objects: true, mask_growth_cells: 2}   # 49.7 k; each tracked object moves with one velocity; the mask grown 2 cells through occupied cells
+  double_prong_flow: {channels: [16, 24, 32, 32], dilations: [2, 4], refine_channels: 8, rigid_objects: true, mask_growth_cells: 2, velocity_prior: registered}   # 49.7 k; each tracked object moves with one velocity; the mask grown 2 cells through occupied cells; the prior: each track registered on its earlier masks (centroid: its centroid velocity)
 training:                         # per family, the keys above it trains with instead (dynocc.config.sections_models.TRAINING_OVERRIDABLE; precision: trainer.precision); {}: the shared ones
   double_prong: {precision: bf16-mixed}   # the paper families: bf16 trains them ~20 % faster, same test MSE to 3 digits
   prednet: {precision: bf16-mixed}

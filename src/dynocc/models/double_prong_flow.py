@@ -85,6 +85,9 @@ def velocity_to_shift(velocity: torch.Tensor) -> torch.Tensor:
     return -velocity
 
 
+#: The velocity priors the family can feed (see :class:`DoubleProngFlow`'s ``velocity_prior``).
+VELOCITY_PRIORS = ("centroid", "registered")
+
 #: Occupied mass a step's splat must bring into a cell for the cell to carry a velocity.
 ARRIVED_FROM = 1e-6
 
@@ -195,6 +198,11 @@ class DoubleProngFlow(nn.Module):
         mask_growth_cells: the dynamic mask the family splits the frames with is grown this
             many cells through each frame's occupied cells (:func:`grow_mask`; 0: the mask
             as given), so that an object the segmenter marked in part moves whole.
+        velocity_prior: which velocity of each tracked object the family feeds as the prior
+            ``P``: ``centroid``, the tracker's least-squares centroid velocity
+            (:func:`dynocc.motion_prior.tracker_prior_and_objects`), or ``registered``, the
+            velocity that registers the object on its earlier masks
+            (:func:`dynocc.motion_prior.registered_velocity_prior`).
 
     The receptive field of the velocity at 1/8 with dilations (2, 4) spans well over the 12
     cells a 10 m/s car covers across 5 observed frames at 1/3 m: the reach per step is not
@@ -209,6 +217,7 @@ class DoubleProngFlow(nn.Module):
         refine_channels: int = 8,
         rigid_objects: bool = False,
         mask_growth_cells: int = 0,
+        velocity_prior: str = "centroid",
     ):
         super().__init__()
         if observed < 2:
@@ -219,6 +228,11 @@ class DoubleProngFlow(nn.Module):
         if int(mask_growth_cells) < 0:
             raise ValueError(f"mask_growth_cells must be >= 0, got {mask_growth_cells}")
         self.mask_growth_cells = int(mask_growth_cells)
+        if velocity_prior not in VELOCITY_PRIORS:
+            raise ValueError(
+                f"velocity_prior must be one of {VELOCITY_PRIORS}, got {velocity_prior!r}"
+            )
+        self.velocity_prior = str(velocity_prior)
         self.stem = _conv(4 * self.observed + 1, full)
         self.down = nn.Sequential(
             _conv(full, half, stride=2), _conv(half, quarter, stride=2), _conv(quarter, eighth, 2)
@@ -245,6 +259,11 @@ class DoubleProngFlow(nn.Module):
         differences = occupied[:, 1:] - occupied[:, :-1]
         prior = prior.to(masses.dtype)
         return torch.cat([masses.flatten(1, 2), differences, mask.flatten(1, 2), prior], dim=1)
+
+    def trust(self, features: torch.Tensor) -> torch.Tensor:
+        """The per-cell trust ``g (B, 1, H, W)`` float32 in the velocity prior, from the
+        ``features`` of :meth:`motion` (0 for the initial weights)."""
+        return self.prior_gate(features).float()
 
     def motion(
         self,
@@ -274,8 +293,7 @@ class DoubleProngFlow(nn.Module):
         coarse = self.context(self.down(stem))
         coarse = F.interpolate(coarse, size=(height, width), mode="bilinear", align_corners=False)
         features = self.fuse(torch.cat([stem, coarse], dim=1))
-        gate = self.prior_gate(features).float()
-        velocity = gate * prior + self.velocity_head(features).float()
+        velocity = self.trust(features) * prior + self.velocity_head(features).float()
         if self.rigid_objects and objects is not None:
             velocity = object_mean(velocity, objects)
         return features, velocity
@@ -297,6 +315,7 @@ class DoubleProngFlow(nn.Module):
 
         Returns:
             ``velocity (B, 2, H, W)``: float32 ``(v_x, v_y)``, cells per frame.
+            ``trust (B, 1, H, W)``: the gate ``g`` on the prior (:meth:`trust`).
             ``moved (B, F, 2, H, W)``: the dynamic layer splatted ``s`` frames ahead.
             ``dynamic (B, F, 2, H, W)``: ``moved`` through the refinement (valid masses).
             ``layer (B, 2, H, W)``: the dynamic layer ``D`` that was moved.
@@ -324,6 +343,7 @@ class DoubleProngFlow(nn.Module):
         dynamic = torch.stack([m_o, m_f], dim=2)
         return {
             "velocity": velocity,
+            "trust": self.trust(features),
             "moved": moved,
             "dynamic": dynamic,
             "layer": layer,
@@ -332,6 +352,7 @@ class DoubleProngFlow(nn.Module):
 
 __all__ = [
     "ARRIVED_FROM",
+    "VELOCITY_PRIORS",
     "DoubleProngFlow",
     "carried_velocity",
     "grow_mask",

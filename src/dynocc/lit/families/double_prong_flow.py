@@ -33,8 +33,12 @@ Losses (both modes; ``F`` future frames):
     * ``occupancy``: binary cross-entropy of the fused occupancy probability against the
       target's over the first ``h`` future frames (``loss_cells``), moving cells (the
       target's true dynamic mask and the dynamic layer) weighted ``1 + dynamic_weight``.
-    * ``loss = flow + full_weight * occupancy``; with ``full_weight`` 0 (and flow in the
-      batch) only the velocity is computed, not the moved frames. Mode 1: ``h`` grows from 1 to ``F`` over
+    * ``trust``: the squared error of the prior's trust ``g`` against the prior's best scale
+      on each cell (:func:`trust_loss`: 1 where the prior is the true motion), weighted
+      ``TRUST_WEIGHT``: without it the gate, which starts at zero, stays near zero within the
+      demo's budget while the head fits the velocity on its own.
+    * ``loss = flow + TRUST_WEIGHT * trust + full_weight * occupancy``; with ``full_weight``
+      0 (and flow in the batch) only the velocity is computed, not the moved frames. Mode 1: ``h`` grows from 1 to ``F`` over
       the mode's optimiser steps (a curriculum); mode 2: ``h = F``.
 """
 
@@ -50,7 +54,7 @@ from dynocc.metrics.occupancy import OCCUPIED_FROM, occupancy_probability
 from dynocc.models import build
 from dynocc.models.double_prong import dempster_fuse, valid_masses
 from dynocc.models.double_prong_flow import carried_velocity, grow_mask
-from dynocc.motion_prior import tracker_prior_and_objects
+from dynocc.motion_prior import registered_velocity_prior, tracker_prior_and_objects
 from dynocc.registry import register
 
 #: Weight of the flow loss on the dynamic layer's cells whose true flow is zero.
@@ -59,6 +63,10 @@ STILL_WEIGHT = 0.05
 BACKGROUND_WEIGHT = 0.005
 #: True flow (metres per frame) above which a cell counts as moving.
 MOVING_FROM_M = 1e-3
+#: Weight of the trust loss (:func:`trust_loss`) beside the flow loss.
+TRUST_WEIGHT = 1.0
+#: Prior speed (cells per frame) from which a cell's trust is supervised.
+PRIOR_FROM_CELLS = 0.25
 
 
 def occupied_cells(masses: torch.Tensor) -> torch.Tensor:
@@ -87,6 +95,30 @@ def flow_loss(
     weight = torch.where(moving, torch.ones_like(weight), weight) * known
     error = F.smooth_l1_loss(velocity.float(), target, reduction="none", beta=1.0).sum(1, True)
     return (error * weight).sum() / weight.sum().clamp(min=1.0)
+
+
+def trust_loss(
+    trust: torch.Tensor,
+    prior: torch.Tensor,
+    flow: torch.Tensor,
+    labelled: torch.Tensor,
+    resolution_m: float,
+) -> torch.Tensor:
+    """Mean squared error of the trust ``g`` in the prior, ``trust (B, 1, H, W)``, against
+    the best scale of the prior on each cell, ``clamp(<P, t> / |P|^2, 0, 1)`` with ``P =
+    prior (B, 2, H, W)`` and ``t = -flow / resolution_m`` the true velocity (cells per
+    frame; ``flow (B, 2, H, W)`` backward flow in metres, NaN unknown), over the cells of
+    labelled windows (``labelled (B,)``) with a known flow and a prior of at least
+    :data:`PRIOR_FROM_CELLS`: 1 where the prior is the motion, 0 where the cell is still.
+    Zero (with a graph) where no cell counts."""
+    known = torch.isfinite(flow).all(dim=1, keepdim=True) & labelled.view(-1, 1, 1, 1)
+    target = -torch.where(known, flow, torch.zeros((), dtype=flow.dtype)) / float(resolution_m)
+    prior = prior.float()
+    power = (prior * prior).sum(dim=1, keepdim=True)
+    counted = known & (power >= PRIOR_FROM_CELLS**2)
+    best = ((prior * target.float()).sum(dim=1, keepdim=True) / power.clamp(min=1e-12)).clamp(0, 1)
+    error = (trust.float() - best) ** 2 * counted
+    return error.sum() / counted.sum().clamp(min=1)
 
 
 @register("family", "double_prong_flow")
@@ -130,23 +162,31 @@ class DoubleProngFlowFamily(PredictorFamily):
             mask = mask * outside_ego
         return grow_mask(mask, occupied, int(network.mask_growth_cells))
 
-    def velocity_prior(self, batch: Batch, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """``(prior (B, 2, H, W), objects (B, H, W))``: the object tracker's velocities
-        (cells per frame) on the last observed cells of ``mask`` and each cell's track
-        number (0: none) (:func:`dynocc.motion_prior.tracker_prior_and_objects`).
-        The network batch's frames are all in the last observed frame's vehicle frame, so
-        that frame's pose stands for every frame's."""
+    def velocity_prior(
+        self, batch: Batch, mask: torch.Tensor, network
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(prior (B, 2, H, W), objects (B, H, W))``: each cell's track number (0: none)
+        from the object tracker on the observed cells of ``mask``
+        (:func:`dynocc.motion_prior.tracker_prior_and_objects`) and, on the last observed
+        cells, the velocity (cells per frame) the ``network``'s ``velocity_prior`` names:
+        the tracks' centroid velocities (0 off the tracks) or the registered velocities
+        (:func:`dynocc.motion_prior.registered_velocity_prior`, on every cell of the dynamic
+        layer). The network batch's frames are all in the last observed frame's vehicle
+        frame, so that frame's pose stands for every frame's."""
         k = int(self.hparams.observed)
         poses = batch["poses"][:, k - 1 : k].expand(-1, k, -1, -1)
         resolution = float(self.hparams.resolution_m)
-        return tracker_prior_and_objects(batch["masses"], mask, poses, k, resolution)
+        prior, objects = tracker_prior_and_objects(batch["masses"], mask, poses, k, resolution)
+        if network.velocity_prior == "registered":
+            prior = registered_velocity_prior(batch["masses"], mask, objects, k)
+        return prior, objects
 
     def prongs(self, module, batch: Batch, steps: int) -> dict[str, torch.Tensor]:
         """The network's outputs plus ``static``, ``fused (B, steps, 2, H, W)`` and the
         tracker's velocity ``prior (B, 2, H, W)``."""
         k = int(self.hparams.observed)
         masses, mask = batch["masses"], self.dynamic_mask(batch, module.model)
-        prior, objects = self.velocity_prior(batch, mask)
+        prior, objects = self.velocity_prior(batch, mask, module.model)
         out = module.model(masses, mask, observed=k, steps=steps, prior=prior, objects=objects)
         arrived = out["moved"][:, :, 0]  # (B, F, H, W)
         left = (out["layer"][:, None, 0] - arrived).clamp(min=0.0)
@@ -199,9 +239,10 @@ class DoubleProngFlowFamily(PredictorFamily):
         if weight_occupancy == 0.0 and "flow" in batch:
             # flow only: the velocity is all the loss reads (no move, fusion or occupancy)
             mask = self.dynamic_mask(batch, module.model)
-            prior, objects = self.velocity_prior(batch, mask)
-            _, velocity = module.model.motion(masses, mask, k, prior, objects)
-            out = {"velocity": velocity, "mask": mask}
+            prior, objects = self.velocity_prior(batch, mask, module.model)
+            features, velocity = module.model.motion(masses, mask, k, prior, objects)
+            out = {"velocity": velocity, "mask": mask, "prior": prior}
+            out["trust"] = module.model.trust(features)
         else:
             out = self.prongs(module, batch, steps)
         parts: LossParts = {}
@@ -210,15 +251,17 @@ class DoubleProngFlowFamily(PredictorFamily):
             if labelled is None:
                 labelled = torch.ones(masses.shape[0], dtype=torch.bool, device=masses.device)
             layer_cells = out["mask"][:, k - 1] * occupied_cells(masses[:, k - 1])
+            flow = batch["flow"][:, k - 1].to(masses.device)
+            resolution = float(self.hparams.resolution_m)
             parts["flow"] = flow_loss(
-                out["velocity"],
-                batch["flow"][:, k - 1].to(masses.device),
-                labelled.bool(),
-                layer_cells,
-                float(self.hparams.resolution_m),
+                out["velocity"], flow, labelled.bool(), layer_cells, resolution
             )
+            parts["trust"] = trust_loss(
+                out["trust"], out["prior"], flow, labelled.bool(), resolution
+            )
+        motion = parts["flow"] + TRUST_WEIGHT * parts["trust"] if "flow" in parts else 0.0
         if "fused" not in out:
-            return parts["flow"], parts
+            return motion, parts
         target = occupancy_probability(masses[:, k : k + steps]).float().clamp(0.0, 1.0)
         predicted = occupancy_probability(out["fused"]).float().clamp(1e-4, 1.0 - 1e-4)
         moving = batch["true_mask"][:, k : k + steps, 0].float()
@@ -230,7 +273,7 @@ class DoubleProngFlowFamily(PredictorFamily):
         # written out: autocast refuses F.binary_cross_entropy on some devices
         bce = -(target * predicted.log() + (1.0 - target) * (1.0 - predicted).log())
         parts["occupancy"] = (bce * weight).sum() / weight.sum().clamp(min=1.0)
-        loss = parts.get("flow", 0.0) + weight_occupancy * parts["occupancy"]
+        loss = motion + weight_occupancy * parts["occupancy"]
         return loss, parts
 
     def mode1_loss(self, module, batch: Batch) -> tuple[torch.Tensor, LossParts]:
@@ -247,4 +290,4 @@ class DoubleProngFlowFamily(PredictorFamily):
         return {"horizon": float(self.horizon(module, future))}
 
 
-__all__ = ["DoubleProngFlowFamily", "flow_loss", "occupied_cells"]
+__all__ = ["DoubleProngFlowFamily", "flow_loss", "occupied_cells", "trust_loss"]
