@@ -3,10 +3,13 @@ known answers on moving boxes, the aperture problem it solves, and the family's 
 
 from __future__ import annotations
 
+from collections import OrderedDict
+
 import numpy as np
 import pytest
 import torch
 
+from dynocc import motion_prior
 from dynocc.lit.predictor import PredictorModule
 from dynocc.motion_prior import (
     registered_velocity,
@@ -25,7 +28,7 @@ def _box_frames(v_x: float, v_y: float, frames: int = 5, size: int = 64, shape=(
     occupied = torch.zeros(frames, size, size)
     for t in range(frames):
         back = frames - 1 - t  # frames before the last
-        row, col = 25 + round(back * v_x), 30 + round(back * v_y)
+        row, col = 25 + int(back * v_x), 30 + int(back * v_y)  # whole cells: integer v
         occupied[t, row : row + shape[0], col : col + shape[1]] = 0.9
     return occupied
 
@@ -39,7 +42,9 @@ def test_the_candidates_are_the_square_lattice_with_the_still_velocity():
         registration_candidates(0.0, 0.5)
 
 
-@pytest.mark.parametrize("v_x, v_y", [(3.0, -1.0), (-2.0, 0.0), (0.5, 2.5), (0.0, 0.0)])
+@pytest.mark.parametrize(
+    "v_x, v_y", [(3.0, -1.0), (-2.0, 0.0), (1.0, 2.0), (-4.0, 4.0), (0.0, 0.0)]
+)
 def test_a_moving_box_registers_at_its_own_velocity_on_every_cell(v_x, v_y):
     occupied = _box_frames(v_x, v_y)
     box = occupied[-1] > 0
@@ -68,6 +73,15 @@ def test_a_single_cell_object_registers_without_an_object_number():
     velocity = registered_velocity(occupied)
     cell = occupied[-1] > 0
     np.testing.assert_allclose(velocity[:, cell].squeeze().numpy(), [1.0, -1.0])
+
+
+def test_every_cell_of_an_object_gets_its_velocity_even_one_without_occupied_mass():
+    occupied = _box_frames(3.0, -1.0)
+    objects = (occupied[-1] > 0).long()
+    objects[24, 30:35] = 1  # a marked row in front of the box, free in every frame
+    velocity = registered_velocity(occupied, objects)
+    np.testing.assert_allclose(velocity[:, objects == 1].T.numpy(), [[3.0, -1.0]] * 70)
+    assert (velocity[:, objects == 0] == 0).all()
 
 
 def test_two_objects_each_get_their_own_velocity():
@@ -164,12 +178,25 @@ def test_the_trust_target_is_the_best_scale_of_the_prior_on_each_counted_cell():
     assert float(loss.detach()) == 0.0 and loss.requires_grad
 
 
-def test_a_repeated_window_reads_the_remembered_registration_and_a_caller_cannot_change_it():
+def test_a_repeated_window_reads_the_remembered_registration_and_a_caller_cannot_change_it(
+    monkeypatch,
+):
     batch = _moving_box_batch()
     _, objects = tracker_prior_and_objects(batch["masses"], batch["mask"], batch["poses"], 5, RES)
+    calls = []
+    original = motion_prior.registered_velocity
+
+    def counted(*args, **kwargs):
+        calls.append(1)
+        return original(*args, **kwargs)
+
+    monkeypatch.setattr(motion_prior, "registered_velocity", counted)
+    monkeypatch.setattr(motion_prior, "_registration_memo", OrderedDict())
     first = registered_velocity_prior(batch["masses"], batch["mask"], objects, 5)
+    assert len(calls) == 1  # the batch's two windows are equal: the second is a memo hit
     first.fill_(7.0)  # the caller's copy
     again = registered_velocity_prior(batch["masses"], batch["mask"], objects, 5)
+    assert len(calls) == 1  # both windows read from the memo
     box = batch["mask"][:, 4, 0] > 0.5
     assert (again[:, 1][box] == -2.0).all() and (again[:, :, ~box[0]] == 0).all()
     moved = batch["mask"].roll(1, dims=-1)  # another window: registered afresh

@@ -38,7 +38,7 @@ from dynocc.metrics.occupancy import FRAME_PERIOD_S
 from dynocc.object_tracks import ASSOCIATION_GATE_M, object_tracks_from_masks
 
 #: Windows whose ``(prior, objects)`` are remembered (least recently used dropped first):
-#: about 200 KiB each on a 128 x 128 grid.
+#: about 200 KiB each on a 128 x 128 grid, and as many registered velocities (128 KiB each).
 TRACK_MEMO_WINDOWS = 1024
 _track_memo: OrderedDict[bytes, tuple[np.ndarray, np.ndarray]] = OrderedDict()
 #: The registered velocities of :func:`registered_velocity_prior`, keyed by a digest of the
@@ -120,20 +120,33 @@ def _bilinear_at(image: torch.Tensor, rows: torch.Tensor, cols: torch.Tensor) ->
     return value
 
 
+def _slowest_best(scores: torch.Tensor, candidates: torch.Tensor) -> torch.Tensor:
+    """``(n, 2)``: for each row of ``scores (n, N)`` the candidate of the highest score, the
+    slowest of equal ones (ties judged relative to the row's best, so any mass scale ties
+    alike)."""
+    slowest = candidates.norm(dim=1)[None] * (
+        1e-6 * scores.amax(dim=1, keepdim=True).clamp(min=1e-12)
+    )
+    return candidates[(scores - slowest).argmax(dim=1)]
+
+
 def registered_velocity(
     occupied: torch.Tensor,
     objects: torch.Tensor | None = None,
     candidates: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """One window's registered velocity ``(2, H, W)`` float32, cells per frame ``(v_x, v_y)``
-    (vehicle axes of the last frame), on the cells with ``occupied[-1] > 0``, 0 elsewhere.
+    (vehicle axes of the last frame): on every cell of an object, the object's; on the other
+    cells with ``occupied[-1] > 0``, their own; 0 elsewhere.
 
     Args:
         occupied: ``(k, H, W)`` dynamic occupied mass of the observed frames, all in the last
             frame's vehicle frame (``k >= 2``).
         objects: ``(H, W)`` int, each cell's object number (> 0; 0: none). An object's cells
-            share one velocity, chosen on the sum of their scores; a cell of no object is
-            scored over its 3 x 3 neighbourhood. None: every cell is of no object.
+            share one velocity, chosen on the sum of their cells' scores, and every cell of
+            the object gets it (also a marked cell without occupied mass, which scores 0);
+            a cell of no object is scored over its 3 x 3 neighbourhood (the scores of every
+            scored cell there). None: every cell is of no object.
         candidates: ``(N, 2)`` velocities to try (:func:`registration_candidates` if None).
 
     The score of velocity ``v`` at a cell ``(row, col)`` of the last frame is
@@ -144,9 +157,11 @@ def registered_velocity(
     """
     if occupied.ndim != 3 or occupied.shape[0] < 2:
         raise ValueError(f"occupied must be (k >= 2, H, W), got {tuple(occupied.shape)}")
+    frames, height, width = occupied.shape
+    if objects is not None and tuple(objects.shape) != (height, width):
+        raise ValueError(f"objects must be (H, W) = {(height, width)}, got {tuple(objects.shape)}")
     occupied = occupied.detach().float().cpu()
     candidates = registration_candidates() if candidates is None else candidates.float().cpu()
-    frames, height, width = occupied.shape
     velocity = torch.zeros(2, height, width)
     last = occupied[-1]
     cells = (last > 0).nonzero()
@@ -169,21 +184,13 @@ def registered_velocity(
     for d_row in (0, 1, 2):
         for d_col in (0, 1, 2):
             pooled += padded[index[rows + d_row, cols + d_col]]
+    velocity[:, rows, cols] = _slowest_best(pooled, candidates).T
     if objects is not None:
-        if objects.shape != (height, width):
-            raise ValueError(
-                f"objects must be (H, W) = {(height, width)}, got {tuple(objects.shape)}"
-            )
-        number = objects.detach().cpu().long()[rows, cols]
-        sums = score.new_zeros(int(number.max()) + 1, candidates.shape[0])
-        sums = sums.index_add(0, number, score)
-        pooled = torch.where((number > 0)[:, None], sums[number], pooled)
-    # the slowest of equal scores (relative to the best, so that any mass scale ties alike)
-    slowest = candidates.norm(dim=1)[None] * (
-        1e-6 * pooled.amax(dim=1, keepdim=True).clamp(min=1e-12)
-    )
-    best = candidates[(pooled - slowest).argmax(dim=1)]  # (n, 2)
-    velocity[:, rows, cols] = best.T
+        numbers = objects.detach().cpu().long()
+        sums = score.new_zeros(int(numbers.max()) + 1, candidates.shape[0])
+        sums = sums.index_add(0, numbers[rows, cols], score)  # (objects + 1, N)
+        on_object = numbers > 0
+        velocity[:, on_object] = _slowest_best(sums, candidates)[numbers[on_object]].T
     return velocity
 
 

@@ -11,10 +11,12 @@ zero-initialised refinement adds what a move cannot express (cells that appear o
 The family (:mod:`dynocc.lit.families.double_prong_flow`) makes the static prong and fuses
 the two by Dempster's rule.
 
-A velocity prior ``P (B, 2, H, W)`` (same unit and axes; the object tracker's velocities,
-:func:`dynocc.motion_prior.tracker_velocity_prior`) is two more input channels and enters
-the velocity as ``v = g P + head(features)``, with ``g (B, 1, H, W)`` a per-cell gate (a
-1 x 1 convolution of the features, the trust in the tracker). On the tracker's objects (the
+A velocity prior ``P (B, 2, H, W)`` (same unit and axes; per tracked object its centroid
+velocity, :func:`dynocc.motion_prior.tracker_velocity_prior`, or its registered velocity,
+:func:`dynocc.motion_prior.registered_velocity_prior`: ``velocity_prior``) is two more input
+channels and enters the velocity as ``v = g P + head(features)``, with ``g (B, 1, H, W)`` a
+per-cell gate (a 1 x 1 convolution of the features, the trust in the prior). On the
+tracker's objects (the
 cells each track covers in frame ``k - 1``) the velocity can be averaged over each object so
 that it moves rigidly (``rigid_objects``, :func:`object_mean`), as the tracker's own
 baseline moves it. With the

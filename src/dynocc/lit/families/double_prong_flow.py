@@ -170,8 +170,8 @@ class DoubleProngFlowFamily(PredictorFamily):
         (:func:`dynocc.motion_prior.tracker_prior_and_objects`) and, on the last observed
         cells, the velocity (cells per frame) the ``network``'s ``velocity_prior`` names:
         the tracks' centroid velocities (0 off the tracks) or the registered velocities
-        (:func:`dynocc.motion_prior.registered_velocity_prior`, on every cell of the dynamic
-        layer). The network batch's frames are all in the last observed frame's vehicle
+        (:func:`dynocc.motion_prior.registered_velocity_prior`: each track's on its cells,
+        each other occupied cell's of the dynamic layer on it). The network batch's frames are all in the last observed frame's vehicle
         frame, so that frame's pose stands for every frame's."""
         k = int(self.hparams.observed)
         poses = batch["poses"][:, k - 1 : k].expand(-1, k, -1, -1)
@@ -183,7 +183,7 @@ class DoubleProngFlowFamily(PredictorFamily):
 
     def prongs(self, module, batch: Batch, steps: int) -> dict[str, torch.Tensor]:
         """The network's outputs plus ``static``, ``fused (B, steps, 2, H, W)`` and the
-        tracker's velocity ``prior (B, 2, H, W)``."""
+        velocity ``prior (B, 2, H, W)`` (:meth:`velocity_prior`)."""
         k = int(self.hparams.observed)
         masses, mask = batch["masses"], self.dynamic_mask(batch, module.model)
         prior, objects = self.velocity_prior(batch, mask, module.model)
