@@ -296,6 +296,7 @@ evaluate:
   - constant_velocity_last_frame_border_vacated
   - ego_compensated_last_frame_border_vacated
   - constant_velocity_objects
+  - constant_velocity_objects_registered
   - constant_velocity_objects_labelled
   metrics:
     image_similarity:

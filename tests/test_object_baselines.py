@@ -12,6 +12,8 @@ from dynocc.grids.raytrace import ego_footprint_mask
 from dynocc.object_baselines import (
     constant_velocity_objects,
     constant_velocity_objects_labelled,
+    constant_velocity_objects_registered,
+    registered_tracks,
 )
 from dynocc.object_tracks import object_tracks_from_labels, object_tracks_from_masks
 
@@ -92,6 +94,11 @@ def test_a_blob_moving_a_cell_per_frame_is_forecast_exactly_by_both_baselines():
     forecast, flow = constant_velocity_objects(masses, poses, masks, **_options())
     np.testing.assert_allclose(forecast, expected, atol=1e-6)
     np.testing.assert_allclose(flow, expected_flow, atol=1e-6)
+    registered, registered_flow = constant_velocity_objects_registered(
+        masses, poses, masks, **_options()
+    )
+    np.testing.assert_allclose(registered, expected, atol=1e-6)
+    np.testing.assert_allclose(registered_flow, expected_flow, atol=1e-6)
     # the cells the blob left are free in every future frame
     left = cells[OBSERVED - 1, 0] & ~np.roll(cells[OBSERVED - 1, 0], 1, axis=1)
     assert np.allclose(forecast[:, 0][:, left], 0.0) and np.allclose(forecast[:, 1][:, left], 0.95)
@@ -107,6 +114,30 @@ def test_a_blob_moving_a_cell_per_frame_is_forecast_exactly_by_both_baselines():
     )
     np.testing.assert_allclose(labelled, expected, atol=1e-6)
     np.testing.assert_allclose(labelled_flow, expected_flow, atol=1e-6)
+
+
+def test_the_registered_velocity_is_the_object_s_not_its_growing_mask_s():
+    """A 2 x 4 car driving forward 1 cell per frame under an ego driving forward 1 cell
+    per frame, its mask the rear half in the first frames and the whole car in the last:
+    the mask's centroid runs ahead of the car, the registration does not."""
+    masses = np.repeat(_background()[None], LENGTH, axis=0)
+    masks = np.zeros((LENGTH, *SPEC.shape), bool)
+    poses = np.stack([_pose(RES * t) for t in range(LENGTH)])
+    for t in range(LENGTH):
+        # x over ground: 2 cells per frame (1 of the car's own, 1 of the ego's), so the
+        # car moves 1 cell per frame towards the top of its vehicle grids (row - 1)
+        rows = slice(30 - t, 34 - t)
+        masses[t, 0][rows, 5:7], masses[t, 1][rows, 5:7] = OBJECT
+        rear = slice(32 - t, 34 - t) if t < OBSERVED - 1 else rows
+        masks[t][rear, 5:7] = True
+    seen = masks[:OBSERVED]
+    tracks = object_tracks_from_masks(seen, poses[:OBSERVED], SPEC)
+    (centroid,) = tracks
+    (registered,) = registered_tracks(tracks, masses[:OBSERVED], poses[:OBSERVED], seen, SPEC)
+    true_mps = np.array([2 * ONE_CELL_MPS, 0.0])  # over ground, vehicle axes (x forward)
+    np.testing.assert_allclose(registered.velocity_mps, true_mps, atol=1e-6)
+    assert np.array_equal(registered.cells, centroid.cells)
+    assert np.linalg.norm(centroid.velocity_mps - true_mps) > 0.25 * ONE_CELL_MPS
 
 
 def test_without_moving_objects_both_equal_the_border_vacated_copy_bit_for_bit():

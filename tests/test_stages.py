@@ -378,7 +378,11 @@ MOTION_METRICS = (
     "flow_epe",
 )  # with a value per step ahead; moving_soft_iou_1s has one at 1.0 s only
 MOTION_FIELDS = {f"{m}{se}" for m in (*MOTION_METRICS, "moving_soft_iou_1s") for se in ("", "_se")}
-OBJECT_BASELINES = ("constant_velocity_objects", "constant_velocity_objects_labelled")
+OBJECT_BASELINES = (
+    "constant_velocity_objects",
+    "constant_velocity_objects_registered",
+    "constant_velocity_objects_labelled",
+)
 
 
 def test_evaluate_writes_table_curves_report_and_figures(evaluated, checkout):

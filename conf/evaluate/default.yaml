@@ -3,9 +3,10 @@ models: ${oc.dict.keys:predictors}   # every entry of `predictors`
 # *_border: the last grid's border extends outward; *_border_vacated: also the cells the
 # ego leaves at their training-window mean (the constant a compensated model starts from)
 # constant_velocity_objects: the predicted masks' objects also moved at their velocity;
+# constant_velocity_objects_registered: the same objects at their registered velocity;
 # constant_velocity_objects_labelled: the labelled boxes moved instead (skipped for a store
 # without motion labels)
-baselines: [last_frame, constant_velocity_last_frame, ego_compensated_last_frame, constant_velocity_last_frame_border, ego_compensated_last_frame_border, constant_velocity_last_frame_border_vacated, ego_compensated_last_frame_border_vacated, constant_velocity_objects, constant_velocity_objects_labelled]
+baselines: [last_frame, constant_velocity_last_frame, ego_compensated_last_frame, constant_velocity_last_frame_border, ego_compensated_last_frame_border, constant_velocity_last_frame_border_vacated, ego_compensated_last_frame_border_vacated, constant_velocity_objects, constant_velocity_objects_registered, constant_velocity_objects_labelled]
 # Options of the prediction metrics (dynocc.metrics.prediction, one file each; every
 # registered metric is computed): {metric: {option: value}}; a metric not named keeps its defaults
 metrics:

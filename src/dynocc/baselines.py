@@ -48,14 +48,17 @@ BASELINE_KINDS = (
     "constant_velocity_last_frame_border_vacated",
     "ego_compensated_last_frame_border_vacated",
     "constant_velocity_objects",
+    "constant_velocity_objects_registered",
     "constant_velocity_objects_labelled",
 )
 #: The kinds that also move other road users (:mod:`dynocc.object_baselines`), and where
 #: their objects come from: ``"predicted"``, the predicted dynamic masks
-#: (``constant_velocity_objects``); ``"labels"``, the labelled objects and their
-#: ground-truth flow (``constant_velocity_objects_labelled``).
+#: (``constant_velocity_objects``, ``constant_velocity_objects_registered``);
+#: ``"labels"``, the labelled objects and their ground-truth flow
+#: (``constant_velocity_objects_labelled``).
 OBJECT_BASELINES = {
     "constant_velocity_objects": "predicted",
+    "constant_velocity_objects_registered": "predicted",
     "constant_velocity_objects_labelled": "labels",
 }
 #: Suffix of the baseline kinds that extend the last grid's border (``outside="border"``).

@@ -7,6 +7,10 @@ baselines (:mod:`dynocc.baselines`) but with the forecast's backward flow beside
   components, tracked over the observed frames
   (:func:`dynocc.object_tracks.object_tracks_from_masks`), what a tracker with
   constant-velocity extrapolation does;
+* :func:`constant_velocity_objects_registered`: the same tracks, each with the velocity
+  that registers its cells of the last observed frame on its dynamic occupied mass of the
+  earlier ones (:func:`dynocc.motion_prior.registered_velocity`) instead of its centroid
+  velocity: the velocity prior of the explicit-motion family, used as a rule;
 * :func:`constant_velocity_objects_labelled`: the labelled objects of the last observed frame
   with their ground-truth velocity (:func:`dynocc.object_tracks.object_tracks_from_labels`):
   perfect perception, no future information.
@@ -19,7 +23,10 @@ moves.
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
+import torch
 
 from dynocc.baselines import (
     _check_window,
@@ -30,14 +37,18 @@ from dynocc.baselines import (
     ego_compensated_last_frame,
 )
 from dynocc.grids import DYNAMIC_OTHER_MPS, GridSpec
-from dynocc.grids.warp import relative_se2
+from dynocc.grids.warp import relative_se2, warp_masses
 from dynocc.metrics.occupancy import FRAME_PERIOD_S
+from dynocc.motion_prior import registered_velocity
 from dynocc.object_tracks import (
     ASSOCIATION_GATE_M,
     ObjectTrack,
     object_tracks_from_labels,
     object_tracks_from_masks,
 )
+
+#: The velocities :func:`constant_velocity_objects` can give its tracks.
+TRACK_VELOCITIES = ("centroid", "registered")
 
 
 def move_objects(
@@ -178,6 +189,51 @@ def _over_windows(single, masses, per_window: tuple, **options):
     return single(masses, *(np.asarray(a) for a in per_window), **options)
 
 
+def registered_tracks(
+    tracks: list[ObjectTrack],
+    masses: np.ndarray,
+    poses: np.ndarray,
+    dynamic_masks: np.ndarray,
+    spec: GridSpec,
+    frame_period_s: float = FRAME_PERIOD_S,
+) -> list[ObjectTrack]:
+    """``tracks`` with each one's velocity replaced by its registered velocity.
+
+    The observed frames' dynamic occupied mass ``masses[t, 0] * dynamic_masks[t]`` is
+    warped into the last frame's vehicle frame (bilinear, vacuous outside) and every
+    track's cells are registered on it (:func:`dynocc.motion_prior.registered_velocity`:
+    the lattice velocity whose straight path back lands on the most of that mass, summed
+    over the track's cells), then turned from cells per frame into m/s over ground.
+
+    Args:
+        tracks: objects of the last observed frame (their ``cells``, frame ``k - 1``).
+        masses: ``(k, 2, H, W)`` masses of the observed frames, each in its own frame.
+        poses: ``(k, 4, 4)`` world-from-vehicle poses of those frames (metres).
+        dynamic_masks: ``(k, H, W)`` bool dynamic cells of those frames.
+        spec: the grids' geometry.
+        frame_period_s: time between frames, seconds.
+    """
+    if not tracks:
+        return []
+    frames = masses.shape[0]
+    occupied = np.empty((frames,) + spec.shape, dtype=np.float32)
+    for t in range(frames):
+        dynamic = (np.asarray(masses[t, 0], np.float64) * dynamic_masks[t])[None]
+        transform = relative_se2(poses[t], poses[frames - 1])
+        occupied[t] = warp_masses(dynamic, transform, spec)[0]
+    objects = np.zeros(spec.shape, dtype=np.int64)
+    for number, track in enumerate(tracks, start=1):
+        objects[track.cells] = number
+    velocity = registered_velocity(torch.from_numpy(occupied), torch.from_numpy(objects))
+    to_mps = spec.resolution_m / float(frame_period_s)
+    out = []
+    for track in tracks:
+        row, col = (index[0] for index in np.nonzero(track.cells))
+        track_velocity = velocity[:, row, col].double().numpy() * to_mps
+        out.append(dataclasses.replace(track, velocity_mps=track_velocity))
+    return out
+
+
 def constant_velocity_objects(
     masses,
     poses,
@@ -190,6 +246,7 @@ def constant_velocity_objects(
     gate_m: float = ASSOCIATION_GATE_M,
     min_speed_mps: float = DYNAMIC_OTHER_MPS,
     method: str = "bilinear",
+    velocity: str = "centroid",
 ):
     """The ego and the objects of the dynamic masks at constant velocity, without labels.
 
@@ -204,6 +261,8 @@ def constant_velocity_objects(
         poses: ``(T, 4, 4)`` or ``(B, T, 4, 4)`` world-from-vehicle poses (metres).
         dynamic_masks: ``(T, H, W)`` or ``(B, T, H, W)`` bool dynamic cells (e.g. a
             segmenter's predicted masks); only the observed frames are read.
+        velocity: each track's velocity, ``"centroid"`` (the tracker's) or
+            ``"registered"`` (:func:`registered_tracks`).
         Others: as in :func:`move_objects` and
             :func:`dynocc.object_tracks.object_tracks_from_masks`.
 
@@ -211,12 +270,20 @@ def constant_velocity_objects(
     :func:`move_objects`.
     """
 
+    if velocity not in TRACK_VELOCITIES:
+        raise ValueError(f"velocity must be one of {TRACK_VELOCITIES}, got {velocity!r}")
+
     def single(window, window_poses, window_masks, **options):
         spec = GridSpec(size=window.shape[-1], resolution_m=float(resolution_m))
         seen = np.asarray(window_masks[:observed], dtype=bool)
         if ego_mask is not None:
             seen = seen & ~np.asarray(ego_mask, dtype=bool)
-        tracks = object_tracks_from_masks(seen, np.asarray(window_poses)[:observed], spec, gate_m)
+        seen_poses = np.asarray(window_poses, dtype=np.float64)[:observed]
+        tracks = object_tracks_from_masks(seen, seen_poses, spec, gate_m)
+        if velocity == "registered":
+            tracks = registered_tracks(
+                tracks, np.asarray(window)[:observed], seen_poses, seen, spec
+            )
         return move_objects(window, window_poses, tracks, **options)
 
     return _over_windows(
@@ -231,6 +298,12 @@ def constant_velocity_objects(
         min_speed_mps=min_speed_mps,
         method=method,
     )
+
+
+def constant_velocity_objects_registered(masses, poses, dynamic_masks, **options):
+    """:func:`constant_velocity_objects` with each track's registered velocity
+    (:func:`registered_tracks`) in place of its centroid velocity; ``options`` as there."""
+    return constant_velocity_objects(masses, poses, dynamic_masks, velocity="registered", **options)
 
 
 def constant_velocity_objects_labelled(
@@ -285,7 +358,10 @@ def constant_velocity_objects_labelled(
 
 
 __all__ = [
+    "TRACK_VELOCITIES",
     "constant_velocity_objects",
     "constant_velocity_objects_labelled",
+    "constant_velocity_objects_registered",
+    "registered_tracks",
     "move_objects",
 ]

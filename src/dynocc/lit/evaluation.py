@@ -223,8 +223,11 @@ class BaselineModule(ForecastModule):
             free_masses=tuple(self.hparams.free_masses),
         )
         if OBJECT_BASELINES[kind] == "predicted":
+            velocity = (
+                "registered" if kind == "constant_velocity_objects_registered" else "centroid"
+            )
             return constant_velocity_objects(
-                masses, batch["poses"], batch["mask"][:, :, 0] > 0.5, **options
+                masses, batch["poses"], batch["mask"][:, :, 0] > 0.5, velocity=velocity, **options
             )
         missing = [key for key in ("object_id", "flow") if key not in batch]
         if missing:

@@ -32,6 +32,7 @@ LABELS = {
     "constant_velocity_last_frame_border_vacated": "last frame moved by the extrapolated ego motion, border extended, vacated footprint at its training mean",
     "ego_compensated_last_frame_border_vacated": "last frame moved by the recorded future ego motion, border extended, vacated footprint at its training mean",
     "constant_velocity_objects": "objects of the predicted masks moved at constant velocity, the rest as the vacated constant-velocity baseline",
+    "constant_velocity_objects_registered": "objects of the predicted masks moved at their registered velocity, the rest as the vacated constant-velocity baseline",
     "constant_velocity_objects_labelled": "labelled objects moved at their velocity (perfect perception), the rest as the vacated constant-velocity baseline",
 }
 
@@ -122,8 +123,13 @@ def prediction_table(results: dict, metrics=None) -> str:
 MOTION_SECONDS = (0.5, 1.0, 1.5)
 #: The motion table's columns after the moving soft-IoU: means over the horizon.
 MOTION_MEANS = ("moving_mse", "occupancy_auc", "flow_epe")
-#: The baselines that forecast a motion of other road users (and so a flow).
-MOTION_FORECASTS = ("constant_velocity_objects", "constant_velocity_objects_labelled")
+#: The baselines that forecast a motion of other road users (and so a flow); the labelled
+#: one last.
+MOTION_FORECASTS = (
+    "constant_velocity_objects",
+    "constant_velocity_objects_registered",
+    "constant_velocity_objects_labelled",
+)
 
 
 def _at_seconds(curves: list[dict], name: str, metric: str, seconds: float) -> float | None:

@@ -47,6 +47,7 @@ BASELINE_GREYS = {
 # by where their objects come from (dash-dot the predicted masks, dash-dot-dot the labels).
 BASELINE_OBJECT_STYLES = {
     "constant_velocity_objects": ("-.", "v"),
+    "constant_velocity_objects_registered": ((0, (6, 2, 1, 2)), "^"),
     "constant_velocity_objects_labelled": ((0, (4, 1.5, 1, 1.5, 1, 1.5)), "P"),
 }
 BASELINE_FILLS = {  # (outside, vacated) -> line style, marker
