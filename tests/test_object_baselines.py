@@ -116,20 +116,27 @@ def test_a_blob_moving_a_cell_per_frame_is_forecast_exactly_by_both_baselines():
     np.testing.assert_allclose(labelled_flow, expected_flow, atol=1e-6)
 
 
-def test_the_registered_velocity_is_the_object_s_not_its_growing_mask_s():
-    """A 2 x 4 car driving forward 1 cell per frame under an ego driving forward 1 cell
-    per frame, its mask the rear half in the first frames and the whole car in the last:
-    the mask's centroid runs ahead of the car, the registration does not."""
+def _growing_mask_window():
+    """A 2 x 4 car driving forward 1 cell per frame in its vehicle grids under an ego
+    driving forward 1 cell per frame (2 cells per frame over ground), its mask the rear 3
+    of its 4 rows in the frames before the last observed one and the whole car there.
+    Returns ``(masses (T, 2, H, W), poses, masks (T, H, W))``."""
     masses = np.repeat(_background()[None], LENGTH, axis=0)
     masks = np.zeros((LENGTH, *SPEC.shape), bool)
     poses = np.stack([_pose(RES * t) for t in range(LENGTH)])
     for t in range(LENGTH):
-        # x over ground: 2 cells per frame (1 of the car's own, 1 of the ego's), so the
-        # car moves 1 cell per frame towards the top of its vehicle grids (row - 1)
-        rows = slice(30 - t, 34 - t)
+        rows = slice(30 - t, 34 - t)  # row - 1 is x + RES: the car heads up its grids
         masses[t, 0][rows, 5:7], masses[t, 1][rows, 5:7] = OBJECT
-        rear = slice(32 - t, 34 - t) if t < OBSERVED - 1 else rows
-        masks[t][rear, 5:7] = True
+        marked = slice(31 - t, 34 - t) if t < OBSERVED - 1 else rows
+        masks[t][marked, 5:7] = True
+    return masses, poses, masks
+
+
+def test_the_registered_velocity_is_the_object_s_not_its_growing_mask_s():
+    """The mask's centroid runs ahead of the car as the mask grows; the registration finds
+    the car's own velocity, the unique best candidate (not a tie broken towards the
+    slowest)."""
+    masses, poses, masks = _growing_mask_window()
     seen = masks[:OBSERVED]
     tracks = object_tracks_from_masks(seen, poses[:OBSERVED], SPEC)
     (centroid,) = tracks
@@ -137,7 +144,7 @@ def test_the_registered_velocity_is_the_object_s_not_its_growing_mask_s():
     true_mps = np.array([2 * ONE_CELL_MPS, 0.0])  # over ground, vehicle axes (x forward)
     np.testing.assert_allclose(registered.velocity_mps, true_mps, atol=1e-6)
     assert np.array_equal(registered.cells, centroid.cells)
-    assert np.linalg.norm(centroid.velocity_mps - true_mps) > 0.25 * ONE_CELL_MPS
+    assert np.linalg.norm(centroid.velocity_mps - true_mps) > 0.1 * ONE_CELL_MPS
 
 
 def test_without_moving_objects_both_equal_the_border_vacated_copy_bit_for_bit():
@@ -209,7 +216,7 @@ def test_labelled_tracks_take_the_median_flow_of_their_occupied_cells():
     assert np.array_equal(track.cells, occupied)
 
 
-def test_the_baseline_module_runs_both_kinds_on_a_batch():
+def test_the_baseline_module_runs_every_object_kind_on_a_batch():
     from dynocc.lit.evaluation import BaselineModule
 
     assert set(OBJECT_BASELINES) <= set(BASELINE_KINDS)
@@ -239,8 +246,31 @@ def test_the_baseline_module_runs_both_kinds_on_a_batch():
         np.testing.assert_allclose(flow[0].numpy(), want_flow, atol=1e-6)
         assert torch.equal(module.predict_future(batch), got)
         assert module.metric_context(batch, flow) is None  # no motion keys: n/a
+    # the registered kind through the module, where its velocity differs from the centroid's
+    grown_masses, grown_poses, grown_masks = _growing_mask_window()
+    grown = {
+        "masses": torch.from_numpy(grown_masses)[None],
+        "poses": torch.from_numpy(grown_poses)[None],
+        "mask": torch.from_numpy(grown_masks[:, None].astype(np.float32))[None],
+    }
+    registered = BaselineModule(
+        "constant_velocity_objects_registered",
+        observed=OBSERVED,
+        resolution_m=RES,
+        vacated_masses=VACATED,
+        free_masses=FREE,
+    )
+    assert registered.mask_source == "predicted"
+    got, flow = registered.forecast_with_flow(grown)
+    want, want_flow = constant_velocity_objects_registered(
+        grown_masses, grown_poses, grown_masks, **_options()
+    )
+    np.testing.assert_allclose(got[0].numpy(), want, atol=1e-6)
+    np.testing.assert_allclose(flow[0].numpy(), want_flow, atol=1e-6)
+    centroid, _ = constant_velocity_objects(grown_masses, grown_poses, grown_masks, **_options())
+    assert not np.allclose(want, centroid, atol=1e-3)
     copy = BaselineModule("constant_velocity_last_frame_border")
-    assert copy.mask_source is None and copy.forecast_with_flow(batch)[1] is None
+    assert copy.mask_source is None and copy.forecast_with_flow(grown)[1] is None
     with pytest.raises(ValueError, match="free_masses are needed"):
         BaselineModule("constant_velocity_objects", vacated_masses=VACATED)
     with pytest.raises(ValueError, match="free_masses are needed"):
