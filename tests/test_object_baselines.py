@@ -147,6 +147,19 @@ def test_the_registered_velocity_is_the_object_s_not_its_growing_mask_s():
     assert np.linalg.norm(centroid.velocity_mps - true_mps) > 0.1 * ONE_CELL_MPS
 
 
+def test_the_registration_reads_a_nan_mass_as_none_and_refuses_overlapping_tracks():
+    masses, poses, masks = _growing_mask_window()
+    seen = masks[:OBSERVED]
+    tracks = object_tracks_from_masks(seen, poses[:OBSERVED], SPEC)
+    noisy = masses[:OBSERVED].copy()
+    noisy[0, 0, 33, 5] = np.nan  # a cell of the car's path back
+    (registered,) = registered_tracks(tracks, noisy, poses[:OBSERVED], seen, SPEC)
+    assert np.isfinite(registered.velocity_mps).all()
+    np.testing.assert_allclose(registered.velocity_mps, [2 * ONE_CELL_MPS, 0.0], atol=1e-6)
+    with pytest.raises(ValueError, match="shares cells"):
+        registered_tracks(tracks * 2, masses[:OBSERVED], poses[:OBSERVED], seen, SPEC)
+
+
 def test_without_moving_objects_both_equal_the_border_vacated_copy_bit_for_bit():
     masses, _, _, _ = _blob_window([])
     masses = masses + np.random.default_rng(3).uniform(0, 0.04, masses.shape).astype(np.float32)

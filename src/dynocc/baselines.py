@@ -70,7 +70,7 @@ VACATED_SUFFIX = "_vacated"
 def baseline_settings(kind: str) -> tuple[str, str, bool]:
     """``(motion, outside, vacated)`` of a baseline kind of :data:`BASELINE_KINDS`: the
     function name (``"last_frame"``, ``"constant_velocity_last_frame"``,
-    ``"ego_compensated_last_frame"`` or, for both kinds of :data:`OBJECT_BASELINES`,
+    ``"ego_compensated_last_frame"`` or, for every kind of :data:`OBJECT_BASELINES`,
     ``"constant_velocity_objects"``), the fill of unseen cells (``"vacuous"`` /
     ``"border"``) and whether the vacated footprint takes estimated masses."""
     if kind not in BASELINE_KINDS:

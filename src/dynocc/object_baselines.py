@@ -1,6 +1,6 @@
 """Baselines that move the other road users as well as the ego, at constant velocity.
 
-The two kinds of :data:`dynocc.baselines.OBJECT_BASELINES`, in the shape of the other
+The kinds of :data:`dynocc.baselines.OBJECT_BASELINES`, in the shape of the other
 baselines (:mod:`dynocc.baselines`) but with the forecast's backward flow beside the masses:
 
 * :func:`constant_velocity_objects`: no labels; the objects are the dynamic masks' connected
@@ -10,14 +10,15 @@ baselines (:mod:`dynocc.baselines`) but with the forecast's backward flow beside
 * :func:`constant_velocity_objects_registered`: the same tracks, each with the velocity
   that registers its cells of the last observed frame on its dynamic occupied mass of the
   earlier ones (:func:`dynocc.motion_prior.registered_velocity`) instead of its centroid
-  velocity: the velocity prior of the explicit-motion family, used as a rule;
+  velocity: the registration of the explicit-motion family's velocity prior, used as a
+  rule on the masks as given;
 * :func:`constant_velocity_objects_labelled`: the labelled objects of the last observed frame
   with their ground-truth velocity (:func:`dynocc.object_tracks.object_tracks_from_labels`):
   perfect perception, no future information.
 
 Each moving object's cells of the last observed frame move at its velocity into every future
 frame and the cells it leaves become free (:func:`move_objects`); everything else is
-``constant_velocity_last_frame_border_vacated``, which both equal bit for bit when no object
+``constant_velocity_last_frame_border_vacated``, which they all equal bit for bit when no object
 moves.
 """
 
@@ -167,8 +168,6 @@ def _over_windows(single, masses, per_window: tuple, **options):
     window of a batch ``(B, T, 2, H, W)`` (the ``per_window`` arrays then batched too); numpy
     in, numpy out, torch in, torch out (masses in the input's dtype, flow float32)."""
     if _is_torch(masses):
-        import torch
-
         array = masses.detach().cpu()
         if not array.is_floating_point() or array.element_size() < 4:
             array = array.float()
@@ -206,8 +205,11 @@ def registered_tracks(
     over the track's cells), then turned from cells per frame into m/s over ground.
 
     Args:
-        tracks: objects of the last observed frame (their ``cells``, frame ``k - 1``).
-        masses: ``(k, 2, H, W)`` masses of the observed frames, each in its own frame.
+        tracks: objects of the last observed frame (their ``cells``, frame ``k - 1``),
+            disjoint and non-empty (as :func:`dynocc.object_tracks.object_tracks_from_masks`
+            returns them; anything else is a ``ValueError``).
+        masses: ``(k, 2, H, W)`` masses of the observed frames, each in its own frame (a
+            NaN ``m_O`` counts as no mass).
         poses: ``(k, 4, 4)`` world-from-vehicle poses of those frames (metres).
         dynamic_masks: ``(k, H, W)`` bool dynamic cells of those frames.
         spec: the grids' geometry.
@@ -218,12 +220,21 @@ def registered_tracks(
     frames = masses.shape[0]
     occupied = np.empty((frames,) + spec.shape, dtype=np.float32)
     for t in range(frames):
-        dynamic = (np.asarray(masses[t, 0], np.float64) * dynamic_masks[t])[None]
+        # a NaN mass would turn every score it touches NaN (and argmax then picks the first
+        # candidate, the fastest): unknown mass registers nothing
+        occupied_mass = np.nan_to_num(np.asarray(masses[t, 0], np.float64), nan=0.0)
+        dynamic = (occupied_mass * dynamic_masks[t])[None]
         transform = relative_se2(poses[t], poses[frames - 1])
         occupied[t] = warp_masses(dynamic, transform, spec)[0]
     objects = np.zeros(spec.shape, dtype=np.int64)
     for number, track in enumerate(tracks, start=1):
-        objects[track.cells] = number
+        cells = np.asarray(track.cells, dtype=bool)
+        if not cells.any() or (objects[cells] > 0).any():
+            raise ValueError(
+                f"track {number - 1} has no cells or shares cells with an earlier track: "
+                "registered_tracks needs disjoint, non-empty tracks"
+            )
+        objects[cells] = number
     velocity = registered_velocity(torch.from_numpy(occupied), torch.from_numpy(objects))
     to_mps = spec.resolution_m / float(frame_period_s)
     out = []

@@ -141,10 +141,11 @@ class BaselineModule(ForecastModule):
             cells it does not reach instead of leaving them vacuous, and ``"_border_vacated"``
             also fills the cells the ego leaves with ``vacated_masses``;
             ``"constant_velocity_objects"`` (also moves the objects of the predicted dynamic
-            masks, ``batch["mask"]``, at constant velocity) and
-            ``"constant_velocity_objects_labelled"`` (the labelled objects of the last
-            observed frame with their ground-truth flow, ``batch["object_id"]`` and
-            ``batch["flow"]``), both on ``constant_velocity_last_frame_border_vacated``
+            masks, ``batch["mask"]``, at constant velocity),
+            ``"constant_velocity_objects_registered"`` (the same objects at their registered
+            velocity) and ``"constant_velocity_objects_labelled"`` (the labelled objects of
+            the last observed frame with their ground-truth flow, ``batch["object_id"]`` and
+            ``batch["flow"]``), all on ``constant_velocity_last_frame_border_vacated``
             (:mod:`dynocc.object_baselines`).
         observed: observed frames.
         resolution_m: grid resolution, metres.
@@ -192,7 +193,8 @@ class BaselineModule(ForecastModule):
     @property
     def mask_source(self) -> str | None:
         """The dynamic masks the baseline reads: ``"predicted"`` for
-        ``constant_velocity_objects``, None (none) for the others."""
+        ``constant_velocity_objects`` and ``constant_velocity_objects_registered``, None
+        (none) for the others."""
         return "predicted" if OBJECT_BASELINES.get(self.hparams.kind) == "predicted" else None
 
     def _ego_mask(self, size: int) -> np.ndarray:

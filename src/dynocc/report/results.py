@@ -138,7 +138,7 @@ def motion_lines(results: dict) -> list[str]:
         f"Rows by mean moving soft-IoU (best first; learned rows in bold): {cells}.",
         "",
     ]
-    labelled, copy = MOTION_FORECASTS[-1], "constant_velocity_last_frame"
+    labelled, copy = "constant_velocity_objects_labelled", "constant_velocity_last_frame"
     if all(results.get(n, {}).get("moving_soft_iou_1s") is not None for n in (labelled, copy)):
         a, b = results[labelled]["moving_soft_iou_1s"], results[copy]["moving_soft_iou_1s"]
         lines += [

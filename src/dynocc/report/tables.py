@@ -123,8 +123,7 @@ def prediction_table(results: dict, metrics=None) -> str:
 MOTION_SECONDS = (0.5, 1.0, 1.5)
 #: The motion table's columns after the moving soft-IoU: means over the horizon.
 MOTION_MEANS = ("moving_mse", "occupancy_auc", "flow_epe")
-#: The baselines that forecast a motion of other road users (and so a flow); the labelled
-#: one last.
+#: The baselines that forecast a motion of other road users (and so a flow).
 MOTION_FORECASTS = (
     "constant_velocity_objects",
     "constant_velocity_objects_registered",

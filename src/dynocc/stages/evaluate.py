@@ -10,8 +10,9 @@ without retraining: with constant-velocity future poses as ``<name>`` and with t
 ones as ``<name>_planned``. ``evaluate.models`` defaults to every entry of ``predictors``.
 The windows carry the store's motion labels (``sgm``, ``flow``, ``object_id``,
 ``motion_labels``; :class:`dynocc.lit.predictor_data.SequenceDataset` with ``motion=True``),
-from which the motion metrics are computed. ``constant_velocity_objects`` moves the objects
-of the predicted masks, so it reads the ``predicted`` masks; ``constant_velocity_objects_labelled``
+from which the motion metrics are computed. ``constant_velocity_objects`` and
+``constant_velocity_objects_registered`` move the objects of the predicted masks, so they
+read the ``predicted`` masks; ``constant_velocity_objects_labelled``
 moves the labelled objects and is skipped (logged, and said in the report) when the store
 has no motion labels (:func:`dynocc.store.grids.store_has_motion_labels`).
 Every registered prediction metric is computed (:func:`dynocc.metrics.prediction_metrics`,

@@ -44,7 +44,8 @@ BASELINE_GREYS = {
     "constant_velocity_objects": "0.25",
 }
 # The baselines that move other road users share one motion and fill: line style and marker
-# by where their objects come from (dash-dot the predicted masks, dash-dot-dot the labels).
+# by where their objects and velocities come from (dash-dot the predicted masks' centroids,
+# long dash-dot their registration, dash-dot-dot the labels).
 BASELINE_OBJECT_STYLES = {
     "constant_velocity_objects": ("-.", "v"),
     "constant_velocity_objects_registered": ((0, (6, 2, 1, 2)), "^"),
