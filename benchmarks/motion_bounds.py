@@ -3,32 +3,41 @@ parts, or the masks it moves, on ``evaluate``'s test windows.
 
 For each trained ``double_prong_flow`` predictor of a finished pipeline (run it from the
 repository root after ``make demo``), the test windows are scored as ``evaluate`` scores
-them (constant-velocity future poses) five times, parts of the move swapped:
+them (constant-velocity future poses) once per variant (all five by default), parts of
+the move swapped:
 
 * ``model``: the predictor as trained (its row of ``reports/results.md``);
 * ``model_unrefined``: the predictor with its refinement reset to zero (the moved layer as
   the splat leaves it; the trained parts were trained with the refinement);
-* ``model_true_velocity``: its trained parts, but every cell moved at the true velocity of
-  frame ``k - 1`` (the store's flow, averaged over each track as the family averages it);
+* ``model_true_velocity``: its trained parts, but every cell moved at its true velocity of
+  frame ``k - 1`` (the store's flow, per cell, not averaged over the tracks; windows
+  without motion labels keep the model's velocity);
 * ``prior_untrained``: the motion network at its initial weights and full trust in its
   velocity prior (``v = P``: the tracker's objects moved at the registered velocity, no
   refinement); the static prong's trained head kept;
-* ``true_velocity_untrained``: the same network moved at the true velocity: the bound of
-  moving the masked last frame, with these masks, without a refinement.
+* ``true_velocity_untrained``: the same network moved at the true velocity: what moving
+  the masked last frame scores with these masks, without a refinement, when every cell
+  moves as its object did at ``k - 1`` (the objects' later turns and speed changes are not
+  in it).
 
 Each prints one JSON line with the moving soft-IoU at 1.0 s, the moving MSE, the flow EPE,
 the grid MSE and Image Similarity, and per-track velocity errors: every track of the grown
-mask at ``k - 1`` is matched to the labelled object holding most of its cells, and the
-velocity of the move (``velocity``) and the prior (``prior``) are compared with the object's
-mean velocity over the first second ahead (its cells' centroid at ``k + 9`` against ``k -
-1``, both in frame ``k - 1``'s axes; objects that touch the grid's edge are left out), in
-m/s: mean and median error on the tracks whose object moves (over
-:data:`MOVING_FROM_MPS`), and the median ratio of the speeds. A line ``masks`` per predictor
-gives how much of the moving objects of frame ``k - 1`` the grown mask covers. The
-``model`` line says whether its moving soft-IoU is the one ``metrics/eval.json`` holds
-(``same_as_eval_json``: the scoring is ``evaluate``'s).
+mask at ``k - 1`` of each window is matched to the labelled object holding most of its
+cells (an object the tracker split counts once per part; one in several windows, once per
+window), and the mean velocity of the move over the track's cells (``velocity``) and of
+the prior (``prior``) are compared with the object's mean velocity over the first second
+ahead (the centroid of its cells at ``k + 9`` against ``k - 1``, both in frame ``k - 1``'s
+axes; objects that touch the grid's edge are left out), in m/s: mean and median error on
+the tracks whose object moves (over :data:`MOVING_FROM_MPS`), and the median speed along
+the true direction as a share of the true speed (``<v, t> / |t|^2``: under 1 where the
+move is too slow, negative where it goes backwards). A line ``masks`` per predictor gives
+how much of the moving objects of frame ``k - 1`` the grown mask covers. The ``model``
+line says whether its five metrics are the ones ``metrics/eval.json`` holds for the
+predictor (``same_as_eval_json``: the scoring is ``evaluate``'s; meaningful for the
+checkpoints that ``evaluate`` scored).
 
     python benchmarks/motion_bounds.py [override ...] [--predictors double_prong_flow_ego ...]
+        [--variants model prior_untrained ...]
 
 Overrides are Hydra overrides of the composed configuration, e.g.
 ``evaluate.checkpoint_root=/elsewhere/models/predictor`` for checkpoints trained elsewhere.
@@ -52,7 +61,6 @@ from dynocc.config.compose import compose_conf  # noqa: E402
 from dynocc.grids.warp import relative_se2  # noqa: E402
 from dynocc.lit.precision import EVALUATION_PRECISION  # noqa: E402
 from dynocc.metrics.occupancy import FRAME_PERIOD_S  # noqa: E402
-from dynocc.models.double_prong_flow import object_mean  # noqa: E402
 from dynocc.stages import make_trainer  # noqa: E402
 from dynocc.stages.evaluate import _datamodule, _load_model, _summary_row  # noqa: E402
 
@@ -70,17 +78,30 @@ AHEAD = round(1.0 / FRAME_PERIOD_S)
 METRICS = ("moving_soft_iou_1s", "moving_mse", "flow_epe", "mse", "image_similarity")
 
 
-def true_velocity(flow: torch.Tensor, objects: torch.Tensor | None, rigid: bool, res: float):
-    """``(B, 2, H, W)`` true velocity of frame ``k - 1`` in cells per frame from its backward
-    ``flow (B, 2, H, W)`` (metres, NaN unknown: 0), averaged over each track when ``rigid``."""
+def true_velocity(
+    flow: torch.Tensor, labelled: torch.Tensor, fallback: torch.Tensor, res: float
+) -> torch.Tensor:
+    """``(B, 2, H, W)`` float32: the true velocity of frame ``k - 1``, cells per frame along
+    the vehicle axes, from its backward ``flow (B, 2, H, W)`` (metres; NaN unknown: 0) on
+    the windows with motion labels (``labelled (B,)`` bool), ``fallback (B, 2, H, W)`` on
+    the others."""
     velocity = -torch.nan_to_num(flow.float(), nan=0.0) / res
-    return object_mean(velocity, objects) if rigid and objects is not None else velocity
+    return torch.where(labelled.view(-1, 1, 1, 1), velocity, fallback.float())
 
 
-def object_centroid(object_id, poses, frame, reference, number, res) -> np.ndarray | None:
+def object_centroid(
+    object_id: np.ndarray,
+    poses: np.ndarray,
+    frame: int,
+    reference: int,
+    object_number: int,
+    res: float,
+) -> np.ndarray | None:
     """Centroid ``(x, y)`` (metres, frame ``reference``'s vehicle frame) of the cells of
-    object ``number`` in ``frame``; None where it has none or touches the grid's edge."""
-    rows, cols = np.nonzero(object_id[frame] == number)
+    object ``object_number`` in ``frame`` of a window's ``object_id (T, H, W)`` with its
+    ``poses (T, 4, 4)`` (world from vehicle); None where the object has no cell there or
+    touches the grid's edge."""
+    rows, cols = np.nonzero(object_id[frame] == object_number)
     size = object_id.shape[-1]
     if (
         rows.size == 0
@@ -94,8 +115,11 @@ def object_centroid(object_id, poses, frame, reference, number, res) -> np.ndarr
 
 
 def track_records(batch: dict, state: dict, observed: int, res: float) -> tuple[list, list]:
-    """Per track: the matched object's mean velocity to 1 s, the move's and the prior's (m/s,
-    vehicle axes); per moving object of frame ``k - 1``: its cells and their coverage."""
+    """``(tracks, coverage)`` of one network batch: per track, a dict of the matched
+    object's mean velocity over the first second (``truth``), the move's (``velocity``) and
+    the prior's (``prior``), ``(2,)`` m/s along frame ``k - 1``'s axes; per moving object of
+    frame ``k - 1``, ``(moving cells, share of them in the grown mask, whether a track
+    covers one)``."""
     k = observed
     objects = state["objects"].cpu().numpy()
     velocity, prior = state["velocity"].detach().cpu().numpy(), state["prior"].cpu().numpy()
@@ -106,8 +130,8 @@ def track_records(batch: dict, state: dict, observed: int, res: float) -> tuple[
     to_mps = res / FRAME_PERIOD_S
     tracks, coverage = [], []
     for b in range(objects.shape[0]):
-        for number in np.unique(object_id[b, k - 1][moving[b] & (object_id[b, k - 1] >= 0)]):
-            cells = (object_id[b, k - 1] == number) & moving[b]
+        for object_number in np.unique(object_id[b, k - 1][moving[b] & (object_id[b, k - 1] >= 0)]):
+            cells = (object_id[b, k - 1] == object_number) & moving[b]
             coverage.append(
                 (int(cells.sum()), float(masked[b][cells].mean()), bool(objects[b][cells].any()))
             )
@@ -117,9 +141,10 @@ def track_records(batch: dict, state: dict, observed: int, res: float) -> tuple[
             ids = ids[ids >= 0]
             if ids.size == 0:
                 continue
-            number = np.bincount(ids).argmax()
-            start = object_centroid(object_id[b], poses[b], k - 1, k - 1, number, res)
-            end = object_centroid(object_id[b], poses[b], k - 1 + AHEAD, k - 1, number, res)
+            numbers, counts = np.unique(ids, return_counts=True)  # ids may be 31-bit hashes
+            object_number = int(numbers[counts.argmax()])
+            start = object_centroid(object_id[b], poses[b], k - 1, k - 1, object_number, res)
+            end = object_centroid(object_id[b], poses[b], k - 1 + AHEAD, k - 1, object_number, res)
             if start is None or end is None:
                 continue
             tracks.append(
@@ -152,14 +177,19 @@ def instrument(module, variant: str, tracks: list, coverage: list) -> None:
     def swapped_motion(masses, mask, k, prior=None, objects=None):
         features, velocity = motion(masses, mask, k, prior, objects)
         if "true_velocity" in variant:
-            velocity = true_velocity(state["flow"], objects, network.rigid_objects, res)
+            velocity = true_velocity(state["flow"], state["labelled"], velocity, res)
         state.update(objects=objects, velocity=velocity, prior=prior)
         return features, velocity
 
     def recorded_prongs(lit_module, batch, steps):
-        state["flow"] = batch["flow"][:, observed - 1].to(batch["masses"].device)
+        device = batch["masses"].device
+        state["flow"] = batch["flow"][:, observed - 1].to(device)
+        labelled = batch.get("motion_labels")
+        if labelled is None:
+            labelled = torch.ones(batch["masses"].shape[0], dtype=torch.bool)
+        state["labelled"] = torch.as_tensor(labelled).bool().to(device)
         out = prongs(lit_module, batch, steps)
-        if steps > AHEAD and state.get("objects") is not None:
+        if steps >= AHEAD and state.get("objects") is not None:
             state["mask"] = out["mask"]
             found, covered = track_records(batch, state, observed, res)
             tracks.extend(found)
@@ -171,6 +201,9 @@ def instrument(module, variant: str, tracks: list, coverage: list) -> None:
 
 
 def velocity_errors(tracks: list) -> dict:
+    """Summary of :func:`track_records`' tracks whose object moves: the mean and median
+    error (m/s) of the move's and the prior's velocity, and their median speed along the
+    true direction as a share of the true speed."""
     moving = [t for t in tracks if np.linalg.norm(t["truth"]) > MOVING_FROM_MPS]
     row: dict = {"tracks": len(tracks), "moving_tracks": len(moving)}
     if not moving:
@@ -178,19 +211,21 @@ def velocity_errors(tracks: list) -> dict:
     speed = np.array([np.linalg.norm(t["truth"]) for t in moving])
     for key in ("velocity", "prior"):
         error = np.array([np.linalg.norm(t[key] - t["truth"]) for t in moving])
-        ratio = np.array([np.linalg.norm(t[key]) for t in moving]) / speed
+        along = np.array([np.dot(t[key], t["truth"]) for t in moving]) / speed**2
         row[f"{key}_error_mps_mean"] = round(float(error.mean()), 3)
         row[f"{key}_error_mps_median"] = round(float(np.median(error)), 3)
-        row[f"{key}_speed_ratio_median"] = round(float(np.median(ratio)), 3)
+        row[f"{key}_speed_along_truth_median"] = round(float(np.median(along)), 3)
     row["true_speed_mps_median"] = round(float(np.median(speed)), 3)
     return row
 
 
-def measure(cfg, name: str) -> list[dict]:
+def measure(cfg, name: str, variants: tuple[str, ...] = VARIANTS) -> list[dict]:
+    """The JSON lines of predictor ``name``: one per variant of ``variants``, and its
+    ``masks`` line with the ``model`` variant."""
     metric_options = OmegaConf.to_container(cfg.evaluate.metrics, resolve=True)
     evaluated = Path(cfg.paths.metrics) / "eval.json"
     lines = []
-    for variant in VARIANTS:
+    for variant in variants:
         module, mask_source = _load_model(cfg, name)
         if module.hparams.family_name != "double_prong_flow":
             raise SystemExit(f"{name} is a {module.hparams.family_name} predictor, not a flow one")
@@ -209,9 +244,12 @@ def measure(cfg, name: str) -> list[dict]:
         line["moving_soft_iou_1s_se"] = row.get("moving_soft_iou_1s_se")
         if variant == "model":  # a check: the row evaluate wrote for this predictor
             written = json.loads(evaluated.read_text()).get(name, {}) if evaluated.exists() else {}
-            if "moving_soft_iou_1s" in written:
-                line["same_as_eval_json"] = bool(
-                    abs(written["moving_soft_iou_1s"] - row["moving_soft_iou_1s"]) < 1e-6
+            if all(metric in written for metric in METRICS):
+                line["same_as_eval_json"] = all(
+                    written[metric] is not None
+                    and row[metric] is not None
+                    and abs(written[metric] - row[metric]) < 1e-6
+                    for metric in METRICS
                 )
         lines.append({**line, **velocity_errors(tracks)})
         if variant == "model":
@@ -239,15 +277,17 @@ def main() -> None:
     parser.add_argument(
         "--predictors", nargs="+", default=None, help="default: every trained flow predictor"
     )
+    parser.add_argument(
+        "--variants", nargs="+", choices=VARIANTS, default=list(VARIANTS), help="default: all"
+    )
     parser.add_argument("overrides", nargs="*", help="Hydra overrides, key=value")
     args = parser.parse_args()
-    torch.set_num_threads(2)
     logging.disable(logging.WARNING)
     cfg = compose_conf(list(args.overrides))
     root = Path(cfg.evaluate.checkpoint_root)
     flow_entries = [n for n, e in cfg.predictors.items() if e.family == "double_prong_flow"]
     for name in args.predictors or [n for n in flow_entries if (root / n / "mode2.ckpt").exists()]:
-        for line in measure(cfg, name):
+        for line in measure(cfg, name, tuple(args.variants)):
             print(json.dumps(line), flush=True)
 
 
