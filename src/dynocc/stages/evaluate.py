@@ -153,6 +153,26 @@ def _load_model(cfg: DictConfig, name: str) -> tuple[PredictorModule, str | None
     return module, module.hparams.get("mask_source")
 
 
+def baseline_module(
+    cfg: DictConfig, name: str, vacated: tuple[float, float] | None = None
+) -> BaselineModule:
+    """The rule ``name`` of ``evaluate.baselines`` as evaluate scores it; ``vacated``: the
+    masses of the cells a vacated baseline leaves (:func:`vacated_baseline_masses`, needed
+    by those baselines only)."""
+    if baseline_settings(name)[2] and vacated is None:
+        vacated = vacated_baseline_masses(cfg)
+    return BaselineModule(
+        name,
+        observed=cfg.predictor.observed,
+        resolution_m=cfg.grid.resolution_m,
+        ego_x_m=tuple(cfg.grid.ego_footprint_x_m),
+        ego_y_m=tuple(cfg.grid.ego_footprint_y_m),
+        vacated_masses=vacated if baseline_settings(name)[2] else None,
+        # the cells a moving object leaves: a free cell's masses
+        free_masses=(0.0, float(cfg.preprocess.free_mass)) if name in OBJECT_BASELINES else None,
+    )
+
+
 def _latency_ms(module: ForecastModule, batch: dict, repeats: int) -> float:
     module.eval()
     with torch.inference_mode():
@@ -304,18 +324,7 @@ def run(
     for name in baselines:
         if baseline_settings(name)[2] and vacated is None:
             vacated = vacated_baseline_masses(cfg)
-        module = BaselineModule(
-            name,
-            observed=observed,
-            resolution_m=cfg.grid.resolution_m,
-            ego_x_m=tuple(cfg.grid.ego_footprint_x_m),
-            ego_y_m=tuple(cfg.grid.ego_footprint_y_m),
-            vacated_masses=vacated if baseline_settings(name)[2] else None,
-            # the cells a moving object leaves: a free cell's masses
-            free_masses=(0.0, float(cfg.preprocess.free_mass))
-            if name in OBJECT_BASELINES
-            else None,
-        )
+        module = baseline_module(cfg, name, vacated)
         entries.append((name, module, module.mask_source, 0, None))
     if vacated is not None:
         for name, module, *_ in entries:
