@@ -53,6 +53,16 @@ def empty_store(tmp_path_factory):
 
 
 @pytest.fixture(autouse=True)
+def interactive_sigint():
+    """Every test starts with Python's own Ctrl-C handler, as an interactive shell gives it.
+    A process started in the background of a non-interactive shell inherits SIGINT ignored,
+    and Python then keeps it ignored; the stages restore whatever handler they found."""
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, previous)
+
+
+@pytest.fixture(autouse=True)
 def store_in_workdir(request, empty_store):
     """Each test that has a scratch checkout starts with a copy of the empty store."""
     if "workdir" in request.fixturenames:
