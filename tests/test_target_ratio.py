@@ -46,3 +46,13 @@ def test_too_few_windows_give_no_ratio():
     assert target_ratio.paired_ratio(np.array([0.2]), np.array([0.1]), 2.0, 100, 0)["ratio"] is None
     zero = np.zeros(3)
     assert target_ratio.paired_ratio(zero + 0.1, zero, 2.0, 100, 0)["ratio"] is None
+
+
+def test_resamples_with_a_zero_reference_count_as_an_infinite_ratio():
+    reference = np.array([0.0, 0.0, 0.1])
+    row = np.array([0.1, 0.1, 0.1])
+    line = target_ratio.paired_ratio(row, reference, 5.0, 4000, seed=0)
+    # a resample of windows 0 and 1 only (2/3 ** 3 of them, 0.30) has an infinite ratio
+    assert line["infinite_resamples"] / 4000 == pytest.approx((2 / 3) ** 3, abs=0.03)
+    assert line["p_at_least"] >= line["infinite_resamples"] / 4000 - 1e-3  # (rounded)
+    assert line["ci95"][1] == np.inf
